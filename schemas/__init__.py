@@ -1,0 +1,1 @@
+"""JSON Schemas for rig profiles, session manifests and dataset metadata (package data)."""

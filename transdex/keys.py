@@ -1,0 +1,33 @@
+"""Every dataset key, stream name, MCAP topic and Rerun entity name, defined once.
+
+The paper's names where it has them; the zarr key of the global cloud stays ``point_cloud`` so that
+DP3 / diffusion_policy loaders read our datasets unchanged.
+"""
+
+# Observation and action keys (zarr `data/<key>`, MCAP topic suffix, Rerun entity, config field).
+GLOBAL_CLOUD = "global_cloud"
+GLOBAL_CLOUD_ZARR = "point_cloud"  # DP3's name for the same array
+HAND_OBJECT_CLOUD = "hand_object_cloud"
+TACTILE_POINTS = "tactile_points"
+TACTILE_POINTS_MASK = "tactile_points_mask"
+TACTILE_FORCES = "tactile_forces"
+FORCE_IMAGE = "force_image"
+STATE = "state"
+JOINT_POSITIONS = "joint_positions"
+ACTION = "action"
+ARM_ACTION = "arm_action"
+HAND_ACTION = "hand_action"
+GLOVE = "glove"
+MOCAP = "mocap"
+TIMESTAMP = "timestamp"
+EPISODE_ENDS = "episode_ends"
+
+# Stream names inside a raw session (manifest `streams.<name>`).
+STREAM_ROBOT = "robot"
+STREAM_GLOVE = "glove"
+STREAM_MOCAP = "mocap"
+STREAM_TACTILE = "tactile"
+CAMERA_STREAM_PREFIX = "camera/"  # followed by the camera name from the rig, e.g. camera/wrist
+
+# Tasks of the paper.
+TASKS = ("pour", "shake", "rotate")

@@ -1,0 +1,48 @@
+"""Joins the command modules into the `transdex` application."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from transdex import __version__
+from transdex_cli import convert, inspect, pending, rig, sim
+from transdex_cli.common import setup_logging
+
+app = typer.Typer(
+    name="transdex",
+    help="Visuo-tactile dexterous manipulation toolkit: recordings -> datasets -> TransDex models.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"transdex {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_options(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log one line per stage on stderr.")] = False,
+) -> None:
+    """Visuo-tactile dexterous manipulation toolkit: recordings -> datasets -> TransDex models."""
+    setup_logging(verbose)
+
+
+app.command("convert")(convert.convert)
+app.command("inspect")(inspect.inspect)
+app.add_typer(sim.app, name="sim")
+app.add_typer(rig.app, name="rig")
+pending.register(app)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

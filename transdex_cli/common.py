@@ -1,0 +1,66 @@
+"""What every command shares: the stderr console, error reporting, JSON output, progress bars."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import sys
+from collections.abc import Callable, Iterator
+from typing import Any, NoReturn
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from formats.errors import TransDexError
+
+stderr = Console(stderr=True)
+stdout = Console(highlight=False)
+
+
+def fail(error: TransDexError) -> NoReturn:
+    """Print a TransDexError as its one line on stderr and exit 1."""
+    stderr.print(f"[red]error:[/red] {error}", markup=True, highlight=False, soft_wrap=True)
+    raise typer.Exit(code=1)
+
+
+@contextlib.contextmanager
+def reported_errors() -> Iterator[None]:
+    """Turn a TransDexError inside the block into its one line and exit code 1; anything else is a bug."""
+    try:
+        yield
+    except TransDexError as error:
+        fail(error)
+
+
+def print_json(result: Any) -> None:
+    """Write exactly one JSON object to stdout."""
+    sys.stdout.write(json.dumps(result, sort_keys=True, default=str) + "\n")
+
+
+def not_landed(command: str, issue: int) -> NoReturn:
+    """Say in one line that a command's issue has not landed yet, and exit 2 (no fake output)."""
+    stderr.print(f"transdex {command}: not available yet (tracked in issue #{issue})", highlight=False)
+    raise typer.Exit(code=2)
+
+
+def setup_logging(verbose: bool) -> None:
+    """Configure logging once, at the entry point: INFO per stage with --verbose, warnings otherwise."""
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, total: int | None, enabled: bool) -> Iterator[Callable[[int], None]]:
+    """Yield an ``advance(n)`` callback drawing a rich bar on stderr; silent when disabled or not a TTY."""
+    if not enabled or not stderr.is_terminal:
+        yield lambda n=1: None
+        return
+    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn()]
+    with Progress(*columns, console=stderr, transient=False) as progress:
+        task = progress.add_task(description, total=total)
+        yield lambda n=1: progress.advance(task, n)
