@@ -1,0 +1,1 @@
+"""Conversion pipeline: raw session streams to dataset frames (time alignment, cloud construction)."""
