@@ -1,0 +1,1 @@
+"""Simulated rig: glassware, pybullet scene pieces, cameras and sensor models (depth, tactile)."""
