@@ -1,0 +1,218 @@
+"""Tests of transdex/training/{config,checkpoint,loop,corpus_dataset,pretrain}.py.
+
+``write_toy_corpus`` is the fixture factory of the corpus CONTRACT layout (plain zarr, v2 format):
+spheres and cylinders held by a few "hand" points; test_recon_eval.py imports it too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fractions
+import json
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+import zarr
+
+from formats.errors import ConfigError, FormatError
+from transdex.corpus.queries import QueryConfig
+from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
+from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from transdex.training.config import apply_overrides, config_from_dict, config_to_dict, load_config, save_config
+from transdex.training.corpus_dataset import Corpus, CorpusDataConfig, PretrainBatches, batch_positions, rows_at
+from transdex.training.loop import LoopConfig, OptimConfig, cosine_lr, read_metrics
+from transdex.training.pretrain import PretrainConfig, export_encoder, train_pretrain
+
+CATEGORIES = ["sphere", "cylinder"]
+
+
+def _surface(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
+    if kind == "sphere":
+        v = rng.normal(size=(n, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+    angle, height = rng.uniform(0, 2 * np.pi, n), rng.uniform(-1, 1, n)
+    return np.stack([np.cos(angle), np.sin(angle), height], axis=1)
+
+
+def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 256, seed: int = 0) -> Path:
+    """A corpus.zarr in the CONTRACT layout: splits 0,0,..,1,2,3 (cylinders are the held-out category)."""
+    rng = np.random.default_rng(seed)
+    inputs, is_object, objects, category, split = [], [], [], [], []
+    for i in range(num_samples):
+        kind = CATEGORIES[i % 2]
+        size, centre = rng.uniform(0.03, 0.06), rng.uniform(-0.1, 0.1, 3)
+        num_hand = n // 4
+        obj_in = centre + size * _surface(kind, n - num_hand, rng) + rng.normal(0, 0.002, (n - num_hand, 3))
+        hand = centre + np.array([size * 1.5, 0, 0]) + rng.uniform(-0.02, 0.02, (num_hand, 3)) * [0.2, 1, 1]
+        inputs.append(np.concatenate([hand, obj_in]))
+        is_object.append(np.arange(n) >= num_hand)
+        objects.append(centre + size * _surface(kind, m, rng))
+        category.append(i % 2)
+        split.append(3 if kind == "cylinder" and i >= num_samples - 4 else (1 if i == 0 else (2 if i == 2 else 0)))
+    root = zarr.open_group(path, mode="w", zarr_format=2)
+    samples = root.create_group("samples")
+    for name, value, dtype in [("input_points", inputs, np.float32), ("input_is_object", is_object, np.bool_),
+                               ("object_points", objects, np.float32), ("category", category, np.int16),
+                               ("shape_index", list(range(num_samples)), np.int32), ("split", split, np.uint8),
+                               ("grasp_index", list(range(num_samples)), np.int64)]:
+        array = np.asarray(value, dtype=dtype)
+        samples.create_array(name, shape=array.shape, dtype=dtype, chunks=(4, *array.shape[1:]))[...] = array
+    root.attrs["transdex_corpus"] = {"format_version": 1, "categories": CATEGORIES, "held_out_category": "cylinder",
+                                     "num_samples": num_samples}
+    return path
+
+
+def tiny_config(total_steps: int = 6, contrastive: str = "ntxent") -> PretrainConfig:
+    """A network of a few thousand parameters: 8 patches of 16 points, 32-d, 1 block."""
+    return PretrainConfig(
+        model=ReconstructionConfig(num_points=128, num_groups=8, group_size=16, embed_dim=32, depth=1, num_heads=2,
+                                   pre_encoder_width=32, contrastive=contrastive, moco_queue=8),
+        data=CorpusDataConfig(num_input_points=128, queries=QueryConfig(num_positive=32, num_negative=96)),
+        optim=OptimConfig(lr=1e-3, warmup_steps=2),
+        loop=LoopConfig(total_steps=total_steps, batch_size=4, log_every=1, checkpoint_every=100, seed=3))
+
+
+@pytest.fixture
+def corpus(tmp_path: Path) -> Path:
+    return write_toy_corpus(tmp_path / "corpus.zarr")
+
+
+# ---------------------------------------------------------------- config machinery
+
+def test_config_round_trips_through_json_and_rejects_unknown_keys(tmp_path):
+    config = tiny_config()
+    save_config(config, tmp_path / "config.json")
+    assert load_config(PretrainConfig, tmp_path / "config.json") == config
+    data = config_to_dict(config)
+    data["optim"]["learning_rate"] = 1.0
+    with pytest.raises(ConfigError, match=r"^config: optim\.learning_rate: unknown key"):
+        config_from_dict(PretrainConfig, data)
+    data = config_to_dict(config)
+    data["loop"]["batch_size"] = "8"
+    with pytest.raises(ConfigError, match=r"^config: loop\.batch_size: got '8', expected an integer"):
+        config_from_dict(PretrainConfig, data)
+
+
+def test_overrides_are_typed_and_name_the_field():
+    config = apply_overrides(tiny_config(), ["optim.lr=1e-4", "model.contrastive=moco",
+                                             "model.mask_ratio_range=[0.1, 0.5]", "model.mask_ratio=null"])
+    assert config.optim.lr == 1e-4 and config.model.contrastive == "moco"
+    assert config.model.mask_ratio_range == (0.1, 0.5) and config.model.mask_ratio is None
+    with pytest.raises(ConfigError, match=r"^config: optim\.lrr: unknown key"):
+        apply_overrides(config, ["optim.lrr=1"])
+    with pytest.raises(ConfigError, match=r"model\.contrastive: 'simclr' is not allowed"):
+        apply_overrides(config, ["model.contrastive=simclr"])
+    with pytest.raises(ConfigError, match=r"model\.num_points: 128 != data\.num_input_points=64"):
+        apply_overrides(config, ["data.num_input_points=64"])
+
+
+# ---------------------------------------------------------------- checkpoints, schedule, data order
+
+def test_checkpoint_loads_with_weights_only_and_rejects_other_files(tmp_path):
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, Checkpoint(kind="k", config={"a": 1}, state_dict={"w": torch.ones(2)}, step=5,
+                                     optimizer={"state": {}}, rng={"seed": 3}, data={"steps_done": 5}))
+    loaded = load_checkpoint(path, kind="k")
+    assert loaded.step == 5 and torch.equal(loaded.state_dict["w"], torch.ones(2)) and loaded.format_version == 1
+    torch.save({"format_version": 99, "kind": "k"}, tmp_path / "v.pt")
+    with pytest.raises(FormatError, match=r"^v\.pt: format_version: 99, expected 1$"):
+        load_checkpoint(tmp_path / "v.pt", kind="k")
+    torch.save({"format_version": 1, "kind": "k", "bad": fractions.Fraction(1, 3)}, tmp_path / "p.pt")  # pickled class
+    with pytest.raises(FormatError, match=r"^p\.pt: not a TransDex checkpoint"):
+        load_checkpoint(tmp_path / "p.pt", kind="k")
+
+
+def test_cosine_schedule_warms_up_then_decays_to_the_floor():
+    optim = OptimConfig(lr=1.0, warmup_steps=4, min_lr_ratio=0.1)
+    lrs = [cosine_lr(s, 20, optim) for s in range(21)]
+    assert lrs[:4] == [0.25, 0.5, 0.75, 1.0]
+    assert all(a >= b for a, b in zip(lrs[4:], lrs[5:])) and lrs[20] == pytest.approx(0.1)
+
+
+def test_data_order_covers_each_epoch_once_and_splits_ranks(corpus):
+    rows = Corpus.open(corpus).indices("train")
+    positions = np.concatenate([batch_positions(s, 3, r, 2) for s in range(2) for r in range(2)])
+    assert positions.tolist() == list(range(12))
+    epoch0 = rows_at(np.arange(len(rows)), rows, seed=1)
+    assert sorted(epoch0.tolist()) == rows.tolist()
+    np.testing.assert_array_equal(rows_at(np.arange(len(rows)), rows, seed=1), epoch0)
+
+
+def test_corpus_reader_rejects_a_wrong_version_and_a_wrong_dtype(tmp_path):
+    path = write_toy_corpus(tmp_path / "c.zarr", num_samples=4)
+    root = zarr.open_group(path, mode="a")
+    root.attrs["transdex_corpus"] = {**root.attrs["transdex_corpus"], "format_version": 2}
+    with pytest.raises(FormatError, match=r"^c\.zarr: attrs\.transdex_corpus\.format_version: 2, expected 1$"):
+        Corpus.open(path)
+    root.attrs["transdex_corpus"] = {**root.attrs["transdex_corpus"], "format_version": 1}
+    root["samples"].create_array("split", shape=(4,), dtype=np.int32, overwrite=True)
+    with pytest.raises(FormatError, match=r"^c\.zarr: samples/split: dtype int32, expected uint8$"):
+        Corpus.open(path)
+
+
+def test_batches_are_normalised_and_pure_functions_of_the_step(corpus):
+    config = tiny_config()
+    batches = PretrainBatches(Corpus.open(corpus), config.data, batch_size=4, seed=3)
+    a, b = batches.batch(2), batches.batch(2)
+    assert torch.equal(a.points, b.points) and torch.equal(a.queries, b.queries) and torch.equal(a.labels, b.labels)
+    assert a.points.shape == (4, 128, 3) and a.queries.shape == (4, 128, 3)
+    radius = a.points.norm(dim=-1)
+    torch.testing.assert_close(radius.amax(dim=1), torch.ones(4))
+    torch.testing.assert_close(a.points.mean(dim=1), torch.zeros(4, 3), atol=1e-5, rtol=0)
+    assert not torch.equal(a.points, batches.batch(3).points)
+
+
+# ---------------------------------------------------------------- the loop
+
+def test_resume_continues_the_same_loss_curve_bit_for_bit(corpus, tmp_path):
+    straight = train_pretrain(tiny_config(), corpus, tmp_path / "straight")
+    train_pretrain(tiny_config(), corpus, tmp_path / "split", max_steps=3)
+    resumed = train_pretrain(None, corpus, tmp_path / "split", resume=True)
+    assert resumed.start_step == 3 and resumed.step == 6
+    losses = [[r["loss"] for r in read_metrics(run / "metrics.jsonl")] for run in (tmp_path / "straight", tmp_path / "split")]
+    assert len(losses[0]) == 6 and losses[0] == losses[1]
+    assert straight.weights_sha256 == resumed.weights_sha256
+    assert (tmp_path / "split" / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((tmp_path / "split" / "config.json").read_text()) == config_to_dict(tiny_config())
+    # The exported encoder loads alone and encodes a raw (unnormalised) cloud.
+    encoder = ReconstructionEncoder.load(export_encoder(tmp_path / "split"))
+    assert encoder.encode(torch.rand(2, 128, 3)).cls.shape == (2, 32)
+    with pytest.raises(ConfigError, match="differs"):
+        train_pretrain(dataclasses.replace(tiny_config(), optim=OptimConfig(lr=0.5)), corpus, tmp_path / "split",
+                       resume=True)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, port: int, corpus: str, out: str) -> None:
+    import os
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2", MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    summary = train_pretrain(tiny_config(total_steps=2), corpus, Path(out) / "run")
+    (Path(out) / f"rank{rank}.txt").write_text(summary.weights_sha256)
+
+
+def test_two_gloo_processes_end_with_identical_weights(corpus, tmp_path):
+    mp.spawn(_ddp_worker, args=(_free_port(), str(corpus), str(tmp_path)), nprocs=2, join=True)
+    digests = [(tmp_path / f"rank{r}.txt").read_text() for r in range(2)]
+    assert digests[0] == digests[1]
+    records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    assert [r["step"] for r in records] == [1, 2] and records[-1]["samples_per_s"] > 0
+    # Two ranks of 4 samples took a different path from one process of 4: the weights differ from a solo run.
+    solo = train_pretrain(tiny_config(total_steps=2), corpus, tmp_path / "solo")
+    assert solo.weights_sha256 != digests[0]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_training_runs_on_cuda(corpus, tmp_path):
+    summary = train_pretrain(tiny_config(total_steps=2), corpus, tmp_path / "gpu", device="cuda")
+    assert summary.step == 2 and np.isfinite(summary.last_metrics["loss"])

@@ -1,0 +1,1 @@
+"""Evaluation of the TransDex networks: point-cloud metrics and the reconstruction report."""

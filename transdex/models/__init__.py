@@ -1,0 +1,1 @@
+"""TransDex networks, one file each (nanoGPT style): config dataclass first, parts, then the whole."""
