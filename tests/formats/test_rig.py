@@ -1,0 +1,109 @@
+"""formats/rig.py: the default rig reads, and each kind of fault is rejected with its one-line message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from formats.errors import FormatError
+from formats.rig import FINGERS, TAXEL_COUNT, default_rig_path, load_default_rig, read_rig, rig_camera
+
+
+@pytest.fixture
+def document() -> dict[str, Any]:
+    """The default rig as a plain dict, to be broken one field at a time."""
+    return yaml.safe_load(default_rig_path().read_text(encoding="utf-8"))
+
+
+def write(tmp_path: Path, document: dict[str, Any]) -> Path:
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(document, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def rejected(tmp_path: Path, document: dict[str, Any]) -> str:
+    with pytest.raises(FormatError) as error:
+        read_rig(write(tmp_path, document))
+    return str(error.value)
+
+
+def test_default_rig_reads_with_the_papers_shapes() -> None:
+    rig = load_default_rig()
+    assert len(rig.joint_names) == 23 and rig.joint_lower.shape == rig.joint_upper.shape == (23,)
+    assert rig.joint_names[:7] == tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8))
+    assert rig.hand_action_joints == rig.joint_names[7:]
+    assert rig.tactile.taxel_count == TAXEL_COUNT and len(rig.tactile.pads) == 10
+    assert tuple(pad.finger for pad in rig.tactile.pads[:5]) == FINGERS
+    np.testing.assert_allclose(rig.tactile.force_ranges, [[-15, 15], [-15, 15], [0, 25]])
+    np.testing.assert_allclose(rig.ee_reference @ rig.ee_reference.T, np.eye(3), atol=1e-12)
+    wrist = rig_camera(rig, "wrist")
+    assert (wrist.width, wrist.height, wrist.depth_scale_m) == (640, 480, 0.001)
+    assert rig.glove.joint_positions(np.zeros((2, 20))).shape == (2, 16)
+    assert rig.document["name"] == rig.name == "transdex-default"
+
+
+def test_round_trip_through_yaml_gives_the_same_rig(tmp_path: Path, document: dict[str, Any]) -> None:
+    rig = read_rig(write(tmp_path, document))
+    assert rig.document == document
+    assert rig.joint_names == load_default_rig().joint_names
+
+
+def test_missing_field(tmp_path: Path, document: dict[str, Any]) -> None:
+    del document["ee_link"]
+    assert rejected(tmp_path, document) == "rig.yaml: (top level): 'ee_link' is a required property"
+
+
+def test_unknown_key(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["cameras"][0]["zoom"] = 2
+    assert rejected(tmp_path, document) == (
+        "rig.yaml: cameras.0: Additional properties are not allowed ('zoom' was unexpected)"
+    )
+
+
+def test_wrong_joint_count(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["joints"].pop()
+    assert rejected(tmp_path, document) == "rig.yaml: joints: 22 joints, expected 23 (7 arm + 16 hand)"
+
+
+def test_hand_action_joint_not_in_joints(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["hand_action_joints"][3] = "thumb_tip_flex"
+    assert rejected(tmp_path, document) == (
+        "rig.yaml: hand_action_joints.3: 'thumb_tip_flex' is not in joints, expected a joint of q"
+    )
+
+
+def test_overlapping_pad_placement(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["tactile"]["pads"][1]["image_col"] = 3
+    assert rejected(tmp_path, document) == (
+        "rig.yaml: tactile.pads.1: pad 'index_tip' overlaps pad 'thumb_tip' in the force image, "
+        "expected pads on disjoint image pixels"
+    )
+
+
+def test_pad_outside_the_force_image(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["tactile"]["pads"][9]["image_col"] = 27
+    assert rejected(tmp_path, document) == (
+        "rig.yaml: tactile.pads.9: pad 'pinky_pad' covers rows 12-21, columns 27-32, "
+        "expected a placement inside the 22x30 force image"
+    )
+
+
+def test_bad_pose_quaternion(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["hand"]["arm_tip_from_hand"]["quat_xyzw"] = [0.0, 0.0, 0.0, 2.0]
+    assert rejected(tmp_path, document) == "rig.yaml: hand.arm_tip_from_hand.quat_xyzw: norm 2, expected a unit quaternion"
+
+
+def test_glove_mapping_joint_not_in_joints(tmp_path: Path, document: dict[str, Any]) -> None:
+    document["glove"]["mapping"][0]["joint"] = "wrist_roll"
+    assert rejected(tmp_path, document) == "rig.yaml: glove.mapping.0.joint: 'wrist_roll' is not in joints, expected a joint of q"
+
+
+def test_unreadable_yaml(tmp_path: Path) -> None:
+    path = tmp_path / "rig.yaml"
+    path.write_text("name: [unclosed\n", encoding="utf-8")
+    with pytest.raises(FormatError, match=r"^rig.yaml: line 2: "):
+        read_rig(path)
