@@ -1,0 +1,84 @@
+import pytest
+import torch
+
+from conftest import make_batch, stats_of
+from transdex.models.registry import POLICIES, build_policy, policy_config
+
+NAMES = sorted(POLICIES)
+
+
+def tiny_policy(name: str, seed: int = 0):
+    config = policy_config(name, "tiny")
+    generator = torch.Generator().manual_seed(seed)
+    policy = build_policy(name, config, generator)
+    batch = make_batch(4, config.obs_T, config.horizon, generator)
+    policy.set_normalizer(stats_of(batch))
+    return policy, batch
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_loss_and_action_shapes(name):
+    policy, batch = tiny_policy(name)
+    out = policy.compute_loss(batch, torch.Generator().manual_seed(1))
+    assert out.loss.shape == () and torch.isfinite(out.loss)
+    actions = policy.predict_action(batch, torch.Generator().manual_seed(2))
+    pred_T = policy.config.pred_T
+    assert actions.arm_action.shape == (4, pred_T, 6)
+    assert actions.hand_action.shape == (4, pred_T, 16)
+    torch.testing.assert_close(actions.action, torch.cat([actions.arm_action, actions.hand_action], -1))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_same_actions(name):
+    policy, batch = tiny_policy(name)
+    first = policy.predict_action(batch, torch.Generator().manual_seed(3)).action
+    assert torch.equal(first, policy.predict_action(batch, torch.Generator().manual_seed(3)).action)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_tiny_overfit(name):
+    """A few fixed windows are memorised: the arm MSE (or the diffusion MSE) falls below 10 % of its start."""
+    policy, batch = tiny_policy(name)
+    optimizer = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=3e-3)
+
+    def evaluate():
+        out = policy.compute_loss(batch, torch.Generator().manual_seed(7))  # fixed noise and steps
+        return (out.arm_loss if getattr(policy.config, "differentiated", False) else out.hand_loss).item()
+
+    start = evaluate()
+    train_generator = torch.Generator().manual_seed(8)
+    for _ in range(100):
+        optimizer.zero_grad()
+        policy.compute_loss(batch, train_generator).loss.backward()
+        optimizer.step()
+    assert evaluate() < 0.1 * start
+
+
+def test_frozen_encoder_gets_no_gradient():
+    policy, batch = tiny_policy("transdex")
+    policy.train()
+    assert not policy.hand_object_encoder.encoder.training
+    policy.compute_loss(batch).loss.backward()
+    assert all(p.grad is None for p in policy.hand_object_encoder.encoder.parameters())
+    assert all(p.grad is not None for p in policy.hand_object_encoder.adapter.parameters())
+
+
+def test_no_pretrain_trains_the_encoder():
+    policy, batch = tiny_policy("transdex_no_pretrain")
+    policy.compute_loss(batch).loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.hand_object_encoder.encoder.parameters())
+
+
+def test_no_tactile_ignores_touch():
+    policy, batch = tiny_policy("transdex_no_tactile")
+    touched = dict(batch, force_image=batch["force_image"] * 5, tactile_points=batch["tactile_points"] + 1)
+    for key in ("force_image", "tactile_points", "tactile_points_mask"):
+        touched.pop(key)
+    a = policy.predict_action(batch, torch.Generator().manual_seed(4)).action
+    assert torch.equal(a, policy.predict_action(touched, torch.Generator().manual_seed(4)).action)
+
+
+def test_weights_come_from_the_generator():
+    a, _ = tiny_policy("dp3", seed=5)
+    b, _ = tiny_policy("dp3", seed=5)
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))

@@ -1,0 +1,69 @@
+"""The one place a policy name becomes a network: name -> (config presets, constructor).
+
+Ablations and baselines are explicit entries, never strings resolved to code. ``paper`` is each policy's
+configuration as published, ``fast`` a faster one where there is one, ``tiny`` the test size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import torch
+from torch import nn
+
+from formats.errors import ConfigError
+from transdex.models import dp3, tacdex3d, transdex_policy, vitac3d
+from transdex.models.transdex_policy import TransDexConfig, TransDexPolicy
+
+
+@dataclass(frozen=True)
+class PolicyEntry:
+    config_type: type  # the config dataclass (for JSON round trips: training.config.config_from_dict)
+    build: Callable[[Any, torch.Generator | None], nn.Module]  # (config, generator) -> policy
+    presets: dict[str, Callable[[], Any]]  # preset name -> config
+
+
+def _variant(preset: Callable[[], TransDexConfig], **changes: Any) -> Callable[[], TransDexConfig]:
+    return lambda: replace(preset(), **changes)
+
+
+def _transdex_presets(**changes: Any) -> dict[str, Callable[[], TransDexConfig]]:
+    return {name: _variant(preset, **changes) for name, preset in
+            (("paper", transdex_policy.paper), ("fast", transdex_policy.fast), ("tiny", transdex_policy.tiny))}
+
+
+POLICIES: dict[str, PolicyEntry] = {
+    "transdex": PolicyEntry(TransDexConfig, TransDexPolicy, _transdex_presets()),
+    "transdex_no_pretrain": PolicyEntry(TransDexConfig, TransDexPolicy,
+                                        _transdex_presets(pretrained_encoder=False, freeze_encoder=False)),
+    "transdex_no_tactile": PolicyEntry(TransDexConfig, TransDexPolicy, _transdex_presets(use_tactile=False)),
+    "transdex_no_diff_pred": PolicyEntry(TransDexConfig, TransDexPolicy, _transdex_presets(differentiated=False)),
+    "dp3": PolicyEntry(dp3.DP3Config, dp3.DP3Policy, {"paper": dp3.paper, "tiny": dp3.tiny}),
+    "vitac3d": PolicyEntry(vitac3d.ViTac3DConfig, vitac3d.ViTac3DPolicy, {"paper": vitac3d.paper, "tiny": vitac3d.tiny}),
+    "tacdex3d_p": PolicyEntry(tacdex3d.TacDex3DConfig, tacdex3d.TacDex3DPolicy,
+                              {"paper": tacdex3d.paper, "tiny": tacdex3d.tiny}),
+}
+
+
+def policy_entry(name: str) -> PolicyEntry:
+    if name not in POLICIES:
+        raise ConfigError("policy", f"{name!r}, expected one of {', '.join(POLICIES)}")
+    return POLICIES[name]
+
+
+def policy_config(name: str, preset: str = "paper") -> Any:
+    """The config of policy ``name`` at ``preset`` (paper, fast, tiny)."""
+    entry = policy_entry(name)
+    if preset not in entry.presets:
+        raise ConfigError("preset", f"{preset!r} for {name}, expected one of {', '.join(entry.presets)}")
+    return entry.presets[preset]()
+
+
+def build_policy(name: str, config: Any, generator: torch.Generator | None = None) -> nn.Module:
+    """Policy ``name`` built from ``config`` (its entry's config type), weights drawn from ``generator``."""
+    entry = policy_entry(name)
+    if not isinstance(config, entry.config_type):
+        raise ConfigError("policy", f"{name} given a {type(config).__name__}, expected {entry.config_type.__name__}")
+    return entry.build(config, generator)
