@@ -55,12 +55,21 @@ def setup_logging(verbose: bool) -> None:
 
 
 @contextlib.contextmanager
-def progress_bar(description: str, total: int | None, enabled: bool) -> Iterator[Callable[[int], None]]:
-    """Yield an ``advance(n)`` callback drawing a rich bar on stderr; silent when disabled or not a TTY."""
+def progress_bars(enabled: bool) -> Iterator[Callable[[str, float, float], None]]:
+    """Yield ``update(name, done, total)``: one rich bar per name on stderr, added when first seen.
+
+    Silent with ``enabled`` False (``--json``) or when stderr is not a terminal.
+    """
     if not enabled or not stderr.is_terminal:
-        yield lambda n=1: None
+        yield lambda name, done, total: None
         return
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn()]
     with Progress(*columns, console=stderr, transient=False) as progress:
-        task = progress.add_task(description, total=total)
-        yield lambda n=1: progress.advance(task, n)
+        tasks: dict[str, int] = {}
+
+        def update(name: str, done: float, total: float) -> None:
+            if name not in tasks:
+                tasks[name] = progress.add_task(name, total=total)
+            progress.update(tasks[name], completed=done, total=total)
+
+        yield update

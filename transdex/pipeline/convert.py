@@ -1,0 +1,348 @@
+"""`transdex convert`: raw sessions -> one training dataset (zarr) and one MCAP per session.
+
+Per session: read and align every stream (``streams``), compute the paper's observations frame by
+frame (``observations``), write the MCAP, then add the session's episodes to the dataset. Frames are
+processed in blocks of ``icp_every`` frames, each block starting from the calibration, so the output
+does not depend on how many worker processes share the blocks. Each session is committed to the
+dataset on its own (copy-on-write append), so an interrupted run keeps what it finished and a
+re-run with ``append`` converts only the sessions that are missing.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import logging
+import multiprocessing
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from formats.dataset_zarr import DatasetReader, DatasetWriter, EpisodeInfo
+from formats.errors import FormatError, TransDexError
+from formats.mcap_session import SessionMcapWriter
+from formats.realsense_bag import open_realsense_bag
+from formats.rig import Rig, read_rig
+from formats.session import Session, read_session, session_checksum
+from transdex import keys
+from transdex.pipeline.config import ConvertConfig
+from transdex.pipeline.mcap_export import McapExport, start_time_ns
+from transdex.pipeline.observations import (
+    CameraFrame,
+    CloudFrame,
+    ObservationBuilder,
+    force_images,
+    shape_meta,
+    state_and_actions,
+)
+from transdex.pipeline.streams import AlignedSession, align_session
+from transdex.robot.assembly import RobotModel
+
+logger = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]  # (session name, frames done, frames total)
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """What happened to one session."""
+
+    session: str
+    status: str  # "converted", "skipped" (already in the dataset) or "failed"
+    error: str | None = None
+    episodes: int = 0
+    frames: int = 0
+    recording_s: float = 0.0
+    wall_s: float = 0.0
+    gaps: list[dict[str, Any]] = field(default_factory=list)
+    dropped_frames: int = 0  # frames in gaps or in valid runs too short to keep
+    empty_cloud_frames: int = 0  # frames with no depth point in the workspace (clouds are zeros)
+    mcap: str | None = None
+
+
+@dataclass(frozen=True)
+class ConvertSummary:
+    """The result of one conversion run."""
+
+    dataset: str
+    sessions: list[SessionResult]
+    wall_s: float
+
+    @property
+    def failed(self) -> list[SessionResult]:
+        return [s for s in self.sessions if s.status == "failed"]
+
+    def to_dict(self) -> dict[str, Any]:
+        converted = [s for s in self.sessions if s.status == "converted"]
+        recording = sum(s.recording_s for s in converted)
+        return {
+            "dataset": self.dataset,
+            "wall_s": self.wall_s,
+            "converted": len(converted),
+            "skipped": sum(s.status == "skipped" for s in self.sessions),
+            "failed": len(self.failed),
+            "episodes": sum(s.episodes for s in converted),
+            "frames": sum(s.frames for s in converted),
+            "recording_s": recording,
+            "realtime_factor": recording / self.wall_s if self.wall_s > 0 else None,
+            "sessions": [dataclasses.asdict(s) for s in self.sessions],
+        }
+
+
+def convert_sessions(
+    session_dirs: Sequence[Path],
+    zarr_path: Path,
+    mcap_dir: Path | None,
+    config: ConvertConfig,
+    *,
+    workers: int = 1,
+    append: bool = False,
+    zarr_format: int = 2,
+    progress: Progress | None = None,
+) -> ConvertSummary:
+    """Convert ``session_dirs`` (sorted) into the dataset at ``zarr_path`` and MCAPs in ``mcap_dir``.
+
+    A session that fails is reported and skipped; the others still convert. With ``append``, sessions
+    whose content checksum is already in the dataset are skipped.
+    """
+    started = time.perf_counter()
+    zarr_path = Path(zarr_path)
+    if zarr_path.exists() and not append:
+        raise FormatError(zarr_path, None, "already exists", "a new path, or --append to add sessions to it")
+    existing = DatasetReader.open(zarr_path).source_sessions() if zarr_path.exists() else {}
+    known_checksums = set(existing.values())
+    results: list[SessionResult] = []
+    context = multiprocessing.get_context("spawn")
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) if workers > 1 else None
+    try:
+        for directory in sorted(Path(d) for d in session_dirs):
+            session_started = time.perf_counter()
+            try:
+                session = read_session(directory)
+                checksum = session_checksum(session)
+                if checksum in known_checksums:
+                    results.append(SessionResult(directory.name, "skipped"))
+                    continue
+                result = _convert_one(session, checksum, zarr_path, mcap_dir, config, zarr_format, pool, progress)
+                known_checksums.add(checksum)
+                results.append(result)
+            except TransDexError as error:
+                logger.warning("%s: %s", directory.name, error)
+                results.append(SessionResult(directory.name, "failed", error=str(error),
+                                             wall_s=time.perf_counter() - session_started))
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return ConvertSummary(str(zarr_path), results, time.perf_counter() - started)
+
+
+def _convert_one(
+    session: Session, checksum: str, zarr_path: Path, mcap_dir: Path | None, config: ConvertConfig,
+    zarr_format: int, pool: cf.Executor | None, progress: Progress | None,
+) -> SessionResult:
+    started = time.perf_counter()
+    rig = read_rig(session.rig_path)
+    robot = RobotModel.from_rig(rig)
+    aligned = align_session(session, rig, config)
+    segments, short = aligned.segments(config.min_segment_frames)
+    if not segments:
+        raise FormatError(session.manifest_path, "streams", "no run of valid frames long enough to keep",
+                          f"at least {config.min_segment_frames} frames with every required stream")
+    frames = np.concatenate([np.arange(a, b) for a, b in segments])
+    rows = _frame_rows(rig, robot, aligned)
+    link_poses = robot.link_poses(aligned.joint_positions[frames])
+    taxel_positions, _ = robot.taxel_model.taxels(link_poses)
+
+    clouds: list[CloudFrame] = []
+    mcap_path = None if mcap_dir is None else Path(mcap_dir) / f"{session.root.name}.mcap"
+    metadata = {
+        "rig": {"yaml": session.rig_path.read_text(encoding="utf-8")},
+        "manifest": {"json": json.dumps(session.document, sort_keys=True)},
+        "conversion": {"config": json.dumps(config.to_dict(), sort_keys=True), "checksum": checksum},
+    }
+    with _maybe_mcap(mcap_path, metadata) as mcap:
+        export = None if mcap is None else McapExport(mcap, rig, robot.link_names, start_time_ns(session.start_time))
+        blocks = _blocks(len(frames), config.icp_every)
+        image_blocks = _image_blocks(session, rig, aligned, frames, blocks)
+        done = 0
+        for (start, stop), images, block_clouds in _cloud_blocks(rig, robot, config, image_blocks, blocks,
+                                                                 link_poses, taxel_positions, aligned, frames, pool):
+            for offset, cloud in enumerate(block_clouds):
+                i = start + offset
+                clouds.append(cloud)
+                if export is not None:
+                    frame = int(frames[i])
+                    export.write_frame(float(aligned.t_s[frame]), link_poses[i], images[offset], cloud,
+                                       rows[keys.FORCE_IMAGE][frame], {k: v[frame] for k, v in rows.items()})
+            done = stop
+            if progress is not None:
+                progress(session.root.name, done, len(frames))
+
+    episodes = _episodes(rows, clouds, taxel_positions, frames, segments)
+    _commit(zarr_path, rig, config, zarr_format, episodes, session, checksum)
+    recording = float(sum((aligned.t_s[b - 1] - aligned.t_s[a]) for a, b in segments)) + len(segments) / config.fps
+    return SessionResult(
+        session=session.root.name,
+        status="converted",
+        episodes=len(episodes),
+        frames=len(frames),
+        recording_s=recording,
+        wall_s=time.perf_counter() - started,
+        gaps=[{"stream": g.stream, "start_s": g.start_s, "end_s": g.end_s} for g in aligned.gaps],
+        dropped_frames=int(aligned.t_s.size - len(frames)),
+        empty_cloud_frames=sum(c.empty for c in clouds),
+        mcap=None if mcap_path is None else str(mcap_path),
+    )
+
+
+def _frame_rows(rig: Rig, robot: RobotModel, aligned: AlignedSession) -> dict[str, npt.NDArray]:
+    """Dataset values that need no images, for every frame of the clock."""
+    rows = state_and_actions(rig, robot, aligned.joint_positions, aligned.target_ee, aligned.hand_targets)
+    rows[keys.TACTILE_FORCES] = aligned.tactile_forces
+    rows[keys.FORCE_IMAGE] = force_images(rig, aligned.tactile_forces)
+    rows[keys.GLOVE] = aligned.glove_deg.astype(np.float32)
+    rows[keys.GLOVE_VALID] = aligned.glove_valid
+    rows[keys.MOCAP] = aligned.mocap.astype(np.float32)
+    rows[keys.MOCAP_VALID] = aligned.mocap_valid
+    rows[keys.TIMESTAMP] = aligned.t_s
+    return rows
+
+
+def _blocks(count: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(a + size, count)) for a in range(0, count, size)]
+
+
+def _image_blocks(
+    session: Session, rig: Rig, aligned: AlignedSession, frames: npt.NDArray[np.int64], blocks: list[tuple[int, int]]
+) -> Iterator[list[list[CameraFrame]]]:
+    """For each block, per frame the images of every camera, read in one pass over each bag."""
+    readers = []
+    bags = []
+    try:
+        for track in aligned.cameras:
+            bag = open_realsense_bag(session.streams[f"camera/{track.name}"].path)
+            bags.append(bag)
+            depth_indices = track.depth_indices[frames]
+            color_indices = track.color_indices[frames]
+            readers.append((track.name, depth_indices, _repeating(bag.iter_depth(np.unique(depth_indices)), depth_indices),
+                            color_indices, _repeating(bag.iter_color(np.unique(color_indices)), color_indices)))
+        for start, stop in blocks:
+            block = []
+            for _ in range(start, stop):
+                block.append([CameraFrame(name, next(depth), next(color)) for name, _, depth, _, color in readers])
+            yield block
+    finally:
+        for bag in bags:
+            bag.close()
+
+
+def _repeating(images: Iterator[tuple[float, np.ndarray]], wanted: npt.NDArray[np.int64]) -> Iterator[np.ndarray]:
+    """Yield the image for each entry of the nondecreasing ``wanted`` indices from an iterator over
+    the unique ones (a camera slower than the dataset clock repeats its last image)."""
+    current_index, current = None, None
+    for index in wanted:
+        if index != current_index:
+            _, current = next(images)
+            current_index = index
+        yield current
+
+
+def _cloud_blocks(
+    rig: Rig, robot: RobotModel, config: ConvertConfig, image_blocks: Iterator[list[list[CameraFrame]]],
+    blocks: list[tuple[int, int]], link_poses: np.ndarray, taxel_positions: np.ndarray,
+    aligned: AlignedSession, frames: npt.NDArray[np.int64], pool: cf.Executor | None,
+) -> Iterator[tuple[tuple[int, int], list[list[CameraFrame]], list[CloudFrame]]]:
+    """Clouds of each block, in order; with a pool, a bounded number of blocks is in flight."""
+    def job(block: tuple[int, int], images: list[list[CameraFrame]]) -> tuple[Any, ...]:
+        a, b = block
+        return (rig, robot, config, images, link_poses[a:b], taxel_positions[a:b], aligned.tactile_forces[frames[a:b]])
+
+    if pool is None:
+        for block, images in zip(blocks, image_blocks):
+            yield block, images, block_clouds(*job(block, images))
+        return
+    in_flight: deque[tuple[tuple[int, int], list[list[CameraFrame]], cf.Future]] = deque()
+    limit = 2 * getattr(pool, "_max_workers", 2)
+    for block, images in zip(blocks, image_blocks):
+        in_flight.append((block, images, pool.submit(block_clouds, *job(block, images))))
+        if len(in_flight) >= limit:
+            done_block, done_images, future = in_flight.popleft()
+            yield done_block, done_images, future.result()
+    while in_flight:
+        done_block, done_images, future = in_flight.popleft()
+        yield done_block, done_images, future.result()
+
+
+def block_clouds(
+    rig: Rig, robot: RobotModel, config: ConvertConfig, images: list[list[CameraFrame]],
+    link_poses: np.ndarray, taxel_positions: np.ndarray, tactile_forces: np.ndarray,
+) -> list[CloudFrame]:
+    """Clouds of one block of frames, starting from the calibration (runs in a worker process)."""
+    builder = ObservationBuilder(rig, robot, config)
+    return [builder.clouds(images[i], link_poses[i], taxel_positions[i], tactile_forces[i]) for i in range(len(images))]
+
+
+def _episodes(
+    rows: dict[str, npt.NDArray], clouds: list[CloudFrame], taxel_positions: np.ndarray,
+    frames: npt.NDArray[np.int64], segments: list[tuple[int, int]],
+) -> list[dict[str, npt.NDArray]]:
+    """One dict of (T, ...) arrays per valid segment."""
+    episodes = []
+    offset = 0
+    for a, b in segments:
+        count = b - a
+        chosen = slice(offset, offset + count)
+        block = clouds[chosen]
+        episode = {key: np.ascontiguousarray(value[a:b]) for key, value in rows.items()}
+        episode[keys.GLOBAL_CLOUD_ZARR] = np.stack([c.global_cloud for c in block])
+        episode[keys.HAND_OBJECT_CLOUD] = np.stack([c.hand_object_cloud for c in block])
+        episode[keys.TACTILE_POINTS] = np.stack([c.tactile_points for c in block])
+        episode[keys.TACTILE_POINTS_MASK] = np.stack([c.tactile_points_mask for c in block])
+        episode[keys.TACTILE_POINT_FORCES] = np.stack([c.tactile_point_forces for c in block])
+        episode[keys.TAXEL_POSITIONS] = taxel_positions[chosen].astype(np.float32)
+        episodes.append(episode)
+        offset += count
+    return episodes
+
+
+def _commit(
+    zarr_path: Path, rig: Rig, config: ConvertConfig, zarr_format: int,
+    episodes: list[dict[str, npt.NDArray]], session: Session, checksum: str,
+) -> None:
+    """Add a session's episodes to the dataset in one copy-on-write commit."""
+    if zarr_path.exists():
+        if DatasetReader.open(zarr_path).rig_document != json.loads(json.dumps(rig.document)):
+            raise FormatError(session.rig_path, None, "rig differs from the dataset's rig", "one rig per dataset")
+        writer = DatasetWriter.append_to(zarr_path)
+    else:
+        writer = DatasetWriter.create(zarr_path, shape_meta(rig, config), rig.document, zarr_format=zarr_format)
+    with writer:
+        for index, arrays in enumerate(episodes):
+            info = EpisodeInfo(
+                source_session=session.root.name,
+                task=session.task,
+                success=session.success,
+                source_checksum=checksum,
+                extra={"segment": index, "segments": len(episodes), "operator": session.operator,
+                       "start_s": float(arrays[keys.TIMESTAMP][0]), "end_s": float(arrays[keys.TIMESTAMP][-1])},
+            )
+            writer.add_episode(arrays, info)
+
+
+class _NoMcap:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _maybe_mcap(path: Path | None, metadata: dict[str, dict[str, str]]) -> Any:
+    return _NoMcap() if path is None else SessionMcapWriter.create(path, metadata=metadata)

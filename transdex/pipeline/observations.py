@@ -1,0 +1,217 @@
+"""Per-frame observations of the paper (Sec. III-B.1): global cloud P_g, hand-object cloud P_ho,
+tactile points P_ho^t, force image I_f, state s and the two actions.
+
+Everything is in the arm base frame. The wrist camera's cloud is registered onto the table camera's
+with ICP to absorb hand-eye calibration error; the correction is re-estimated every
+``config.icp_every`` frames and held in between (the error is a fixed offset, not a motion).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from formats.rig import CameraSpec, Rig
+from transdex import keys
+from transdex.geometry.fps import farthest_point_sample
+from transdex.geometry.pointcloud import DepthBackprojector, crop_box, crop_box_in_frame, transform_points
+from transdex.geometry.registration import register_icp
+from transdex.geometry.tactile import forces_to_image
+from transdex.pipeline.config import ConvertConfig
+from transdex.robot.assembly import RobotModel
+
+BASE = "base"
+REGISTRATION_MARGIN_M = 0.03  # ICP keeps the table top below the workspace crop
+
+
+def shape_meta(rig: Rig, config: ConvertConfig) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Shape and dtype of every dataset key per frame (the dataset's declared features)."""
+    taxels = rig.tactile.taxel_count
+    rows, cols = rig.tactile.image_shape
+    hand = len(rig.hand_action_joints)
+    return {
+        keys.GLOBAL_CLOUD_ZARR: ((config.global_points, 6), "float32"),
+        keys.HAND_OBJECT_CLOUD: ((config.hand_object_points, 3), "float32"),
+        keys.TACTILE_POINTS: ((config.tactile_points, 3), "float32"),
+        keys.TACTILE_POINTS_MASK: ((config.tactile_points,), "bool"),
+        keys.TACTILE_POINT_FORCES: ((config.tactile_points, 3), "float32"),
+        keys.TACTILE_FORCES: ((taxels, 3), "float32"),
+        keys.TAXEL_POSITIONS: ((taxels, 3), "float32"),
+        keys.FORCE_IMAGE: ((rows, cols, 3), "float32"),
+        keys.STATE: ((6 + hand,), "float32"),
+        keys.JOINT_POSITIONS: ((len(rig.joint_names),), "float32"),
+        keys.ARM_ACTION: ((6,), "float32"),
+        keys.HAND_ACTION: ((hand,), "float32"),
+        keys.ACTION: ((6 + hand,), "float32"),
+        keys.GLOVE: ((len(rig.glove.channels),), "float32"),
+        keys.GLOVE_VALID: ((), "bool"),
+        keys.MOCAP: ((7,), "float32"),
+        keys.MOCAP_VALID: ((), "bool"),
+        keys.TIMESTAMP: ((), "float64"),
+    }
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera's images for a dataset frame."""
+
+    name: str
+    depth_mm: npt.NDArray[np.uint16]  # (H, W)
+    color: npt.NDArray[np.uint8]  # (H, W, 3)
+
+
+@dataclass(frozen=True)
+class CloudFrame:
+    """The clouds of one frame, before they become dataset rows."""
+
+    global_cloud: npt.NDArray[np.float32]  # (p, 6) xyz m + rgb in [0, 1]
+    hand_object_cloud: npt.NDArray[np.float32]  # (n, 3)
+    tactile_points: npt.NDArray[np.float32]  # (k, 3), zero rows past the mask
+    tactile_points_mask: npt.NDArray[np.bool_]  # (k,)
+    tactile_point_forces: npt.NDArray[np.float32]  # (k, 3) [Fx, Fy, Fz] N
+    camera_poses: dict[str, npt.NDArray[np.float64]]  # name -> base_from_camera (4, 4), ICP-corrected
+    empty: bool  # no depth point survived the crop: the clouds are zeros
+
+
+class ObservationBuilder:
+    """Builds the clouds frame by frame for one rig; holds the per-camera ray grids and the ICP state.
+
+    Frames of a block must be given in time order; a new builder starts from the calibration.
+    """
+
+    def __init__(self, rig: Rig, robot: RobotModel, config: ConvertConfig):
+        self.rig = rig
+        self.robot = robot
+        self.config = config
+        self.cameras: dict[str, CameraSpec] = {c.name: c for c in rig.cameras}
+        self._projectors = {
+            c.name: DepthBackprojector(c.fx, c.fy, c.cx, c.cy, c.width, c.height, config.depth_stride) for c in rig.cameras
+        }
+        self._reference = next((c.name for c in rig.cameras if c.parent == BASE), None)
+        self._corrections = {c.name: np.eye(4) for c in rig.cameras}
+        self._link_index = {name: i for i, name in enumerate(robot.link_names)}
+        self._ee_index = self._link_index[rig.ee_link]
+        self._frames_seen = 0
+        self._registration_lo = np.array(config.workspace_lo) - np.array([0.0, 0.0, REGISTRATION_MARGIN_M])
+
+    def camera_poses(self, link_poses: npt.NDArray[np.float64]) -> dict[str, npt.NDArray[np.float64]]:
+        """Calibrated base_from_camera (4, 4) of every camera for link poses (L, 4, 4), before ICP."""
+        poses = {}
+        for name, camera in self.cameras.items():
+            parent = np.eye(4) if camera.parent == BASE else link_poses[self._link_index[camera.parent]]
+            poses[name] = parent @ camera.parent_from_camera.matrix()
+        return poses
+
+    def clouds(
+        self,
+        images: list[CameraFrame],
+        link_poses: npt.NDArray[np.float64],
+        taxel_positions: npt.NDArray[np.float64],
+        tactile_forces: npt.NDArray[np.float32],
+    ) -> CloudFrame:
+        """The clouds of one frame from its images (one per camera), link poses (L, 4, 4),
+        taxel positions (660, 3) and taxel forces (660, 3)."""
+        config = self.config
+        poses = self.camera_poses(link_poses)
+        points: dict[str, tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]] = {}
+        for image in images:
+            camera = self.cameras[image.name]
+            xyz, pixels = self._projectors[image.name](
+                image.depth_mm, camera.depth_scale_m, min_depth_m=config.min_depth_m, max_depth_m=config.max_depth_m
+            )
+            rgb = image.color.reshape(-1, 3)[pixels]
+            base_xyz = transform_points(poses[image.name], xyz)
+            # ICP sees the table too (it pins the vertical); the final crop below removes it.
+            keep = crop_box(base_xyz, self._registration_lo, config.workspace_hi)
+            points[image.name] = (base_xyz[keep], rgb[keep])
+
+        self._register(points, poses)
+        for name, correction in self._corrections.items():
+            if name != self._reference and name in points and not np.array_equal(correction, np.eye(4)):
+                points[name] = (transform_points(correction, points[name][0]), points[name][1])
+                poses[name] = correction @ poses[name]
+        self._frames_seen += 1
+        for name, (xyz_n, rgb_n) in points.items():
+            keep = crop_box(xyz_n, config.workspace_lo, config.workspace_hi)
+            points[name] = (xyz_n[keep], rgb_n[keep])
+
+        names = sorted(points)
+        xyz = np.concatenate([points[n][0] for n in names]) if names else np.zeros((0, 3), np.float32)
+        rgb = np.concatenate([points[n][1] for n in names]) if names else np.zeros((0, 3), np.uint8)
+        tactile, mask, point_forces = self.tactile_points(taxel_positions, tactile_forces)
+
+        global_cloud = np.zeros((config.global_points, 6), dtype=np.float32)
+        hand_cloud = np.zeros((config.hand_object_points, 3), dtype=np.float32)
+        empty = xyz.shape[0] == 0
+        if not empty:
+            chosen = farthest_point_sample(xyz, config.global_points)
+            global_cloud[:, :3] = xyz[chosen]
+            global_cloud[:, 3:] = rgb[chosen].astype(np.float32) / 255.0
+        base_from_palm = link_poses[self._ee_index]
+        near_hand = xyz[crop_box_in_frame(xyz, base_from_palm, config.hand_box_lo, config.hand_box_hi)]
+        hand_points = np.concatenate([near_hand, tactile[mask]])
+        if hand_points.shape[0]:
+            hand_cloud[:] = hand_points[farthest_point_sample(hand_points, config.hand_object_points)]
+        return CloudFrame(global_cloud, hand_cloud, tactile, mask, point_forces, poses, empty)
+
+    def tactile_points(
+        self, taxel_positions: npt.NDArray[np.float64], tactile_forces: npt.NDArray[np.float32]
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32]]:
+        """Taxels whose normal force exceeds the threshold, strongest first, zero-padded to k.
+
+        Returns positions (k, 3) base frame, mask (k,), forces (k, 3).
+        """
+        k = self.config.tactile_points
+        normal = tactile_forces[:, 2]
+        pressed = np.flatnonzero(normal > self.config.tactile_threshold_n)
+        # Strongest first; ties keep taxel order, so the choice is deterministic.
+        pressed = pressed[np.argsort(-normal[pressed], kind="stable")][:k]
+        positions = np.zeros((k, 3), dtype=np.float32)
+        forces = np.zeros((k, 3), dtype=np.float32)
+        mask = np.zeros(k, dtype=bool)
+        positions[: pressed.size] = taxel_positions[pressed]
+        forces[: pressed.size] = tactile_forces[pressed]
+        mask[: pressed.size] = True
+        return positions, mask, forces
+
+    def _register(self, points: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray]) -> None:
+        """Re-estimate each non-reference camera's correction every ``icp_every`` frames."""
+        config = self.config
+        if not config.icp or self._reference is None or self._frames_seen % config.icp_every:
+            return
+        target = points.get(self._reference, (np.zeros((0, 3)),))[0]
+        for name, (source, _) in points.items():
+            if name == self._reference or len(source) < config.icp_min_points or len(target) < config.icp_min_points:
+                continue
+            result = register_icp(
+                source, target, init=self._corrections[name], voxel_m=config.icp_voxel_m,
+                max_correspondence_m=config.icp_max_correspondence_m,
+            )
+            if result.converged:
+                self._corrections[name] = result.target_from_source
+
+
+def state_and_actions(
+    rig: Rig, robot: RobotModel, joint_positions: npt.NDArray[np.float64],
+    target_ee: npt.NDArray[np.float64], hand_targets: npt.NDArray[np.float64],
+) -> dict[str, npt.NDArray[np.float32]]:
+    """State s (T, 22) = FK EE pose (6) + measured hand joints (16); actions from the commands."""
+    ee = robot.ee_pose6(joint_positions)
+    hand = joint_positions[:, rig.hand_action_indices]
+    arm_action = target_ee.astype(np.float32)
+    hand_action = hand_targets.astype(np.float32)
+    return {
+        keys.STATE: np.concatenate([ee, hand], axis=1).astype(np.float32),
+        keys.JOINT_POSITIONS: joint_positions.astype(np.float32),
+        keys.ARM_ACTION: arm_action,
+        keys.HAND_ACTION: hand_action,
+        keys.ACTION: np.concatenate([arm_action, hand_action], axis=1),
+    }
+
+
+def force_images(rig: Rig, tactile_forces: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """(T, 22, 30, 3) force images from taxel forces (T, 660, 3)."""
+    return forces_to_image(tactile_forces, rig.tactile).astype(np.float32)
+

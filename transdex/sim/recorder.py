@@ -1,0 +1,278 @@
+"""`transdex sim record`: one session of a scripted expert, written in raw session format v1.
+
+Every stream goes through the same writers a lab's devices' files are read back with, each device
+on its own clock: a random offset per device (recorded in the manifest, as a real rig's clock
+calibration would give) and sample-time jitter. Everything random comes from ``SeedSequence(seed)``,
+so the same command gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from formats.atomic import atomic_path
+from formats.manus_csv import MANUS_CHANNELS, GloveLog, write_manus_csv
+from formats.motive_csv import MotiveTake, RigidBodyTrack, write_motive_csv
+from formats.realsense_bag import CameraIntrinsics as BagIntrinsics
+from formats.realsense_bag import RealSenseBagWriter
+from formats.rig import CameraSpec, Rig, read_rig
+from formats.robot_csv import RobotLog, write_robot_csv
+from formats.session import manifest_document, write_manifest
+from formats.tactile_log import TactileLogWriter
+from transdex.geometry.transforms import pose6_from_matrix
+from transdex.sim.depth_model import corrupt_depth, tint_glass
+from transdex.sim.experts.base import Command, Expert, Outcome
+from transdex.sim.experts.registry import make_expert
+from transdex.sim.operator_model import OperatorNoiseConfig, glove_from_hand, mocap_from_ee, occlusion_mask
+from transdex.sim.rollout import run
+from transdex.sim.scene import RigScene, SceneConfig
+from transdex.sim.tactile_model import TactileNoiseConfig, taxel_forces
+
+logger = logging.getLogger(__name__)
+
+SESSION_START = "2026-01-01T09:00:00Z"  # fixed: the same seed gives the same bytes
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """How a simulated session is recorded."""
+
+    seconds: float | None = None  # None: the expert's own duration
+    camera_rate_hz: float | None = None  # None: the rig's (30 Hz); the samples use a lower rate
+    glove_rate_hz: float = 60.0  # Manus Core streams ergonomics at 60-120 Hz
+    max_clock_offset_s: float = 0.2  # each device's clock is off the session clock by up to this
+    timestamp_jitter_s: float = 0.0004  # host timestamping jitter of robot, tactile and glove samples
+    camera_jitter_s: float = 0.001
+    bag_compression: str | None = "lz4"
+    operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
+    tactile: TactileNoiseConfig = field(default_factory=TactileNoiseConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+
+@dataclass(frozen=True)
+class RecordSummary:
+    """What ``record_session`` wrote."""
+
+    session_dir: Path
+    task: str
+    seed: int
+    outcome: Outcome
+    sim_seconds: float
+    wall_seconds: float
+    frames: dict[str, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "session_dir": str(self.session_dir), "task": self.task, "seed": self.seed,
+            "success": self.outcome.success, "reason": self.outcome.reason, "score": self.outcome.score,
+            "metrics": self.outcome.metrics, "sim_seconds": self.sim_seconds, "wall_seconds": self.wall_seconds,
+            "realtime_factor": self.sim_seconds / self.wall_seconds if self.wall_seconds else None, "frames": self.frames,
+        }
+
+
+class _Schedule:
+    """Sample times of one device: every 1/rate s of session time, stamped on the device's clock."""
+
+    def __init__(self, rate_hz: float, lead_s: float, jitter_s: float, rng: np.random.Generator):
+        self.period = 1.0 / rate_hz
+        self.lead_s = lead_s
+        self.jitter_s = jitter_s
+        self.rng = rng
+        self.next_t = 0.0
+        self.last_stamp = -np.inf
+
+    def due(self, t_s: float) -> float | None:
+        """The device timestamp if a sample is due at session time ``t_s``, else None."""
+        if t_s + 1e-9 < self.next_t:
+            return None
+        self.next_t += self.period
+        stamp = t_s + self.lead_s + (self.rng.normal(0.0, self.jitter_s) if self.jitter_s else 0.0)
+        stamp = max(stamp, self.last_stamp + 1e-6)  # jitter never reorders samples
+        self.last_stamp = stamp
+        return stamp
+
+
+def record_session(
+    task: str, out_dir: Path, seed: int, config: RecordConfig = RecordConfig(), rig_path: Path | None = None,
+    progress: Callable[[float, float], None] | None = None, expert: Expert | None = None,
+) -> RecordSummary:
+    """Run the ``task`` expert with ``seed`` in the simulated rig and write the session to ``out_dir``.
+
+    ``expert`` replaces the registered expert of ``task`` (any controller following the Expert protocol).
+    """
+    from formats.rig import default_rig_path
+
+    started = time.perf_counter()
+    rig_path = Path(rig_path) if rig_path is not None else default_rig_path()
+    rig = read_rig(rig_path)
+    streams = np.random.SeedSequence(seed).spawn(8)
+    _, rng_clock, rng_tactile, rng_glove, rng_mocap, rng_occlusion, rng_depth, rng_jitter = (
+        np.random.default_rng(s) for s in streams
+    )
+    expert = expert if expert is not None else make_expert(task)
+    # Device clock = session clock + lead; the manifest's clock_offset_s is -lead. Motive stamps frame k
+    # at k / rate from the take's start, which is the session's start here.
+    leads = {name: float(rng_clock.uniform(0.0, 2 * config.max_clock_offset_s))
+             for name in ["robot", "tactile", "glove"] + [f"camera/{c.name}" for c in rig.cameras]} | {"mocap": 0.0}
+    camera_rate = config.camera_rate_hz or None
+
+    out_dir = Path(out_dir)
+    with atomic_path(out_dir) as staging, RigScene(rig, config.scene) as scene:
+        staging.mkdir(parents=True)
+        (staging / "cameras").mkdir()
+        shutil.copyfile(rig_path, staging / "rig.yaml")
+        expert.setup(scene, expert_rng(seed))
+        duration = config.seconds if config.seconds is not None else expert.duration_s
+        transparent = tuple(o.body for o in expert.objects if o.transparent)
+
+        robot_rows: list[tuple[float, npt.NDArray, npt.NDArray, npt.NDArray]] = []
+        glove_rows: list[tuple[float, npt.NDArray]] = []
+        mocap_rows: list[tuple[float, npt.NDArray]] = []
+        counts = {"tactile": 0} | {f"camera/{c.name}": 0 for c in rig.cameras}
+        schedules = {
+            "robot": _Schedule(rig.robot_rate_hz, leads["robot"], config.timestamp_jitter_s, rng_jitter),
+            "tactile": _Schedule(rig.tactile_rate_hz, leads["tactile"], config.timestamp_jitter_s, rng_jitter),
+            "glove": _Schedule(config.glove_rate_hz, leads["glove"], config.timestamp_jitter_s, rng_jitter),
+            # Motive stamps frames by their index: no jitter, exact 1/rate steps.
+            "mocap": _Schedule(rig.mocap.rate_hz, leads["mocap"], 0.0, rng_jitter),
+        } | {f"camera/{c.name}": _Schedule(camera_rate or c.rate_hz, leads[f"camera/{c.name}"], config.camera_jitter_s, rng_jitter)
+             for c in rig.cameras}
+
+        taxel_links = np.array([scene.link_indices[scene.model.link_names[i]] for i in scene.model.taxel_model.link_index])
+        pad_rotations = np.concatenate([
+            np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0) for pad in rig.tactile.pads
+        ])
+        bags = {c.name: RealSenseBagWriter.create(
+            staging / "cameras" / f"{c.name}.bag", BagIntrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy),
+            c.depth_scale_m, compression=config.bag_compression) for c in rig.cameras}
+        tactile_writer = TactileLogWriter.create(
+            staging / "tactile.tactile", [p.name for p in rig.tactile.pads], [p.taxel_count for p in rig.tactile.pads])
+
+        def hook(t: float, scene: RigScene, command: Command) -> None:
+            stamp = schedules["robot"].due(t)
+            if stamp is not None:
+                ee6 = pose6_from_matrix(command.base_from_ee, rig.ee_reference)
+                robot_rows.append((stamp, scene.joint_positions(), ee6, command.hand_q.copy()))
+            stamp = schedules["glove"].due(t)
+            if stamp is not None:
+                glove_rows.append((stamp, command.hand_q.copy()))
+            stamp = schedules["mocap"].due(t)
+            if stamp is not None:
+                mocap_rows.append((stamp, command.base_from_ee.copy()))
+            stamp = schedules["tactile"].due(t)
+            if stamp is not None:
+                link_poses = scene.model.link_poses(scene.joint_positions()[None])[0]
+                poses = link_poses[scene.model.taxel_model.link_index]
+                positions = np.einsum("nij,nj->ni", poses[:, :3, :3], scene.model.taxel_model.positions) + poses[:, :3, 3]
+                frames = np.einsum("nij,njk->nik", poses[:, :3, :3], pad_rotations)
+                forces = taxel_forces(scene.contacts(), taxel_links, positions, frames, config.tactile, rng_tactile)
+                tactile_writer.add_frame(stamp, forces)
+                counts["tactile"] += 1
+            for camera in rig.cameras:
+                name = f"camera/{camera.name}"
+                stamp = schedules[name].due(t)
+                if stamp is not None:
+                    depth_mm, color = _camera_frame(scene, camera, transparent, rng_depth)
+                    bags[camera.name].add_frame(stamp, depth_mm, color)
+                    counts[name] += 1
+
+        try:
+            run(scene, expert, duration, [hook], progress=None if progress is None else (lambda t: progress(t, duration)))
+        finally:
+            for bag in bags.values():
+                bag.close()
+            tactile_writer.close()
+        outcome = expert.outcome(scene)
+
+        _write_robot(staging / "robot.csv", rig, robot_rows)
+        _write_glove(staging / "glove.csv", rig, glove_rows, config.operator, rng_glove)
+        _write_mocap(staging / "mocap.csv", rig, mocap_rows, config.operator, rng_mocap, rng_occlusion)
+        counts |= {"robot": len(robot_rows), "glove": len(glove_rows), "mocap": len(mocap_rows)}
+        stream_files = {"robot": ("robot_csv", "robot.csv", rig.robot_rate_hz),
+                        "glove": ("manus_csv", "glove.csv", config.glove_rate_hz),
+                        "mocap": ("motive_csv", "mocap.csv", rig.mocap.rate_hz),
+                        "tactile": ("tactile_log", "tactile.tactile", rig.tactile_rate_hz)}
+        stream_files |= {f"camera/{c.name}": ("realsense_bag", f"cameras/{c.name}.bag", camera_rate or c.rate_hz) for c in rig.cameras}
+        manifest = manifest_document(
+            rig="rig.yaml", task=task, operator="scripted-expert", success=outcome.success, start_time=SESSION_START,
+            streams={name: {"kind": kind, "path": path, "clock_offset_s": -leads[name], "rate_hz": float(rate)}
+                     for name, (kind, path, rate) in stream_files.items()},
+            notes=f"simulated by transdex sim record; outcome: {outcome.reason}",
+            source={"simulator": "pybullet", "seed": seed, "score": outcome.score, "reason": outcome.reason,
+                    **{f"{o.role}_{k}": v for o in expert.objects for k, v in o.description.items()}},
+        )
+        write_manifest(staging, manifest)
+    logger.info("recorded %s seed %d: %s", task, seed, outcome.reason)
+    return RecordSummary(out_dir, task, seed, outcome, duration, time.perf_counter() - started, counts)
+
+
+def _camera_frame(scene: RigScene, camera: CameraSpec, transparent: tuple[int, ...],
+                  rng: np.random.Generator) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.uint8]]:
+    """One D435 frame: rendered depth with sensor noise and glass corruption (mm), colour with tinted glass."""
+    render = scene.render(camera)
+    glass = np.isin(render.segmentation, transparent) if transparent else np.zeros(render.segmentation.shape, bool)
+    background = scene.render(camera, hidden=transparent).depth_m if glass.any() else None
+    depth_m = corrupt_depth(render.depth_m, glass, camera.fx, rng, background_depth_m=background)
+    depth_mm = np.clip(np.rint(depth_m / camera.depth_scale_m), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+    return depth_mm, tint_glass(render.rgb, glass)
+
+
+def _write_robot(path: Path, rig: Rig, rows: list) -> None:
+    hand_idx = rig.hand_action_indices
+    write_robot_csv(path, RobotLog(
+        t_s=np.array([r[0] for r in rows]), joint_names=rig.joint_names,
+        joint_positions=np.array([r[1] for r in rows]), target_ee=np.array([r[2] for r in rows]),
+        hand_joint_names=tuple(rig.joint_names[i] for i in hand_idx), hand_targets=np.array([r[3] for r in rows])))
+
+
+def _write_glove(path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, rng: np.random.Generator) -> None:
+    t = np.array([r[0] for r in rows])
+    values = glove_from_hand(rig, np.array([r[1] for r in rows]), noise, rng)
+    order = [rig.glove.channels.index(c) for c in MANUS_CHANNELS]
+    elapsed = t - t[0] + 1.0  # Manus counts from its own start
+    clock = tuple(f"09:00:{s:06.3f}" for s in elapsed % 60.0)
+    write_manus_csv(path, GloveLog(np.arange(len(t), dtype=np.int64), t, clock, MANUS_CHANNELS, values[:, order]))
+
+
+def _write_mocap(path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, rng: np.random.Generator,
+                 rng_occlusion: np.random.Generator) -> None:
+    t = np.arange(len(rows)) / rig.mocap.rate_hz  # Motive's frame clock
+    positions, quats = mocap_from_ee(rig, np.array([r[1] for r in rows]), noise, rng)
+    hidden = occlusion_mask(t, noise, rng_occlusion)
+    positions[hidden] = np.nan
+    quats[hidden] = np.nan
+    track = RigidBodyTrack(rig.mocap.rigid_body, "1", positions, quats, None)
+    frames = np.arange(len(t), dtype=np.int64)
+    write_motive_csv(path, MotiveTake(
+        format_version="1.23", take_name="transdex-sim", capture_frame_rate=rig.mocap.rate_hz,
+        export_frame_rate=rig.mocap.rate_hz, capture_start_time="2026-01-01 09.00.00.000 AM", total_frames=len(t),
+        rotation_type="Quaternion", length_units="Meters", frame=frames, t_s=t, rigid_bodies={rig.mocap.rigid_body: track},
+        markers={}))
+
+
+def expert_rng(seed: int) -> np.random.Generator:
+    """The expert's generator for ``seed``: the same stream ``record_session`` gives the expert, so an
+    evaluation without sensors reproduces the recorded episode's object, pose and timing."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(8)[0])
+
+
+def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None,
+                    scene_config: SceneConfig = SceneConfig()) -> Outcome:
+    """Run the ``task`` expert for ``seed`` without recording any sensor, and judge its outcome."""
+    from formats.rig import default_rig_path
+
+    rig = read_rig(Path(rig_path) if rig_path is not None else default_rig_path())
+    expert = make_expert(task)
+    with RigScene(rig, scene_config) as scene:
+        expert.setup(scene, expert_rng(seed))
+        run(scene, expert, seconds if seconds is not None else expert.duration_s)
+        return expert.outcome(scene)

@@ -1,0 +1,73 @@
+"""`transdex sim`: the simulated rig (record sessions, check the scripted experts)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from transdex_cli.common import print_json, progress_bars, reported_errors, stdout
+
+app = typer.Typer(help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True)
+
+
+@app.command("record")
+def record(
+    task: Annotated[str, typer.Option(help="pour, shake or rotate.")],
+    out: Annotated[Path, typer.Option(file_okay=False, help="Session folder to write (replaced if it exists).")],
+    seed: Annotated[int, typer.Option(help="Seed of the object, pose, timing and every sensor's noise.")] = 0,
+    seconds: Annotated[float | None, typer.Option(min=0.1, help="Sim time to record; default: the expert's duration.")] = None,
+    camera_rate: Annotated[float | None, typer.Option(min=0.1, help="Camera rate (Hz); default: the rig's 30 Hz.")] = None,
+    rig: Annotated[Path | None, typer.Option(exists=True, dir_okay=False, help="Rig profile; default: the shipped rig.")] = None,
+    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+) -> None:
+    """Record one session of a scripted expert in raw session format v1.
+
+    Examples:
+
+        transdex sim record --task pour --out out/pour-seed0 --seed 0
+
+        transdex sim record --task rotate --out out/rotate-seed3 --seed 3 --camera-rate 10 --json
+    """
+    from transdex.sim.recorder import RecordConfig, record_session
+
+    with reported_errors(), progress_bars(enabled=not json_output) as progress:
+        summary = record_session(task, out, seed, RecordConfig(seconds=seconds, camera_rate_hz=camera_rate), rig,
+                                 progress=lambda t, total: progress(f"{task} seed {seed} (sim s)", round(t, 1), total))
+    result = summary.to_dict()
+    if json_output:
+        print_json(result)
+        return
+    verdict = "success" if summary.outcome.success else f"failure ({summary.outcome.reason})"
+    stdout.print(f"recorded {task} seed {seed} -> {summary.session_dir}: {verdict}, {summary.sim_seconds:.1f} sim s "
+                 f"in {summary.wall_seconds:.1f} s")
+
+
+@app.command("experts")
+def experts(
+    task: Annotated[str, typer.Option(help="pour, shake or rotate.")],
+    seeds: Annotated[int, typer.Option(min=1, help="Evaluate seeds 0..N-1.")] = 20,
+    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+) -> None:
+    """Run a scripted expert over many seeds without sensors and report its success rate.
+
+    Examples:
+
+        transdex sim experts --task pour --seeds 20
+    """
+    from transdex.sim.recorder import evaluate_expert
+
+    outcomes = []
+    with reported_errors(), progress_bars(enabled=not json_output) as progress:
+        for seed in range(seeds):
+            outcomes.append(evaluate_expert(task, seed))
+            progress(f"{task} seeds", seed + 1, seeds)
+    successes = sum(o.success for o in outcomes)
+    result = {"task": task, "seeds": seeds, "successes": successes, "success_rate": successes / seeds,
+              "outcomes": [{"seed": i, "success": o.success, "reason": o.reason, "score": o.score} for i, o in enumerate(outcomes)]}
+    if json_output:
+        print_json(result)
+        return
+    reasons = sorted({o.reason for o in outcomes if not o.success})
+    stdout.print(f"{task}: {successes}/{seeds} successes" + (f" (failures: {', '.join(reasons)})" if reasons else ""))
