@@ -1,0 +1,69 @@
+"""The CLI: commands listed, exit codes, one-line errors, JSON output."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from transdex import __version__
+from transdex_cli.app import app
+from transdex_cli.pending import PENDING
+
+runner = CliRunner()
+
+
+def test_help_lists_the_commands():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for command in ("convert", "gen-pretrain", "viz", "train", "eval", "sim", "inspect", "rig"):
+        assert command in result.output
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.strip() == f"transdex {__version__}"
+
+
+@pytest.mark.parametrize("command", sorted(PENDING))
+def test_pending_commands_say_so_and_exit_2(command: str):
+    result = runner.invoke(app, [command, "anything"])
+    assert result.exit_code == 2
+    assert result.output.strip() == f"transdex {command}: not available yet (tracked in issue #{PENDING[command][1]})"
+
+
+@pytest.mark.parametrize("command", [["convert"], ["inspect"], ["sim", "record"], ["sim", "experts"], ["rig", "show"]])
+def test_every_command_has_help_with_an_example(command: list[str]):
+    result = runner.invoke(app, [*command, "--help"])
+    assert result.exit_code == 0 and "Examples" in result.output
+
+
+def test_inspect_bad_input_is_one_line_exit_1(tmp_path: Path):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "session.json").write_text("{}")
+    result = runner.invoke(app, ["inspect", str(tmp_path / "s")])
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: session.json: ") and "Traceback" not in result.output
+
+
+def test_inspect_session_json(hold_session: Path):
+    result = runner.invoke(app, ["inspect", str(hold_session), "--json"])
+    assert result.exit_code == 0
+    report = json.loads(result.output)
+    assert report["kind"] == "session" and {s["name"] for s in report["streams"]} >= {"robot", "tactile"}
+
+
+def test_convert_json_and_failure_exit_code(tmp_path: Path, hold_session: Path):
+    bad = tmp_path / "bad"
+    shutil.copytree(hold_session, bad)
+    (bad / "tactile.tactile").write_bytes(b"")
+    result = runner.invoke(app, ["convert", str(hold_session), str(bad), "--zarr", str(tmp_path / "d.zarr"), "--json"])
+    assert result.exit_code == 1, "a failed session makes the exit code say so"
+    summary = json.loads(result.output)
+    assert summary["converted"] == 1 and summary["failed"] == 1 and summary["frames"] > 0
+    again = runner.invoke(app, ["convert", str(hold_session), "--zarr", str(tmp_path / "d.zarr"), "--append", "--json"])
+    assert again.exit_code == 0 and json.loads(again.output)["skipped"] == 1
