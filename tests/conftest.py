@@ -75,3 +75,15 @@ def record_hold_session(out: Path, rig: Path, seed: int = 0, seconds: float = 1.
 def hold_session(tmp_path_factory: pytest.TempPathFactory, small_rig: Path) -> Path:
     """One recorded session, shared read-only by the tests of the suite."""
     return record_hold_session(tmp_path_factory.mktemp("sessions") / "hold-seed0", small_rig)
+
+
+@pytest.fixture(scope="session")
+def hold_dataset(tmp_path_factory: pytest.TempPathFactory, small_rig: Path) -> Path:
+    """A converted dataset of two recorded hold sessions (two episodes), shared read-only."""
+    from transdex.pipeline.config import ConvertConfig
+    from transdex.pipeline.convert import convert_sessions
+
+    root = tmp_path_factory.mktemp("dataset")
+    sessions = [record_hold_session(root / f"hold-seed{seed}", small_rig, seed=seed, seconds=1.5) for seed in (0, 1)]
+    convert_sessions(sessions, root / "hold.zarr", None, ConvertConfig())
+    return root / "hold.zarr"

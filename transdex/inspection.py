@@ -80,17 +80,20 @@ class InspectReport:
 
 
 def inspect_path(path: str | Path) -> InspectReport:
-    """Validate ``path`` and summarise it: a session folder, an MCAP file, or a rig profile."""
+    """Validate ``path`` and summarise it: a session folder, a dataset or corpus zarr, an MCAP file,
+    or a rig profile."""
     path = Path(path)
     if is_session_dir(path):
         return inspect_session(path)
+    if path.is_dir() and ((path / ".zgroup").exists() or (path / "zarr.json").exists()):
+        return _inspect_zarr(path)
     if path.is_file() and path.suffix == ".mcap":
         return _inspect_mcap(path)
     if path.is_file() and path.suffix in (".yaml", ".yml"):
         rig = read_rig(path)
         facts = {"name": rig.name, "joints": len(rig.joint_names), "cameras": [c.name for c in rig.cameras]}
         return InspectReport("rig", path, facts)
-    raise FormatError(path, None, "not a session folder, MCAP file or rig profile", "one of those")
+    raise FormatError(path, None, "not a session folder, zarr dataset or corpus, MCAP file or rig profile", "one of those")
 
 
 def inspect_session(root: str | Path) -> InspectReport:
@@ -182,3 +185,29 @@ def _inspect_mcap(path: Path) -> InspectReport:
         "metadata": list(summary.metadata),
     }
     return InspectReport("mcap", path, facts)
+
+
+def _inspect_zarr(path: Path) -> InspectReport:
+    """A training dataset (``transdex_dataset`` metadata) or a pre-training corpus."""
+    import zarr
+
+    from formats.dataset_zarr import DatasetReader
+
+    attributes = zarr.open_group(path, mode="r").attrs
+    if "transdex_corpus" in attributes:
+        from formats.corpus_zarr import validate_corpus
+
+        return InspectReport("corpus", path, validate_corpus(path).to_dict())
+    reader = DatasetReader.open(path)
+    lengths = np.diff(reader.episode_ends, prepend=0)
+    facts = {
+        "episodes": reader.num_episodes,
+        "frames": reader.num_frames,
+        "frames_per_episode": [int(lengths.min()), int(lengths.max())] if reader.num_episodes else [0, 0],
+        "tasks": {task: sum(e.task == task for e in reader.episodes) for task in sorted({e.task for e in reader.episodes})},
+        "successes": sum(e.success for e in reader.episodes),
+        "sessions": sorted(reader.source_sessions()),
+        "keys": {key: {"shape": list(f.shape), "dtype": f.dtype} for key, f in sorted(reader.shape_meta.items())},
+        "zarr_format": reader.zarr_format,
+    }
+    return InspectReport("dataset", path, facts)

@@ -12,16 +12,16 @@ from transdex_cli.common import print_json, reported_errors, stdout
 
 
 def inspect(
-    path: Annotated[Path, typer.Argument(exists=True, help="A session folder, an .mcap file or a rig .yaml.")],
+    path: Annotated[Path, typer.Argument(exists=True, help="A session folder, a dataset or corpus .zarr, an .mcap file or a rig .yaml.")],
     json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of tables.")] = False,
 ) -> None:
-    """Validate PATH and print a per-stream summary (rate, duration, gaps, ranges).
+    """Validate PATH and print a summary: per stream for a session (rate, duration, gaps, ranges).
 
     Examples:
 
         transdex inspect samples/sessions/pour-seed0
 
-        transdex inspect samples/sessions/pour-seed0 --json
+        transdex inspect out/samples.zarr --json
     """
     from transdex.inspection import inspect_path
 
@@ -35,10 +35,12 @@ def inspect(
         stdout.print(f"  {key}: {value}")
     if not report.streams:
         return
-    table = Table("stream", "kind", "frames", "rate Hz (nominal)", "duration s", "gaps", "ranges")
+    streams = Table("stream", "kind", "frames", "rate Hz (nominal)", "start s", "duration s", "gaps")
+    ranges = Table("stream", "quantity", "min", "max")
     for s in report.streams:
-        ranges = "; ".join(f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in s.ranges.items())
-        table.add_row(
-            s.name, s.kind, str(s.frames), f"{s.rate_hz:.1f} ({s.nominal_rate_hz:g})", f"{s.duration_s:.2f}", str(len(s.gaps)), ranges
-        )
-    stdout.print(table)
+        streams.add_row(s.name, s.kind, str(s.frames), f"{s.rate_hz:.1f} ({s.nominal_rate_hz:g})", f"{s.start_s:.3f}",
+                        f"{s.duration_s:.2f}", str(len(s.gaps)))
+        for quantity, (lo, hi) in s.ranges.items():
+            ranges.add_row(s.name, quantity, f"{lo:.4g}", f"{hi:.4g}")
+    stdout.print(streams)
+    stdout.print(ranges)

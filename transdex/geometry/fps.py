@@ -78,3 +78,21 @@ def farthest_point_sample(
     if n_taken < n:
         indices = np.resize(indices, n)
     return indices
+
+
+def farthest_point_sample_open3d(points: npt.NDArray[np.floating], n: int) -> npt.NDArray[np.float32]:
+    """FPS with open3d's ``farthest_point_down_sample``: (N, 3) or (N, 6) xyz[+rgb] -> (min(n, N), C).
+
+    5-10x slower than ``farthest_point_sample``; kept as the straightforward baseline the conversion
+    benchmark measures against.
+    """
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[:, :3].astype(np.float64)))
+    if points.shape[1] == 6:
+        cloud.colors = o3d.utility.Vector3dVector(points[:, 3:6].astype(np.float64))
+    sampled = cloud.farthest_point_down_sample(min(n, points.shape[0]))
+    xyz = np.asarray(sampled.points, dtype=np.float32)
+    if points.shape[1] == 6:
+        return np.concatenate([xyz, np.asarray(sampled.colors, dtype=np.float32)], axis=1)
+    return xyz

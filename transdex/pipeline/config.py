@@ -31,6 +31,7 @@ class ConvertConfig:
     icp_voxel_m: float = 0.01
     icp_max_correspondence_m: float = 0.03
     icp_min_points: int = 200
+    fps_backend: str = "fpsample"  # "fpsample" (bucket FPS) or "open3d" (the benchmark's baseline)
     max_gap_periods: float = 1.5  # a frame whose nearest sample is farther than this many periods is a gap
     min_segment_frames: int = 3  # shorter valid runs between gaps are dropped (and reported)
 
@@ -40,6 +41,8 @@ class ConvertConfig:
         for name in ("global_points", "hand_object_points", "tactile_points", "depth_stride", "icp_every", "min_segment_frames"):
             if getattr(self, name) < 1:
                 raise ConfigError(name, f"{getattr(self, name)}, expected >= 1")
+        if self.fps_backend not in ("fpsample", "open3d"):
+            raise ConfigError("fps_backend", f"{self.fps_backend!r}, expected 'fpsample' or 'open3d'")
         for lo, hi in (("workspace_lo", "workspace_hi"), ("hand_box_lo", "hand_box_hi")):
             if any(a >= b for a, b in zip(getattr(self, lo), getattr(self, hi), strict=True)):
                 raise ConfigError(lo, f"{getattr(self, lo)} not below {hi} {getattr(self, hi)}")

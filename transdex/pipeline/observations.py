@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from formats.rig import CameraSpec, Rig
 from transdex import keys
-from transdex.geometry.fps import farthest_point_sample
+from transdex.geometry.fps import farthest_point_sample, farthest_point_sample_open3d
 from transdex.geometry.pointcloud import DepthBackprojector, crop_box, crop_box_in_frame, transform_points
 from transdex.geometry.registration import register_icp
 from transdex.geometry.tactile import forces_to_image
@@ -146,15 +146,20 @@ class ObservationBuilder:
         hand_cloud = np.zeros((config.hand_object_points, 3), dtype=np.float32)
         empty = xyz.shape[0] == 0
         if not empty:
-            chosen = farthest_point_sample(xyz, config.global_points)
-            global_cloud[:, :3] = xyz[chosen]
-            global_cloud[:, 3:] = rgb[chosen].astype(np.float32) / 255.0
+            global_cloud[:] = self._sample(np.concatenate([xyz, rgb.astype(np.float32) / 255.0], axis=1), config.global_points)
         base_from_palm = link_poses[self._ee_index]
         near_hand = xyz[crop_box_in_frame(xyz, base_from_palm, config.hand_box_lo, config.hand_box_hi)]
         hand_points = np.concatenate([near_hand, tactile[mask]])
         if hand_points.shape[0]:
-            hand_cloud[:] = hand_points[farthest_point_sample(hand_points, config.hand_object_points)]
+            hand_cloud[:] = self._sample(hand_points, config.hand_object_points)
         return CloudFrame(global_cloud, hand_cloud, tactile, mask, point_forces, poses, empty)
+
+    def _sample(self, points: npt.NDArray[np.float32], n: int) -> npt.NDArray[np.float32]:
+        """``n`` points of (N, C) by FPS on xyz; fewer than ``n`` are repeated (fps.py explains why)."""
+        if self.config.fps_backend == "open3d":
+            sampled = farthest_point_sample_open3d(points, n)
+            return sampled[np.resize(np.arange(len(sampled)), n)]
+        return points[farthest_point_sample(points, n)]
 
     def tactile_points(
         self, taxel_positions: npt.NDArray[np.float64], tactile_forces: npt.NDArray[np.float32]
