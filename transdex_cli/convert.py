@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
@@ -10,8 +11,17 @@ import typer
 from transdex_cli.common import print_json, progress_bars, reported_errors, stderr, stdout
 
 
+class Source(str, Enum):
+    """How to read each folder given to convert."""
+
+    auto = "auto"  # session.json -> session; meta.npz -> authors' episode
+    session = "session"
+    authors_layout = "authors-layout"
+
+
 def convert(
-    sessions: Annotated[list[Path], typer.Argument(exists=True, file_okay=False, help="Session folders (raw session format v1).")],
+    sessions: Annotated[list[Path], typer.Argument(exists=True, file_okay=False,
+                                                   help="Session folders (raw session format v1) or authors' epNNN/ folders.")],
     zarr: Annotated[Path, typer.Option("--zarr", help="Dataset to write (zarr folder).")],
     mcap_dir: Annotated[Path | None, typer.Option("--mcap-dir", file_okay=False, help="Folder for one MCAP per session.")] = None,
     fps: Annotated[float, typer.Option(help="Dataset clock rate (Hz).")] = 10.0,
@@ -19,6 +29,9 @@ def convert(
     append: Annotated[bool, typer.Option("--append", help="Add sessions to an existing dataset; ones already in it are skipped.")] = False,
     zarr_format: Annotated[int, typer.Option("--zarr-format", min=2, max=3, help="zarr on-disk format (2: DP3 loaders).")] = 2,
     json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+    source: Annotated[Source, typer.Option("--from", help="Folder layout: auto-detect, raw session, or the authors' "
+                                           "processed episodes (docs/formats/authors-layout.md).")] = Source.auto,
+    task: Annotated[str, typer.Option("--task", help="Task of the authors' episodes (their files do not name it).")] = "unknown",
 ) -> None:
     """Convert recorded sessions into one training dataset and inspectable MCAP files.
 
@@ -27,6 +40,8 @@ def convert(
         transdex convert samples/sessions/* --zarr out/samples.zarr --mcap-dir out/mcap
 
         transdex convert new_session/ --zarr out/samples.zarr --append --json
+
+        transdex convert tests/formats/fixtures/authors_ep000 --zarr out/authors.zarr --task pour
     """
     from transdex.pipeline.config import ConvertConfig
     from transdex.pipeline.convert import convert_sessions
@@ -35,7 +50,8 @@ def convert(
         config = ConvertConfig(fps=fps)
         with progress_bars(enabled=not json_output) as progress:
             summary = convert_sessions(sessions, zarr, mcap_dir, config, workers=workers, append=append,
-                                       zarr_format=zarr_format, progress=progress)
+                                       zarr_format=zarr_format, progress=progress,
+                                       source=source.value, task=task)
     result = summary.to_dict()
     if json_output:
         print_json(result)

@@ -6,6 +6,9 @@ processed in blocks of ``icp_every`` frames, each block starting from the calibr
 does not depend on how many worker processes share the blocks. Each session is committed to the
 dataset on its own (copy-on-write append), so an interrupted run keeps what it finished and a
 re-run with ``append`` converts only the sessions that are missing.
+
+Folders in the authors' processed layout (``epNNN/meta.npz``, docs/formats/authors-layout.md) are
+committed as one episode each, with the default rig and no MCAP (their files hold no camera images).
 """
 
 from __future__ import annotations
@@ -25,13 +28,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from formats.authors_layout import authors_episode_checksum, is_authors_episode, read_authors_episode
 from formats.dataset_zarr import DatasetReader, DatasetWriter, EpisodeInfo
-from formats.errors import FormatError, TransDexError
+from formats.errors import ConfigError, FormatError, TransDexError
 from formats.mcap_session import SessionMcapWriter
 from formats.realsense_bag import open_realsense_bag
-from formats.rig import Rig, read_rig
-from formats.session import Session, read_session, session_checksum
+from formats.rig import Rig, load_default_rig, read_rig
+from formats.session import Session, is_session_dir, read_session, session_checksum
 from transdex import keys
+from transdex.pipeline.authors_import import episode_arrays
 from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.mcap_export import McapExport, start_time_ns
 from transdex.pipeline.observations import (
@@ -48,6 +53,8 @@ from transdex.robot.assembly import RobotModel
 logger = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int], None]  # (session name, frames done, frames total)
+SESSION, AUTHORS_LAYOUT = "session", "authors-layout"
+SOURCES = ("auto", SESSION, AUTHORS_LAYOUT)  # "auto": session.json -> session, meta.npz -> authors' episode
 
 
 @dataclass(frozen=True)
@@ -65,6 +72,7 @@ class SessionResult:
     dropped_frames: int = 0  # frames in gaps or in valid runs too short to keep
     empty_cloud_frames: int = 0  # frames with no depth point in the workspace (clouds are zeros)
     mcap: str | None = None
+    source: str = SESSION  # or AUTHORS_LAYOUT: one episode, never an MCAP (the layout has no camera images)
 
 
 @dataclass(frozen=True)
@@ -106,12 +114,17 @@ def convert_sessions(
     append: bool = False,
     zarr_format: int = 2,
     progress: Progress | None = None,
+    source: str = "auto",
+    task: str = "unknown",
 ) -> ConvertSummary:
     """Convert ``session_dirs`` (sorted) into the dataset at ``zarr_path`` and MCAPs in ``mcap_dir``.
 
     A session that fails is reported and skipped; the others still convert. With ``append``, sessions
-    whose content checksum is already in the dataset are skipped.
+    whose content checksum is already in the dataset are skipped. ``source`` says how to read each
+    folder (one of SOURCES); ``task`` labels the authors' episodes, whose files do not name it.
     """
+    if source not in SOURCES:
+        raise ConfigError("source", f"{source!r}, expected one of {', '.join(SOURCES)}")
     started = time.perf_counter()
     zarr_path = Path(zarr_path)
     if zarr_path.exists() and not append:
@@ -125,12 +138,18 @@ def convert_sessions(
         for directory in sorted(Path(d) for d in session_dirs):
             session_started = time.perf_counter()
             try:
-                session = read_session(directory)
-                checksum = session_checksum(session)
+                authors = source == AUTHORS_LAYOUT or (
+                    source == "auto" and is_authors_episode(directory) and not is_session_dir(directory))
+                session = None if authors else read_session(directory)
+                checksum = authors_episode_checksum(directory) if authors else session_checksum(session)
                 if checksum in known_checksums:
-                    results.append(SessionResult(directory.name, "skipped"))
+                    name = _authors_name(directory) if authors else directory.name
+                    results.append(SessionResult(name, "skipped", source=AUTHORS_LAYOUT if authors else SESSION))
                     continue
-                result = _convert_one(session, checksum, zarr_path, mcap_dir, config, zarr_format, pool, progress)
+                if session is None:
+                    result = _convert_authors(directory, checksum, zarr_path, config, zarr_format, task, progress)
+                else:
+                    result = _convert_one(session, checksum, zarr_path, mcap_dir, config, zarr_format, pool, progress)
                 known_checksums.add(checksum)
                 results.append(result)
             except TransDexError as error:
@@ -186,7 +205,8 @@ def _convert_one(
                 progress(session.root.name, done, len(frames))
 
     episodes = _episodes(rows, clouds, taxel_positions, frames, segments)
-    _commit(zarr_path, rig, config, zarr_format, episodes, session, checksum)
+    _commit(zarr_path, rig, config, zarr_format, episodes, checksum, source_session=session.root.name,
+            task=session.task, success=session.success, extra={"operator": session.operator})
     recording = float(sum((aligned.t_s[b - 1] - aligned.t_s[a]) for a, b in segments)) + len(segments) / config.fps
     return SessionResult(
         session=session.root.name,
@@ -200,6 +220,32 @@ def _convert_one(
         empty_cloud_frames=sum(c.empty for c in clouds),
         mcap=None if mcap_path is None else str(mcap_path),
     )
+
+
+def _convert_authors(
+    directory: Path, checksum: str, zarr_path: Path, config: ConvertConfig, zarr_format: int, task: str,
+    progress: Progress | None,
+) -> SessionResult:
+    """Commit one episode of the authors' layout, with the default rig (their folders hold none)."""
+    started = time.perf_counter()
+    name = _authors_name(directory)
+    episode = read_authors_episode(directory)
+    rig = load_default_rig()
+    arrays = episode_arrays(episode, rig, config)
+    t = episode.timestamp_s
+    _commit(zarr_path, rig, config, zarr_format, [arrays], checksum, source_session=name, task=task,
+            success=episode.success, extra={"source": AUTHORS_LAYOUT, "source_start_s": float(t[0])})
+    if progress is not None:
+        progress(name, episode.num_frames, episode.num_frames)
+    period = float(np.median(np.diff(t))) if t.size > 1 else 1.0 / config.fps
+    return SessionResult(name, "converted", episodes=1, frames=episode.num_frames, recording_s=float(t[-1] - t[0]) + period,
+                         wall_s=time.perf_counter() - started, source=AUTHORS_LAYOUT)
+
+
+def _authors_name(directory: Path) -> str:
+    """``<parent>/<epNNN>``: the authors number episodes per task folder, so ``ep000`` alone repeats."""
+    resolved = directory.resolve()
+    return f"{resolved.parent.name}/{resolved.name}" if resolved.parent.name else resolved.name
 
 
 def _frame_rows(rig: Rig, robot: RobotModel, aligned: AlignedSession) -> dict[str, npt.NDArray]:
@@ -313,24 +359,24 @@ def _episodes(
 
 
 def _commit(
-    zarr_path: Path, rig: Rig, config: ConvertConfig, zarr_format: int,
-    episodes: list[dict[str, npt.NDArray]], session: Session, checksum: str,
+    zarr_path: Path, rig: Rig, config: ConvertConfig, zarr_format: int, episodes: list[dict[str, npt.NDArray]],
+    checksum: str, *, source_session: str, task: str, success: bool, extra: dict[str, Any],
 ) -> None:
-    """Add a session's episodes to the dataset in one copy-on-write commit."""
+    """Add one source's episodes to the dataset in one copy-on-write commit; ``extra`` goes into each."""
     if zarr_path.exists():
         if DatasetReader.open(zarr_path).rig_document != json.loads(json.dumps(rig.document)):
-            raise FormatError(session.rig_path, None, "rig differs from the dataset's rig", "one rig per dataset")
+            raise FormatError(rig.source_path, None, "rig differs from the dataset's rig", "one rig per dataset")
         writer = DatasetWriter.append_to(zarr_path)
     else:
         writer = DatasetWriter.create(zarr_path, shape_meta(rig, config), rig.document, zarr_format=zarr_format)
     with writer:
         for index, arrays in enumerate(episodes):
             info = EpisodeInfo(
-                source_session=session.root.name,
-                task=session.task,
-                success=session.success,
+                source_session=source_session,
+                task=task,
+                success=success,
                 source_checksum=checksum,
-                extra={"segment": index, "segments": len(episodes), "operator": session.operator,
+                extra={**extra, "segment": index, "segments": len(episodes),
                        "start_s": float(arrays[keys.TIMESTAMP][0]), "end_s": float(arrays[keys.TIMESTAMP][-1])},
             )
             writer.add_episode(arrays, info)
