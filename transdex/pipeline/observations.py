@@ -23,6 +23,7 @@ from transdex.pipeline.config import ConvertConfig
 from transdex.robot.assembly import RobotModel
 
 BASE = "base"
+ICP_DECIMALS = 9
 REGISTRATION_MARGIN_M = 0.03  # ICP keeps the table top below the workspace crop
 
 
@@ -195,7 +196,9 @@ class ObservationBuilder:
                 max_correspondence_m=config.icp_max_correspondence_m,
             )
             if result.converged:
-                self._corrections[name] = result.target_from_source
+                # open3d's ICP sums in parallel, so its last bits vary run to run; rounding to 1e-9
+                # (a nanometre, a nanoradian) makes the output bytes reproducible.
+                self._corrections[name] = np.round(result.target_from_source, ICP_DECIMALS)
 
 
 def state_and_actions(
