@@ -8,6 +8,8 @@ import typer
 
 from transdex import __version__
 from transdex_cli import convert, inspect, pending, rig, sim
+from transdex_cli import eval as eval_cmd
+from transdex_cli import train
 from transdex_cli.common import setup_logging
 
 app = typer.Typer(
@@ -40,6 +42,8 @@ app.command("convert")(convert.convert)
 app.command("inspect")(inspect.inspect)
 app.add_typer(sim.app, name="sim")
 app.add_typer(rig.app, name="rig")
+app.add_typer(train.app, name="train")
+app.add_typer(eval_cmd.app, name="eval")
 pending.register(app)
 
 

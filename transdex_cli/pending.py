@@ -9,8 +9,6 @@ from transdex_cli.common import not_landed
 # name -> (summary, tracking issue)
 PENDING = {
     "gen-pretrain": ("Generate the synthetic pre-training corpus of hand-object clouds.", 5),
-    "train": ("Train the reconstruction pre-training network or a policy.", 6),
-    "eval": ("Evaluate reconstruction or a policy, offline or closed-loop in simulation.", 7),
     "viz": ("Write Rerun views of reconstructions, episodes and sessions.", 8),
 }
 

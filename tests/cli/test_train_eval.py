@@ -1,0 +1,80 @@
+"""`transdex train` and `transdex eval`: exit codes, one JSON object, one-line errors, help with examples."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from tests.transdex.test_policy_training import one_thread  # noqa: F401 (autouse: one torch thread)
+from tests.transdex.test_training_loop import tiny_config, write_toy_corpus  # the corpus fixture factory
+from transdex.training.config import save_config
+from transdex_cli.app import app
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize("command", [["train", "pretrain"], ["train", "policy"], ["eval", "recon"], ["eval", "policy"]])
+def test_every_command_has_help_with_an_example(command: list[str]):
+    result = runner.invoke(app, [*command, "--help"])
+    assert result.exit_code == 0 and "Examples" in result.output
+
+
+def test_train_then_eval_policy_json(hold_dataset: Path, tmp_path: Path):
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["train", "policy", "--dataset", str(hold_dataset), "--policy", "dp3", "--preset", "tiny",
+                                 "--out", str(run), "--max-steps", "2", "--set", "loop.log_every=1", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)  # exactly one JSON object
+    assert summary["policy"] == "dp3" and summary["step"] == 2 and Path(summary["policy_path"]).is_file()
+    assert json.loads((run / "config.json").read_text())["loop"]["log_every"] == 1
+
+    result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--dataset", str(hold_dataset),
+                                 "--split", "val", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["split"] == "val" and len(report["overall"]["arm_position_mm_per_step"]) == 4
+    assert Path(report["report_path"]).is_file()
+
+    result = runner.invoke(app, ["train", "policy", "--dataset", str(hold_dataset), "--out", str(run), "--resume",
+                                 "--max-steps", "3"])
+    assert result.exit_code == 0 and result.stdout.startswith("trained dp3: step 3/20")
+
+
+def test_bad_inputs_are_one_line_exit_1_and_usage_errors_exit_2(hold_dataset: Path, tmp_path: Path):
+    (tmp_path / "empty").mkdir()
+    result = runner.invoke(app, ["train", "policy", "--dataset", str(tmp_path / "empty"), "--policy", "dp3",
+                                 "--preset", "tiny", "--out", str(tmp_path / "run")])
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error: empty: ")
+    result = runner.invoke(app, ["train", "policy", "--dataset", str(hold_dataset), "--policy", "transdex",
+                                 "--preset", "tiny", "--out", str(tmp_path / "run")])
+    assert result.exit_code == 1 and result.output.strip().startswith("error: config: pretrained_encoder: missing")
+    result = runner.invoke(app, ["train", "policy", "--dataset", str(tmp_path / "nowhere"), "--policy", "dp3",
+                                 "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2  # Typer's check that the path exists
+    result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(hold_dataset / ".zattrs"),
+                                 "--dataset", str(hold_dataset)])
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 1 and len(lines) == 1 and "not a TransDex checkpoint" in lines[0]
+
+
+def test_eval_policy_sim_is_not_available_yet():
+    result = runner.invoke(app, ["eval", "policy", "--sim", "pour"])
+    assert result.exit_code == 2
+    assert result.output.strip() == "transdex eval policy --sim: closed-loop evaluation is issue #9, not available yet"
+
+
+def test_train_pretrain_json_and_eval_recon_bad_checkpoint(tmp_path: Path):
+    corpus = write_toy_corpus(tmp_path / "corpus.zarr")
+    save_config(tiny_config(total_steps=4), tmp_path / "tiny.json")
+    result = runner.invoke(app, ["train", "pretrain", "--corpus", str(corpus), "--out", str(tmp_path / "pre"),
+                                 "--config", str(tmp_path / "tiny.json"), "--max-steps", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["step"] == 2 and Path(summary["encoder_path"]).is_file()
+    result = runner.invoke(app, ["eval", "recon", "--checkpoint", str(tmp_path / "pre" / "encoder.pt"),
+                                 "--corpus", str(corpus)])
+    assert result.exit_code == 1 and result.output.strip().startswith("error: encoder.pt: kind:")

@@ -1,0 +1,136 @@
+"""Tests of transdex/training/{policy_dataset,policy}.py on the converted two-episode ``hold_dataset``.
+
+``tiny_encoder`` and ``overfit_run`` are fixture factories that test_policy_offline.py and
+tests/cli/test_train_eval.py use too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from formats.dataset_zarr import DatasetReader
+from formats.errors import ConfigError
+from transdex import keys
+from transdex.inference import Policy
+from transdex.models.reconstruction import ReconstructionEncoder
+from transdex.models.registry import POLICIES, policy_config
+from transdex.training.loop import LoopConfig, read_metrics
+from transdex.training.policy import PolicyDataConfig, PolicyTrainConfig, policy_train_config, train_policy
+from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
+
+OVERFIT_STEPS = 100
+
+
+def tiny_encoder(path: Path) -> Path:
+    """A randomly initialised encoder.pt of the tiny TransDex preset's encoder (what pre-training exports)."""
+    if not path.exists():
+        ReconstructionEncoder(policy_config("transdex", "tiny").encoder).save(path)
+    return path
+
+
+def tiny_run_config(name: str, encoder: Path, total_steps: int = 20, **loop: int) -> PolicyTrainConfig:
+    uses_encoder = getattr(policy_config(name, "tiny"), "pretrained_encoder", False)
+    config = policy_train_config(name, "tiny", encoder if uses_encoder else None)
+    return dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=total_steps, **loop))
+
+
+def overfit_run(root: Path, dataset: Path) -> Path:
+    """``transdex`` tiny trained for OVERFIT_STEPS on both episodes (no validation split); done once per session."""
+    run = root / "policy-overfit"
+    if not (run / "policy.pt").exists():
+        config = dataclasses.replace(tiny_run_config("transdex", tiny_encoder(root / "encoder.pt"), OVERFIT_STEPS,
+                                                     log_every=1, checkpoint_every=OVERFIT_STEPS),
+                                     data=PolicyDataConfig(val_ratio=0.0))
+        train_policy(config, dataset, run)
+    return run
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One thread per test: the shared 2-core machines run two contending threads slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_windows_follow_the_policy_contract(hold_dataset: Path):
+    reader = DatasetReader.open(hold_dataset)
+    for name in ("transdex", "dp3"):
+        config = policy_config(name, "tiny")
+        spec = WindowSpec.for_policy(config)
+        windows = PolicyWindows.build(reader, open_arrays(reader, observation_keys(config)), spec)
+        lazy = PolicyWindows.build(reader, open_arrays(reader, observation_keys(config), "lazy"), spec)
+        batch, read_lazily = windows.batch([0, 3, len(windows) - 1]), lazy.batch([0, 3, len(windows) - 1])
+        assert set(batch) == set(observation_keys(config)) | {keys.ACTION, keys.ARM_ACTION, keys.HAND_ACTION}
+        for key, value in batch.items():
+            frames = config.horizon if key in (keys.ACTION, keys.ARM_ACTION, keys.HAND_ACTION) else config.obs_T
+            assert value.shape[:2] == (3, frames), key
+            assert torch.equal(value, read_lazily[key]), key
+        assert batch[keys.ARM_ACTION].shape[-1] == 6 and batch[keys.HAND_ACTION].shape[-1] == 16
+        assert all(v.dtype == torch.bool for k, v in batch.items() if k == keys.TACTILE_POINTS_MASK)
+        # The first window of episode 0 repeats frame 0 for its missing past.
+        np.testing.assert_array_equal(windows.table[0, : config.obs_T], 0)
+        assert windows.sample_episodes[0] == 0 and windows.sample_episodes[-1] == 1
+
+
+@pytest.mark.parametrize("name", sorted(POLICIES))
+def test_every_policy_trains_and_writes_its_run(name: str, hold_dataset: Path, tmp_path: Path):
+    config = tiny_run_config(name, tiny_encoder(tmp_path / "encoder.pt"), total_steps=2, log_every=1)
+    summary = train_policy(config, hold_dataset, tmp_path / "run")
+    records = read_metrics(summary.metrics_path)
+    assert [r["step"] for r in records] == [1, 2]
+    assert all(np.isfinite(r["loss"]) and np.isfinite(r["val_loss"]) for r in records)
+    assert summary.train_episodes and summary.val_episodes and not set(summary.train_episodes) & set(summary.val_episodes)
+    for path in (summary.checkpoint_path, summary.policy_path, summary.plot_path, summary.config_path):
+        assert path.is_file(), path
+    assert json.loads(summary.config_path.read_text())["policy"] == name
+    policy = Policy.from_checkpoint(summary.policy_path)  # the robot loop's reader of policy.pt
+    frame = DatasetReader.open(hold_dataset).get_episode(0, observation_keys(policy.model.config))
+    chunk = policy.step({key: value[0] for key, value in frame.items()})
+    assert chunk.action.shape == (policy.model.config.pred_T, 22) and np.isfinite(chunk.action).all()
+
+
+def test_resume_continues_the_same_loss_curve(hold_dataset: Path, tmp_path: Path):
+    config = tiny_run_config("dp3", tiny_encoder(tmp_path / "encoder.pt"), total_steps=6, log_every=1)
+    straight = train_policy(config, hold_dataset, tmp_path / "straight")
+    train_policy(config, hold_dataset, tmp_path / "resumed", max_steps=3)
+    resumed = train_policy(None, hold_dataset, tmp_path / "resumed", resume=True)
+    assert resumed.start_step == 3 and resumed.step == 6
+    assert read_metrics(resumed.metrics_path) == [
+        {**r, "samples_per_s": s["samples_per_s"]} for r, s in
+        zip(read_metrics(straight.metrics_path), read_metrics(resumed.metrics_path))]
+    assert resumed.weights_sha256 == straight.weights_sha256
+
+
+def test_tiny_overfit_lowers_the_training_loss(hold_dataset: Path, tmp_path_factory: pytest.TempPathFactory):
+    run = overfit_run(tmp_path_factory.getbasetemp(), hold_dataset)
+    losses = [r["loss"] for r in read_metrics(run / "metrics.jsonl")]
+    assert len(losses) == OVERFIT_STEPS
+    assert np.mean(losses[-5:]) < 0.3 * np.mean(losses[:5])
+
+
+def test_configs_are_checked(hold_dataset: Path, tmp_path: Path):
+    with pytest.raises(ConfigError, match="pretrained_encoder: missing for transdex"):
+        policy_train_config("transdex", "tiny")
+    with pytest.raises(ConfigError, match="pretrained_encoder: given for dp3"):
+        policy_train_config("dp3", "tiny", tmp_path / "encoder.pt")
+    with pytest.raises(ConfigError, match="preset"):
+        policy_train_config("dp3", "fast")  # the baselines have no fast preset
+    with pytest.raises(ConfigError, match="policy"):
+        policy_train_config("dp4", "tiny")
+    config = dataclasses.replace(policy_train_config("dp3", "tiny"), model_overrides=("horizon=16",))
+    assert config.model_config().horizon == 16
+    with pytest.raises(ConfigError, match="config"):
+        train_policy(None, hold_dataset, tmp_path / "none")
+    with pytest.raises(ConfigError, match="differs"):  # resuming with another config
+        base = tiny_run_config("dp3", tmp_path / "encoder.pt", total_steps=2)
+        train_policy(base, hold_dataset, tmp_path / "run", max_steps=1)
+        train_policy(dataclasses.replace(base, loop=LoopConfig(total_steps=3, batch_size=4)), hold_dataset,
+                     tmp_path / "run", resume=True)
