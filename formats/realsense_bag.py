@@ -72,6 +72,9 @@ DEPTH = _Stream(DEPTH_TOPIC, DEPTH_INFO_TOPIC, "16UC1", "<u2", 1)
 COLOR = _Stream(COLOR_TOPIC, COLOR_INFO_TOPIC, "rgb8", "u1", 3)
 
 
+_CHUNK_COMPRESSION = {"lz4": Writer.CompressionFormat.LZ4, "bz2": Writer.CompressionFormat.BZ2}
+
+
 class RealSenseBagWriter:
     """Writes depth and color frames to a RealSense-layout bag under a temporary name, renamed at close."""
 
@@ -91,19 +94,23 @@ class RealSenseBagWriter:
         path: str | Path,
         intrinsics: CameraIntrinsics,
         depth_scale_m: float = DEFAULT_DEPTH_SCALE_M,
-        compression: Literal["lz4"] | None = "lz4",
+        compression: Literal["lz4", "bz2"] | None = "lz4",
     ) -> RealSenseBagWriter:
-        """Start a bag at ``path``; camera_info for both streams and the depth scale are written once here."""
+        """Start a bag at ``path``; camera_info for both streams and the depth scale are written once here.
+
+        ``compression``: ROS1 chunk compression. lz4 is fast; bz2 halves noisy depth again at ~0.1 s per
+        640x480 frame (the shipped samples use it to stay small).
+        """
         path = Path(path)
         if not (np.isfinite(depth_scale_m) and depth_scale_m > 0):
             raise FormatError(path, "depth_scale_m", f"{depth_scale_m!r}", "a positive number of meters")
-        if compression not in ("lz4", None):
-            raise FormatError(path, "compression", f"{compression!r}", "'lz4' or None")
+        if compression not in _CHUNK_COMPRESSION and compression is not None:
+            raise FormatError(path, "compression", f"{compression!r}", "'lz4', 'bz2' or None")
         stack = ExitStack()
         tmp = stack.enter_context(atomic_path(path))
         bag = Writer(tmp)
-        if compression == "lz4":
-            bag.set_compression(Writer.CompressionFormat.LZ4)
+        if compression is not None:
+            bag.set_compression(_CHUNK_COMPRESSION[compression])
         stack.enter_context(bag)
         writer = cls(path, intrinsics, stack, bag, get_typestore(Stores.ROS1_NOETIC))
         for topic, msgtype in (

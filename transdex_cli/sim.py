@@ -20,6 +20,7 @@ def record(
     seconds: Annotated[float | None, typer.Option(min=0.1, help="Sim time to record; default: the expert's duration.")] = None,
     camera_rate: Annotated[float | None, typer.Option(min=0.1, help="Camera rate (Hz); default: the rig's 30 Hz.")] = None,
     rig: Annotated[Path | None, typer.Option(exists=True, dir_okay=False, help="Rig profile; default: the shipped rig.")] = None,
+    bag_compression: Annotated[str, typer.Option(help="Camera bag chunk compression: lz4, bz2 or none.")] = "lz4",
     json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
 ) -> None:
     """Record one session of a scripted expert in raw session format v1.
@@ -33,7 +34,8 @@ def record(
     from transdex.sim.recorder import RecordConfig, record_session
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        summary = record_session(task, out, seed, RecordConfig(seconds=seconds, camera_rate_hz=camera_rate), rig,
+        summary = record_session(task, out, seed, RecordConfig(
+            seconds=seconds, camera_rate_hz=camera_rate, bag_compression=None if bag_compression == "none" else bag_compression), rig,
                                  progress=lambda t, total: progress(f"{task} seed {seed} (sim s)", round(t, 1), total))
     result = summary.to_dict()
     if json_output:

@@ -104,7 +104,7 @@ def fault(path: Path) -> str:
     return str(error.value)
 
 
-@pytest.mark.parametrize("compression", ["lz4", None])
+@pytest.mark.parametrize("compression", ["lz4", "bz2", None])
 def test_round_trip(tmp_path: Path, compression: str | None) -> None:
     recorded = write_bag(tmp_path / "cam.bag", compression=compression, depth_scale_m=0.000125)
     with open_realsense_bag(tmp_path / "cam.bag") as bag:

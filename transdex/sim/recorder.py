@@ -52,7 +52,7 @@ class RecordConfig:
     max_clock_offset_s: float = 0.2  # each device's clock is off the session clock by up to this
     timestamp_jitter_s: float = 0.0004  # host timestamping jitter of robot, tactile and glove samples
     camera_jitter_s: float = 0.001
-    bag_compression: str | None = "lz4"
+    bag_compression: str | None = "lz4"  # "bz2" for the shipped samples (half the size, slower to write)
     operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
     tactile: TactileNoiseConfig = field(default_factory=TactileNoiseConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
