@@ -1,0 +1,61 @@
+"""transdex/sim/experts/shake.py: the pinch fits the neck, a scripted episode shakes its flask, and
+the same episode with the shaking fingers pressed still is judged a half success (too_small)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formats.rig import load_default_rig
+from transdex.robot import RobotModel
+from transdex.geometry.transforms import invert_pose, transform_points
+from transdex.sim.experts.shake import THUMB_INDEX_JOINT_NAMES, ShakeConfig, ShakeExpert, pinch_configuration
+from transdex.sim.recorder import evaluate_expert, expert_rng
+from transdex.sim.rollout import run
+from transdex.sim.scene import RigScene
+
+SEED = 0  # a wide-neck flask: min window RMS 0.87 rad/s shaking, 0.04 pressed still (threshold 0.3)
+
+
+def pad_centre_and_normal(model: RobotModel, q: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Mean taxel position (palm frame, m) and the normal of one pad."""
+    start = 0
+    for pad in model.rig.tactile.pads:
+        if pad.name == name:
+            break
+        start += pad.taxel_count
+    positions, normals = model.taxels(q[None])
+    palm_from_base = invert_pose(model.link_pose(q[None], model.rig.ee_link)[0])
+    taxels = slice(start, start + pad.taxel_count)
+    return transform_points(palm_from_base, positions[0, taxels]).mean(0), palm_from_base[:3, :3] @ normals[0, start]
+
+
+@pytest.mark.parametrize("radius_m", [0.011, 0.025])  # the narrowest and widest necks
+def test_pinch_touches_both_sides_of_the_neck(radius_m: float) -> None:
+    model = RobotModel.from_rig(load_default_rig())
+    pinch = pinch_configuration(model, radius_m)
+    q = np.zeros(len(model.rig.joint_names))
+    q[[model.rig.joint_names.index(n) for n in THUMB_INDEX_JOINT_NAMES]] = pinch.joints
+    assert np.all(q >= model.rig.joint_lower) and np.all(q <= model.rig.joint_upper)
+    thumb, thumb_normal = pad_centre_and_normal(model, q, "thumb_tip")
+    index, index_normal = pad_centre_and_normal(model, q, "index_tip")
+    assert np.linalg.norm(thumb - index) == pytest.approx(2 * radius_m, abs=1e-3)
+    assert thumb_normal @ index_normal < -0.99
+    np.testing.assert_allclose(0.5 * (thumb + index), pinch.centre_palm_m, atol=1e-3)
+
+
+def test_expert_shakes_the_flask() -> None:
+    outcome = evaluate_expert("shake", SEED)
+    assert outcome.success, outcome
+    assert outcome.score == 1.0
+    assert outcome.metrics["min_window_rms_rad_s"] > ShakeConfig().min_swing_rms_rad_s
+
+
+def test_fingers_pressed_still_is_too_small() -> None:
+    # The paper's failure mode: middle, ring and pinky held against the flask instead of striking it.
+    expert = ShakeExpert(ShakeConfig(push_rad=0.0, retract_rad=0.0))
+    with RigScene(load_default_rig()) as scene:
+        expert.setup(scene, expert_rng(SEED))
+        run(scene, expert, expert.duration_s)
+        outcome = expert.outcome(scene)
+    assert (outcome.success, outcome.reason, outcome.score) == (False, "too_small", 0.5), outcome
