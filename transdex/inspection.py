@@ -197,7 +197,15 @@ def _inspect_zarr(path: Path) -> InspectReport:
     if "transdex_corpus" in attributes:
         from formats.corpus_zarr import validate_corpus
 
-        return InspectReport("corpus", path, validate_corpus(path).to_dict())
+        info = validate_corpus(path)
+        facts = {
+            "samples": info.layout.num_samples, "grasps": info.layout.num_grasps,
+            "variants_per_grasp": info.layout.variants_per_grasp, "input_points": info.layout.num_input_points,
+            "object_points": info.layout.num_object_points, "categories": list(info.categories),
+            "held_out_category": info.held_out_category, "seed": info.seed, "splits": info.splits,
+            "chunks_done": info.chunks_done,
+        }
+        return InspectReport("corpus", path, facts)
     reader = DatasetReader.open(path)
     lengths = np.diff(reader.episode_ends, prepend=0)
     facts = {

@@ -8,7 +8,6 @@ from transdex_cli.common import not_landed
 
 # name -> (summary, tracking issue)
 PENDING = {
-    "gen-pretrain": ("Generate the synthetic pre-training corpus of hand-object clouds.", 5),
     "viz": ("Write Rerun views of reconstructions, episodes and sessions.", 8),
 }
 
