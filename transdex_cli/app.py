@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from transdex import __version__
-from transdex_cli import convert, gen_pretrain, inspect, pending, rig, sim
+from transdex_cli import convert, gen_pretrain, inspect, rig, sim, viz
 from transdex_cli import eval as eval_cmd
 from transdex_cli import train
 from transdex_cli.common import setup_logging
@@ -45,7 +45,7 @@ app.add_typer(sim.app, name="sim")
 app.add_typer(rig.app, name="rig")
 app.add_typer(train.app, name="train")
 app.add_typer(eval_cmd.app, name="eval")
-pending.register(app)
+app.add_typer(viz.app, name="viz")
 
 
 def main() -> None:

@@ -11,7 +11,6 @@ from typer.testing import CliRunner
 
 from transdex import __version__
 from transdex_cli.app import app
-from transdex_cli.pending import PENDING
 
 runner = CliRunner()
 
@@ -28,14 +27,11 @@ def test_version():
     assert result.exit_code == 0 and result.output.strip() == f"transdex {__version__}"
 
 
-@pytest.mark.parametrize("command", sorted(PENDING))
-def test_pending_commands_say_so_and_exit_2(command: str):
-    result = runner.invoke(app, [command, "anything"])
-    assert result.exit_code == 2
-    assert result.output.strip() == f"transdex {command}: not available yet (tracked in issue #{PENDING[command][1]})"
-
-
-@pytest.mark.parametrize("command", [["convert"], ["inspect"], ["sim", "record"], ["sim", "experts"], ["rig", "show"]])
+@pytest.mark.parametrize("command", [
+    ["convert"], ["inspect"], ["gen-pretrain"], ["sim", "record"], ["sim", "experts"], ["rig", "show"], ["rig", "urdf"],
+    ["train", "pretrain"], ["train", "policy"], ["eval", "recon"], ["eval", "policy"],
+    ["viz", "session"], ["viz", "episode"], ["viz", "recon"],
+])
 def test_every_command_has_help_with_an_example(command: list[str]):
     result = runner.invoke(app, [*command, "--help"])
     assert result.exit_code == 0 and "Examples" in result.output
@@ -67,3 +63,22 @@ def test_convert_json_and_failure_exit_code(tmp_path: Path, hold_session: Path):
     assert summary["converted"] == 1 and summary["failed"] == 1 and summary["frames"] > 0
     again = runner.invoke(app, ["convert", str(hold_session), "--zarr", str(tmp_path / "d.zarr"), "--append", "--json"])
     assert again.exit_code == 0 and json.loads(again.output)["skipped"] == 1
+
+
+def test_viz_session_writes_a_verified_rrd(tmp_path: Path, hold_session: Path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "session.rrd"
+    result = runner.invoke(app, ["viz", "session", str(hold_session), "--out", str(out), "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["rrd"] == str(out)
+    rerun = Path(sys.executable).with_name("rerun")
+    assert subprocess.run([str(rerun), "rrd", "verify", str(out)], capture_output=True, timeout=120).returncode == 0
+
+
+def test_viz_recon_needs_one_input(tmp_path: Path):
+    checkpoint = tmp_path / "checkpoint.pt"
+    checkpoint.write_bytes(b"x")
+    result = runner.invoke(app, ["viz", "recon", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "r.rrd")])
+    assert result.exit_code == 1 and "give exactly one of --corpus" in result.output
