@@ -1,74 +1,16 @@
-"""Fixture factories shared across the suite: tiny real rigs and sessions built under tmp paths."""
+"""Session-scoped fixtures shared across the suite: tiny real rigs, sessions and datasets."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
-import yaml
-
-from formats.rig import default_rig_path
-from transdex.sim.experts.base import Command, Outcome, SceneObject
-from transdex.sim.glassware import create_glass_body, sample_glass
-from transdex.sim.scene import RigScene, home_configuration
-
-SMALL_CAMERA_SCALE = 8  # 640x480 -> 80x60: same optics, 64x fewer pixels to render and convert
-
-
-def write_small_rig(path: Path) -> Path:
-    """The default rig with its cameras scaled down (same field of view), for fast tests."""
-    document = yaml.safe_load(default_rig_path().read_text())
-    for camera in document["cameras"]:
-        for key in ("width", "height"):
-            camera[key] = camera[key] // SMALL_CAMERA_SCALE
-        for key in ("fx", "fy", "cx", "cy"):
-            camera[key] = camera[key] / SMALL_CAMERA_SCALE
-    document["name"] = "transdex-small-cameras"
-    path.write_text(yaml.safe_dump(document, sort_keys=False))
-    return path
-
-
-class HoldExpert:
-    """A real controller for recorder and converter tests: a water cup on the table, the arm holding
-    its home pose and the hand half closed, for ``duration_s``."""
-
-    task = "pour"
-
-    def __init__(self, duration_s: float = 1.0):
-        self.duration_s = duration_s
-        self.objects: list[SceneObject] = []
-
-    def setup(self, scene: RigScene, rng: np.random.Generator) -> None:
-        q = home_configuration(scene.rig)
-        scene.reset_joints(q)
-        spec = sample_glass("water_cup", int(rng.integers(0, 10)), 0)
-        body = create_glass_body(scene.client, spec, [0.62, float(rng.uniform(-0.05, 0.05)), 0.0])
-        self.objects = [SceneObject(body, "glass", True, {"object_id": spec.object_id})]
-        self.target = scene.ee_pose()
-        self.hand = np.full(16, 0.3)
-
-    def command(self, t_s: float, scene: RigScene) -> Command:
-        return Command(self.target, self.hand)
-
-    def observe(self, t_s: float, scene: RigScene) -> None:
-        return None
-
-    def outcome(self, scene: RigScene) -> Outcome:
-        return Outcome(True, "held", 1.0, {})
+from factories import record_hold_session, write_small_rig
 
 
 @pytest.fixture(scope="session")
 def small_rig(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_small_rig(tmp_path_factory.mktemp("rig") / "rig.yaml")
-
-
-def record_hold_session(out: Path, rig: Path, seed: int = 0, seconds: float = 1.0) -> Path:
-    """Record a HoldExpert session with the small-camera rig (cameras at 10 Hz)."""
-    from transdex.sim.recorder import RecordConfig, record_session
-
-    record_session("pour", out, seed, RecordConfig(camera_rate_hz=10.0), rig, expert=HoldExpert(seconds))
-    return out
 
 
 @pytest.fixture(scope="session")

@@ -34,7 +34,7 @@ from transdex.sim.experts.base import Command, Expert, Outcome
 from transdex.sim.experts.registry import make_expert
 from transdex.sim.operator_model import OperatorNoiseConfig, glove_from_hand, mocap_from_ee, occlusion_mask
 from transdex.sim.rollout import run
-from transdex.sim.scene import RigScene, SceneConfig
+from transdex.sim.scene import RigScene
 from transdex.sim.tactile_model import TactileNoiseConfig, taxel_forces
 
 logger = logging.getLogger(__name__)
@@ -55,7 +55,6 @@ class RecordConfig:
     bag_compression: str | None = "lz4"  # "bz2" for the shipped samples (half the size, slower to write)
     operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
     tactile: TactileNoiseConfig = field(default_factory=TactileNoiseConfig)
-    scene: SceneConfig = field(default_factory=SceneConfig)
 
 
 @dataclass(frozen=True)
@@ -126,7 +125,7 @@ def record_session(
     camera_rate = config.camera_rate_hz or None
 
     out_dir = Path(out_dir)
-    with atomic_path(out_dir) as staging, RigScene(rig, config.scene) as scene:
+    with atomic_path(out_dir) as staging, RigScene(rig, expert.scene_config) as scene:
         staging.mkdir(parents=True)
         (staging / "cameras").mkdir()
         shutil.copyfile(rig_path, staging / "rig.yaml")
@@ -265,14 +264,13 @@ def expert_rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(8)[0])
 
 
-def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None,
-                    scene_config: SceneConfig = SceneConfig()) -> Outcome:
+def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None) -> Outcome:
     """Run the ``task`` expert for ``seed`` without recording any sensor, and judge its outcome."""
     from formats.rig import default_rig_path
 
     rig = read_rig(Path(rig_path) if rig_path is not None else default_rig_path())
     expert = make_expert(task)
-    with RigScene(rig, scene_config) as scene:
+    with RigScene(rig, expert.scene_config) as scene:
         expert.setup(scene, expert_rng(seed))
         run(scene, expert, seconds if seconds is not None else expert.duration_s)
         return expert.outcome(scene)

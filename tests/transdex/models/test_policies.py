@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from conftest import make_batch, stats_of
+from model_factories import make_batch, stats_of
 from transdex.models.registry import POLICIES, build_policy, policy_config
 
 NAMES = sorted(POLICIES)

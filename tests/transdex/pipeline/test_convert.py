@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from conftest import record_hold_session
+from factories import record_hold_session
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import FormatError

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from conftest import record_hold_session
+from factories import record_hold_session
 
 from transdex.inspection import inspect_session
 

@@ -9,7 +9,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from transdex.sim.scene import RigScene
+from transdex.sim.scene import RigScene, SceneConfig
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,7 @@ class Expert(Protocol):
     task: str
     duration_s: float
     objects: list[SceneObject]
+    scene_config: SceneConfig  # the physics the expert was tuned in (a lab's hand has its own grip limits)
 
     def setup(self, scene: RigScene, rng: np.random.Generator) -> None: ...
 

@@ -30,7 +30,7 @@ from formats.errors import ConfigError
 from transdex.geometry.transforms import matrix_from_axis_angle
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glassware import GlassSpec, base_from_glass, create_glass_body, max_radius, rim_height, sample_glass
-from transdex.sim.scene import RigScene
+from transdex.sim.scene import SceneConfig, RigScene
 
 logger = logging.getLogger(__name__)
 
@@ -109,6 +109,7 @@ class RotateExpert:
         self.config = config
         self.duration_s = 0.0
         self.objects: list[SceneObject] = []
+        self.scene_config = SceneConfig()
 
     # -- set-up --------------------------------------------------------------------------------
 

@@ -28,7 +28,7 @@ from transdex.sim.glassware import (
     rim_height,
     sample_glass,
 )
-from transdex.sim.scene import RigScene, home_configuration
+from transdex.sim.scene import SceneConfig, RigScene, home_configuration
 
 logger = logging.getLogger(__name__)
 
@@ -151,6 +151,7 @@ class ShakeExpert:
         self.objects: list[SceneObject] = []
         self.duration_s = 0.0
         self._track = _Track()
+        self.scene_config = SceneConfig()
         self._grasped = False
 
     # -- set-up ------------------------------------------------------------------------------

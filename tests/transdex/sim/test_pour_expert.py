@@ -1,0 +1,63 @@
+"""The pour expert: one seed pours, and the success criterion rejects what the paper calls a failure."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formats.rig import load_default_rig
+from transdex.sim.experts.base import Command
+from transdex.sim.experts.pour import PourExpert, inside_container, sample_target
+from transdex.sim.recorder import evaluate_expert, expert_rng
+from transdex.sim.rollout import run
+from transdex.sim.scene import RigScene
+
+SEED = 5  # succeeds: 11 of 11 particles in the measuring cup, 8 mm of slip
+
+
+class _OpensHandBeforeTilting:
+    """The expert's commands, except that the hand opens once the glass is lifted."""
+
+    def __init__(self, expert: PourExpert):
+        self.expert = expert
+
+    def command(self, t_s: float, scene: RigScene) -> Command:
+        command = self.expert.command(t_s, scene)
+        if t_s < self.expert.phase_end["lift"]:
+            return command
+        return Command(command.base_from_ee, np.asarray(self.expert.config.hand_open))
+
+    def observe(self, t_s: float, scene: RigScene) -> None:
+        self.expert.observe(t_s, scene)
+
+
+def test_inside_container_counts_only_the_cavity() -> None:
+    spec = sample_target(np.random.default_rng(0), PourExpert().config, 0)
+    pose = np.eye(4)
+    pose[:3, 3] = [0.6, 0.2, 0.0]
+    radius, rim = spec.outer_profile[-1]
+    points = np.array([
+        [0.6, 0.2, 0.5 * rim],  # centre of the cavity
+        [0.6 + radius + 0.01, 0.2, 0.5 * rim],  # beside the cup
+        [0.6, 0.2, rim + 0.01],  # above the rim
+        [0.6, 0.2, 0.5 * spec.cavity_floor_m],  # inside the floor
+    ])
+    assert inside_container(spec, pose, points).tolist() == [True, False, False, False]
+
+
+def test_pour_seed_succeeds() -> None:
+    outcome = evaluate_expert("pour", SEED)
+    assert outcome.success, outcome
+    assert outcome.reason == "poured"
+    assert outcome.metrics["poured_fraction"] >= 0.6
+    assert outcome.metrics["max_slip_m"] <= 0.03
+
+
+def test_opening_the_hand_before_tilting_is_a_drop() -> None:
+    expert = PourExpert()
+    with RigScene(load_default_rig()) as scene:
+        expert.setup(scene, expert_rng(SEED))
+        run(scene, _OpensHandBeforeTilting(expert), expert.phase_end["tilt"])
+        outcome = expert.outcome(scene)
+    assert not outcome.success
+    assert outcome.reason == "dropped"
+    assert outcome.metrics["poured_fraction"] < 0.6

@@ -1,0 +1,374 @@
+"""The pour expert: side-grasp a glass of water, carry it over a measuring cup, tilt and pour.
+
+Phases (each duration jittered): approach from a ready pose beside the glass, reach in with the palm
+facing it, close the fingers along a synergy (each finger stops at its first contact, then its target
+moves on towards the fist, which sets the grip force), lift, carry the glass over the target container, tilt about the fingers'
+axis (the iiwa's joint 7, palm z) around the lip the water leaves by, hold while the particles
+fall, and turn back upright. The expert reads privileged state (glass pose, contacts) to plan, as a
+teleoperator looks at the scene; its commands are EE targets and hand joint targets only.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pybullet
+
+from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, quat_from_matrix, transform_points
+from transdex.sim.experts.base import Command, Outcome, SceneObject
+from transdex.sim.glassware import (
+    GlassSpec,
+    add_particles,
+    base_from_glass,
+    create_glass_body,
+    inner_radius_at,
+    mouth_radius,
+    rim_height,
+    sample_glass,
+)
+from transdex.sim.scene import RigScene, SceneConfig, home_configuration
+
+logger = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+PHASES = ("wait", "approach", "reach", "close", "lift", "carry", "tilt", "pour", "return")
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+
+
+@dataclass(frozen=True)
+class PourConfig:
+    """Randomisation ranges, the grasp, the pour and the success thresholds of the pour task."""
+
+    categories: tuple[str, ...] = ("water_cup", "beaker")
+    shape_indices: int = 10000  # shape_index drawn from [0, shape_indices) of sample_glass
+    glass_seed: int = 0  # sample_glass's corpus seed: the shapes of corpus 0
+    glass_xy_m: tuple[float, float] = (0.6, 0.0)  # nominal glass position (docs/rig.md)
+    position_jitter_m: float = 0.03
+    approach_yaw_rad: float = 0.15  # the hand comes in up to this far off the -y direction
+    target_offset_y_m: tuple[float, float] = (0.17, 0.21)  # target container beside the glass, +y
+    target_offset_x_m: tuple[float, float] = (-0.03, 0.03)
+    target_radius_m: tuple[float, float] = (0.05, 0.065)  # a wide measuring cup
+    target_height_m: tuple[float, float] = (0.07, 0.09)
+    target_wall_m: float = 0.004
+    target_floor_m: float = 0.012  # thick, so that falling 5 mm spheres cannot tunnel through it
+    glass_friction: float = 1.2  # glassware's 0.8 lets 3 of 8 test grasps slide out during the lift; 1.2 none
+    opaque_probability: float = 0.5
+    particles: tuple[int, int] = (10, 20)
+    particle_radius_m: float = 0.005
+    phase_s: tuple[float, ...] = (0.2, 0.8, 0.6, 0.8, 0.9, 1.2, 1.3, 1.3, 0.8)  # per PHASES, nominal
+    phase_jitter: float = 0.15  # each phase lasts its nominal time x U(1 - j, 1 + j)
+    end_margin_s: float = 0.3  # after the return: the outcome is judged at rest
+    palm_half_thickness_m: float = 0.016  # palm_size_m[0] / 2 of the default rig
+    palm_gap_m: tuple[float, float] = (0.008, 0.012)  # palm surface to glass before closing
+    near_edge_m: tuple[float, float] = (0.045, 0.055)  # palm z of the glass's wrist-side edge, on the palm's mid-line
+    pitch_rad: tuple[float, float] = (0.2, 0.3)  # fingers point down this much: the iiwa's wrist stays off the table
+    grasp_height_fraction: tuple[float, float] = (0.5, 0.6)
+    min_palm_height_m: float = 0.085  # lower, and the iiwa's joint-6 housing (~9 cm below the flange axis) hits the table
+    ready_back_m: float = 0.08  # ready pose: this far out along -palm normal, and up
+    ready_up_m: float = 0.05
+    reach_back_m: float = 0.03
+    hand_open: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0) + (0.0, 0.0, 0.0) * 4
+    hand_close: tuple[float, ...] = (1.5, -0.35, -0.2, 0.0) + (0.0, 1.6, 1.6) * 4
+    squeeze: float = 1.0  # synergy units past first contact, the fist: 0.15 lifted 0 of 8 glasses; 0.5 poured 1 of 10, 1.0 4 of 10
+    lift_clearance_m: float = 0.03  # glass bottom above the target's rim while carrying
+    tilt_rad: tuple[float, float] = (2.0, 2.2)  # 115-126 degrees: the mouth points down
+    quick_tilt_rad: float = 1.0  # turned in the first third of the tilt; the water stays in until ~70 degrees
+    pour_drop_m: float = 0.7  # fraction of the glass's depth below its lip that the lip descends while tilting
+    flow_lead_m: float = 0.05  # the lip is held this far short of the target's centre, against the flow
+    # Success (paper): the water in the measuring cup, the glass held without slipping or dropping.
+    min_poured_fraction: float = 0.6
+    max_slip_m: float = 0.03
+    min_glass_height_m: float = 0.01  # glass bottom above the table at the end
+    max_contact_loss_s: float = 0.1
+
+
+def _smooth(u: float) -> float:
+    """Minimum-jerk profile on [0, 1]."""
+    u = min(max(u, 0.0), 1.0)
+    return u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+
+
+def _translate(pose: FloatArray, offset: npt.ArrayLike) -> FloatArray:
+    out = pose.copy()
+    out[:3, 3] += offset
+    return out
+
+
+def _rotate_about(pose: FloatArray, pivot: FloatArray, axis: FloatArray, angle: float) -> FloatArray:
+    """``pose`` rotated by ``angle`` rad about the world line through ``pivot`` along ``axis``."""
+    turn = np.eye(4)
+    turn[:3, :3] = matrix_from_axis_angle(axis, angle)
+    turn[:3, 3] = pivot - turn[:3, :3] @ pivot
+    return turn @ pose
+
+
+def sample_target(rng: np.random.Generator, config: PourConfig, index: int) -> GlassSpec:
+    """A wide straight-walled measuring cup (the target container)."""
+    radius = rng.uniform(*config.target_radius_m)
+    height = rng.uniform(*config.target_height_m)
+    fillet = 0.5 * config.target_floor_m
+    return GlassSpec(
+        object_id=f"measuring_cup-{index:04d}", category="beaker", shape_index=index, seed=config.glass_seed,
+        outer_profile=((radius - fillet, 0.0), (radius, fillet), (radius, height)),
+        wall_thickness_m=config.target_wall_m, cavity_floor_m=config.target_floor_m,
+        parameters=(("diameter_m", 2 * radius), ("height_m", height)),
+    )
+
+
+def inside_container(spec: GlassSpec, base_from_container: FloatArray, points: FloatArray) -> npt.NDArray[np.bool_]:
+    """Which world points (n, 3) lie in the container's cavity: above its floor, below its rim,
+    within its inner radius."""
+    local = transform_points(invert_pose(base_from_container), points)
+    z = local[:, 2]
+    in_height = (z > spec.cavity_floor_m) & (z < rim_height(spec))
+    radius = inner_radius_at(spec, np.clip(z, spec.cavity_floor_m, rim_height(spec)))
+    return in_height & (np.linalg.norm(local[:, :2], axis=1) < radius)
+
+
+# Holding a glass upside down takes a firmer grip than shaking or rotating does.
+POUR_SCENE = SceneConfig(hand_force_n=10.0, finger_friction=1.5)
+
+
+class PourExpert:
+    """Scripted teleoperator of the paper's pouring task."""
+
+    task = "pour"
+
+    def __init__(self, config: PourConfig = PourConfig()):
+        self.config = config
+        self.duration_s = float(sum(config.phase_s) + config.end_margin_s)
+        self.objects: list[SceneObject] = []
+        self.scene_config = POUR_SCENE
+
+    # -- set-up ------------------------------------------------------------------------------
+
+    def setup(self, scene: RigScene, rng: np.random.Generator) -> None:
+        c = self.config
+        client = scene.client
+        category = str(rng.choice(c.categories))
+        self.spec = sample_glass(category, int(rng.integers(c.shape_indices)), c.glass_seed)
+        jitter = rng.uniform(-c.position_jitter_m, c.position_jitter_m, size=2)
+        glass_xy = np.asarray(c.glass_xy_m) + jitter
+        yaw = rng.uniform(-np.pi, np.pi)
+        self.glass = create_glass_body(client, self.spec, [*glass_xy, 0.0], quat_from_matrix(matrix_from_axis_angle([0, 0, 1], yaw)))
+        pybullet.changeDynamics(self.glass, -1, lateralFriction=c.glass_friction, physicsClientId=client)
+        self.target_spec = sample_target(rng, c, int(rng.integers(c.shape_indices)))
+        target_xy = glass_xy + [rng.uniform(*c.target_offset_x_m), rng.uniform(*c.target_offset_y_m)]
+        self.target = create_glass_body(client, self.target_spec, [*target_xy, 0.0])
+        opaque = bool(rng.uniform() < c.opaque_probability)
+        if opaque:
+            pybullet.changeVisualShape(self.target, -1, rgbaColor=[0.92, 0.92, 0.88, 1.0], physicsClientId=client)
+        count = int(rng.integers(c.particles[0], c.particles[1] + 1))
+        self.particles = add_particles(client, self.glass, self.spec, count, c.particle_radius_m, rng)
+        self.objects = [
+            SceneObject(self.glass, "glass", True, {"object_id": self.spec.object_id, "category": category,
+                                                   "shape_index": self.spec.shape_index, "yaw_rad": float(yaw)}),
+            SceneObject(self.target, "target", not opaque, {"object_id": self.target_spec.object_id,
+                                                           "opaque": opaque, **dict(self.target_spec.parameters)}),
+        ]
+        durations = np.asarray(c.phase_s) * rng.uniform(1 - c.phase_jitter, 1 + c.phase_jitter, size=len(PHASES))
+        self.phase_end = dict(zip(PHASES, np.cumsum(durations)))
+        self.duration_s = float(self.phase_end["return"] + c.end_margin_s)
+        self._plan_grasp(scene, glass_xy, rng)
+        self.tilt = rng.uniform(*c.tilt_rad)
+        self._start_robot(scene)
+        # Let the glass and the water settle on the table before the episode starts.
+        scene.step(int(0.3 / scene.config.time_step_s))
+        self._reset_tracking(scene)
+        logger.debug("pour: %s, %d particles, target %s, tilt %.0f deg", self.spec.object_id, count,
+                     self.target_spec.object_id, np.degrees(self.tilt))
+
+    def _plan_grasp(self, scene: RigScene, glass_xy: FloatArray, rng: np.random.Generator) -> None:
+        """Grasp, reach and ready EE poses: palm facing the glass, fingers pitched down, glass axis past the thumb."""
+        c = self.config
+        yaw = rng.uniform(-c.approach_yaw_rad, c.approach_yaw_rad)
+        pitch = rng.uniform(*c.pitch_rad)
+        rotation = matrix_from_axis_angle([0, 0, 1], yaw) @ matrix_from_axis_angle([0, 1, 0], pitch) @ scene.rig.ee_reference
+        normal, fingers = rotation[:, 0], rotation[:, 2]
+        gap = rng.uniform(*c.palm_gap_m)
+        radius = self._radius_at(0.55 * rim_height(self.spec))
+        depth = rng.uniform(*c.near_edge_m) + radius / np.cos(pitch)
+        height = max(rng.uniform(*c.grasp_height_fraction) * rim_height(self.spec), c.min_palm_height_m - depth * np.sin(pitch))
+        radius = self._radius_at(height)
+        axis_point = np.array([*glass_xy, height])
+        self.grasp_height_m = height
+        grasp = np.eye(4)
+        grasp[:3, :3] = rotation
+        grasp[:3, 3] = axis_point - normal * (c.palm_half_thickness_m + gap + radius) - fingers * depth
+        self.base_from_grasp = grasp
+        self.base_from_reach = _translate(grasp, -normal * c.reach_back_m)
+        self.base_from_ready = _translate(grasp, -normal * c.ready_back_m + [0, 0, c.ready_up_m])
+        self.tilt_axis = np.array([fingers[0], fingers[1], 0.0]) / np.linalg.norm(fingers[:2])
+
+    def _radius_at(self, z_m: float) -> float:
+        """Outer radius (m) of the glass at height ``z_m`` (object frame)."""
+        profile = np.asarray(self.spec.outer_profile)
+        return float(np.interp(z_m, profile[:, 1], profile[:, 0]))
+
+    def _start_robot(self, scene: RigScene) -> None:
+        """Put the arm at the ready pose (IK from the home pose's branch, which leaves joint 7 room to tilt)."""
+        q = home_configuration(scene.rig)
+        q[scene.rig.hand_action_indices] = self.config.hand_open
+        for _ in range(30):
+            q[:7] = scene.arm_ik(self.base_from_ready)
+            scene.reset_joints(q)
+
+    def _reset_tracking(self, scene: RigScene) -> None:
+        self.stop = np.zeros(len(FINGERS))  # synergy parameter per finger, 0 open .. 1 closed
+        self.touched = np.zeros(len(FINGERS), dtype=bool)
+        self.ee_from_glass: FloatArray | None = None  # the grasp, measured at the end of the lift
+        self.last_t = 0.0
+        self.max_slip_m = 0.0
+        self.contact_lost_s = 0.0
+        self.dropped = False
+        self.max_tilt_rad = 0.0
+        self.grasped = False
+        self.glass_z0 = float(base_from_glass(scene.client, self.glass)[2, 3])
+        self.finger_of_link = {scene.link_indices[name]: FINGERS.index(name.split("_")[0])
+                               for name in scene.link_indices
+                               if name.split("_")[0] in FINGERS and name.split("_")[1] in ("proximal", "distal")}
+
+    # -- control -----------------------------------------------------------------------------
+
+    def _phase(self, t: float) -> tuple[str, float]:
+        start = 0.0
+        for name in PHASES:
+            end = self.phase_end[name]
+            if t < end:
+                return name, (t - start) / (end - start)
+            start = end
+        return "done", 1.0
+
+    def _hand(self, synergy: npt.ArrayLike) -> FloatArray:
+        open_, close = np.asarray(self.config.hand_open), np.asarray(self.config.hand_close)
+        per_joint = np.repeat(np.asarray(synergy), [4, 3, 3, 3, 3])
+        return open_ + per_joint * (close - open_)
+
+    def command(self, t_s: float, scene: RigScene) -> Command:
+        phase, u = self._phase(t_s)
+        s = _smooth(u)
+        if phase in ("wait", "approach", "reach"):
+            hand = self._hand(np.zeros(len(FINGERS)))
+            if phase == "wait":
+                ee = self.base_from_ready
+            else:
+                start, end = (self.base_from_ready, self.base_from_reach) if phase == "approach" else (self.base_from_reach, self.base_from_grasp)
+                ee = _translate(start, s * (end[:3, 3] - start[:3, 3]))
+            return Command(ee, hand)
+        if phase == "close":
+            self._close_step(scene, u)
+            return Command(self.base_from_grasp, self._hand(self._grip(min(1.0, max(0.0, 5.0 * u - 4.0)))))
+        hand = self._hand(self._grip())
+        lifted = _translate(self.base_from_grasp, [0, 0, self._lift_height()])
+        if phase == "lift":
+            return Command(_translate(self.base_from_grasp, [0, 0, s * self._lift_height()]), hand)
+        if self.ee_from_glass is None:
+            self._plan_pour(scene, lifted)
+        if phase == "carry":
+            return Command(_translate(lifted, s * (self.base_from_pour[:3, 3] - lifted[:3, 3])), hand)
+        angle = {"tilt": self._tilt_angle(u), "pour": self.tilt, "return": (1.0 - s) * self.tilt}.get(phase, 0.0)
+        drop = {"tilt": _smooth(min(1.0, 1.5 * u)), "pour": 1.0, "return": 1.0 - s}.get(phase, 0.0) * self.drop_m
+        pivot = self.pivot - [0, 0, drop]
+        return Command(_rotate_about(_translate(self.base_from_pour, [0, 0, -drop]), pivot, self.tilt_axis, angle), hand)
+
+    def _tilt_angle(self, u: float) -> float:
+        """Tilt (rad) at fraction ``u`` of the tilt phase: quickly to where the water is about to flow, then
+        slowly, so that it trickles out over the lip instead of being flung."""
+        quick = min(self.config.quick_tilt_rad, self.tilt)
+        return quick * _smooth(u / 0.35) + (self.tilt - quick) * _smooth((u - 0.35) / 0.65)
+
+    def _close_step(self, scene: RigScene, u: float) -> None:
+        """Advance each open finger along the synergy; freeze it at its first contact with the glass."""
+        for link in scene.object_contacts(self.glass):
+            finger = self.finger_of_link.get(link)
+            if finger is not None:
+                self.touched[finger] = True
+        self.stop = np.where(self.touched, self.stop, min(1.0, 1.25 * u))
+
+    def _grip(self, squeeze: float = 1.0) -> FloatArray:
+        """Synergy per finger: where it stopped, plus the squeeze (ramped in over the last fifth of the close)."""
+        return np.minimum(1.0, self.stop + squeeze * self.config.squeeze * self.touched)
+
+    def _lift_height(self) -> float:
+        """EE rise (m) that takes the glass's lowest point above the target's rim, with a margin for its tilt in hand."""
+        return rim_height(self.target_spec) + self.config.lift_clearance_m + 0.04
+
+    def _revolved(self, points_rz: FloatArray) -> FloatArray:
+        """Object-frame points (n * 16, 3) of (r, z) profile points revolved about the glass axis."""
+        angles = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+        r, z = points_rz[:, :1], points_rz[:, 1:]
+        return np.stack([r * np.cos(angles), r * np.sin(angles), np.broadcast_to(z, r.shape * np.array([1, 16]))],
+                        axis=-1).reshape(-1, 3)
+
+    def _plan_pour(self, scene: RigScene, lifted: FloatArray) -> None:
+        """Fix the grasp as measured now, and the pose over the target: the lip the water will leave by
+        (the rim point lowest once tilted) above the target's centre, the whole glass above its rim."""
+        c = self.config
+        glass = base_from_glass(scene.client, self.glass)
+        self.ee_from_glass = invert_pose(scene.ee_pose()) @ glass
+        self.grasped = bool(scene.object_contacts(self.glass)) and glass[2, 3] - self.glass_z0 > 0.5 * self._lift_height()
+        base_from_glass_lifted = lifted @ self.ee_from_glass
+        rim = self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]]))
+        rim_world = transform_points(base_from_glass_lifted, rim)
+        tilted = rim_world @ matrix_from_axis_angle(self.tilt_axis, self.tilt).T
+        lip = rim_world[int(np.argmin(tilted[:, 2]))]
+        # The water rolls out along the tilted glass's axis: aim the lip short of the centre by the carry of that flow.
+        mouth = matrix_from_axis_angle(self.tilt_axis, self.tilt) @ base_from_glass_lifted[:3, 2]
+        flow = np.array([mouth[0], mouth[1], 0.0])
+        hull = transform_points(base_from_glass_lifted, self._revolved(np.asarray(self.spec.outer_profile)))
+        target = base_from_glass(scene.client, self.target)[:3, 3]
+        lowest = hull[:, 2].min() - lip[2]  # lowest point of the glass relative to the lip (< 0)
+        aim = target[:2] - c.flow_lead_m * flow[:2] / max(np.linalg.norm(flow[:2]), 1e-9)
+        self.pivot = np.array([aim[0], aim[1], rim_height(self.target_spec) + c.lift_clearance_m - lowest])
+        self.target_xy0 = target[:2].copy()
+        self.base_from_pour = _translate(lifted, self.pivot - lip)
+        self.drop_m = c.pour_drop_m * (-lowest)
+
+    # -- judging -----------------------------------------------------------------------------
+
+    def observe(self, t_s: float, scene: RigScene) -> None:
+        dt = t_s - self.last_t
+        self.last_t = t_s
+        if self.ee_from_glass is None or not self.grasped:
+            return
+        # Slip: how far the gripped section of the glass (its axis at the grasp height) moved on the palm.
+        gripped = np.array([0.0, 0.0, self.grasp_height_m, 1.0])
+        ee_from_glass = invert_pose(scene.ee_pose()) @ base_from_glass(scene.client, self.glass)
+        moved = (ee_from_glass @ gripped - self.ee_from_glass @ gripped)[:3]
+        self.max_slip_m = max(self.max_slip_m, float(np.linalg.norm(moved)))
+        self.contact_lost_s = 0.0 if scene.object_contacts(self.glass) else self.contact_lost_s + dt
+        if self.contact_lost_s > self.config.max_contact_loss_s or self.max_slip_m > self.config.max_slip_m:
+            self.dropped = True
+        axis = base_from_glass(scene.client, self.glass)[:3, 2]
+        self.max_tilt_rad = max(self.max_tilt_rad, float(np.arccos(np.clip(axis[2], -1.0, 1.0))))
+
+    def outcome(self, scene: RigScene) -> Outcome:
+        c = self.config
+        positions = np.array([pybullet.getBasePositionAndOrientation(b, physicsClientId=scene.client)[0]
+                              for b in self.particles])
+        inside = inside_container(self.target_spec, base_from_glass(scene.client, self.target), positions)
+        fraction = float(inside.mean()) if len(inside) else 0.0
+        glass_z = float(base_from_glass(scene.client, self.glass)[2, 3])
+        held = bool(scene.object_contacts(self.glass)) and glass_z > c.min_glass_height_m
+        metrics = {"poured_fraction": fraction, "particles": float(len(inside)), "max_slip_m": self.max_slip_m,
+                   "max_tilt_deg": float(np.degrees(self.max_tilt_rad)), "glass_height_m": glass_z,
+                   "fingers_touched": float(self.touched.sum()),
+                   "target_moved_m": float(np.linalg.norm(base_from_glass(scene.client, self.target)[:2, 3] - self.target_xy0))
+                   if self.ee_from_glass is not None else 0.0}
+        if self.ee_from_glass is None:
+            reason = "timeout"
+        elif not self.grasped:
+            reason = "never_grasped"
+        elif self.dropped or not held:
+            reason = "dropped"
+        elif self.last_t + 1e-6 < self.phase_end["return"]:
+            reason = "timeout"
+        elif fraction < c.min_poured_fraction:
+            reason = "spilled"
+        else:
+            reason = "poured"
+        success = reason == "poured"
+        return Outcome(success, reason, 1.0 if success else 0.0, metrics)
