@@ -11,7 +11,7 @@ from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 
-SEED = 5  # succeeds: 11 of 11 particles in the measuring cup, 8 mm of slip
+SEED = 0  # succeeds: 14 of 14 particles in the measuring cup, 16 mm of slip
 
 
 class _OpensHandBeforeTilting:
