@@ -25,8 +25,9 @@ import numpy as np
 import open3d as o3d
 
 from transdex.geometry.fps import farthest_point_sample
-from transdex.geometry.pointcloud import DepthBackprojector, crop_box, transform_points, voxel_downsample
+from transdex.geometry.pointcloud import DepthBackprojector, crop_box, voxel_downsample
 from transdex.geometry.registration import register_icp
+from transdex.geometry.transforms import transform_points
 
 WIDTH, HEIGHT, FX, FY, CX, CY = 640, 480, 615.0, 615.0, 319.5, 239.5  # D435 colour-aligned, roughly
 BOXES = [

@@ -7,6 +7,8 @@ import os
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
+from types import TracebackType
+from typing import Self
 
 
 def _temporary_sibling(path: Path) -> Path:
@@ -38,6 +40,28 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         _remove(old)
     else:
         os.replace(tmp, path)
+
+
+class AtomicWriter:
+    """Context-manager half of a writer whose ``self._stack`` holds its ``atomic_path``: ``close()`` on
+    success; on an exception the stack unwinds with it, so atomic_path removes the temporary instead of
+    renaming it and no half-written file remains."""
+
+    _stack: contextlib.ExitStack
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._stack.__exit__(exc_type, exc, tb)
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

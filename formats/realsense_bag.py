@@ -9,6 +9,8 @@ Python ``rosbags`` package; opening a bag checks every image header, then images
 
 from __future__ import annotations
 
+import struct
+
 import logging
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import ExitStack
@@ -24,7 +26,8 @@ from rosbags.rosbag1 import Reader, ReaderError, Writer
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-from formats.atomic import atomic_path
+from formats.atomic import AtomicWriter, atomic_path
+from formats.camera import CameraIntrinsics
 from formats.errors import FormatError
 from formats.timeseries import Locate, check_increasing
 
@@ -43,18 +46,6 @@ NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics of one image stream, in pixels (camera_info K, no distortion kept)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-
-@dataclass(frozen=True)
 class _Stream:
     """What an image topic must hold: its encoding and the numpy layout of one pixel."""
 
@@ -63,19 +54,20 @@ class _Stream:
     encoding: str
     dtype: str  # little-endian numpy dtype of one channel
     channels: int
+    name: str  # "depth" or "color", as iter_images labels its images
 
     def shape(self, intrinsics: CameraIntrinsics) -> tuple[int, ...]:
         return (intrinsics.height, intrinsics.width) + ((self.channels,) if self.channels > 1 else ())
 
 
-DEPTH = _Stream(DEPTH_TOPIC, DEPTH_INFO_TOPIC, "16UC1", "<u2", 1)
-COLOR = _Stream(COLOR_TOPIC, COLOR_INFO_TOPIC, "rgb8", "u1", 3)
+DEPTH = _Stream(DEPTH_TOPIC, DEPTH_INFO_TOPIC, "16UC1", "<u2", 1, "depth")
+COLOR = _Stream(COLOR_TOPIC, COLOR_INFO_TOPIC, "rgb8", "u1", 3, "color")
 
 
 _CHUNK_COMPRESSION = {"lz4": Writer.CompressionFormat.LZ4, "bz2": Writer.CompressionFormat.BZ2}
 
 
-class RealSenseBagWriter:
+class RealSenseBagWriter(AtomicWriter):
     """Writes depth and color frames to a RealSense-layout bag under a temporary name, renamed at close."""
 
     def __init__(self, path: Path, intrinsics: CameraIntrinsics, stack: ExitStack, bag: Writer, typestore: Typestore):
@@ -151,18 +143,6 @@ class RealSenseBagWriter:
         self._stack.close()
         logger.info("wrote %d RealSense frames to %s", self.frames, self.path)
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            # The rosbags writer aborts and atomic_path removes the temporary file: no half-written bag remains.
-            self._stack.__exit__(exc_type, exc, tb)
-
     def _write(self, topic: str, stamp_ns: int, message: object) -> None:
         raw = self._typestore.serialize_ros1(message, self._connections[topic].msgtype)
         self._bag.write(self._connections[topic], stamp_ns, raw)
@@ -224,19 +204,53 @@ class RealSenseBag:
         self.intrinsics = self._read_intrinsics(DEPTH_INFO_TOPIC)  # depth stream's
         self.color_intrinsics = self._read_intrinsics(COLOR_INFO_TOPIC)
         self.depth_scale_m = self._read_depth_scale()  # meters per depth unit
-        self.depth_stamps_s = self._scan(DEPTH, self.intrinsics)  # (N,) s, camera clock
-        self.color_stamps_s = self._scan(COLOR, self.color_intrinsics)  # (M,) s, camera clock
+        stamps = self._scan()
+        self.depth_stamps_s = stamps[DEPTH.topic]  # (N,) s, camera clock
+        self.color_stamps_s = stamps[COLOR.topic]  # (M,) s, camera clock
 
     def iter_depth(self, indices: Iterable[int] | None = None) -> Iterator[tuple[float, npt.NDArray[np.uint16]]]:
         """Yield ``(t_s, depth)`` with depth (H, W) uint16 in depth units (x depth_scale_m for meters), read-only.
 
         With ``indices``, only those messages are deserialised; they come in stream order.
         """
-        return self._iter(DEPTH, self.intrinsics, self.depth_stamps_s, indices)
+        for _, _, t_s, image in self.iter_images(indices, ()):
+            yield t_s, image
 
     def iter_color(self, indices: Iterable[int] | None = None) -> Iterator[tuple[float, npt.NDArray[np.uint8]]]:
         """Yield ``(t_s, color)`` with color (H, W, 3) uint8 RGB, read-only; ``indices`` as in ``iter_depth``."""
-        return self._iter(COLOR, self.color_intrinsics, self.color_stamps_s, indices)
+        for _, _, t_s, image in self.iter_images((), indices):
+            yield t_s, image
+
+    def iter_images(
+        self, depth_indices: Iterable[int] | None = None, color_indices: Iterable[int] | None = None
+    ) -> Iterator[tuple[str, int, float, np.ndarray]]:
+        """Yield ``("depth" | "color", index, t_s, image)`` for the wanted messages of both streams in
+        one pass over the bag, in file (time) order; ``None`` wants every message of that stream.
+
+        Images are read-only views of the message bytes: nothing is deserialised or copied.
+        """
+        streams = {DEPTH.topic: (DEPTH, self.intrinsics, self.depth_stamps_s, depth_indices),
+                   COLOR.topic: (COLOR, self.color_intrinsics, self.color_stamps_s, color_indices)}
+        wanted, last, counts = {}, {}, {topic: 0 for topic in streams}
+        for topic, (_, _, stamps_s, indices) in streams.items():
+            wanted[topic] = None if indices is None else _checked_indices(indices, len(stamps_s))
+            last[topic] = len(stamps_s) - 1 if wanted[topic] is None else max(wanted[topic], default=-1)
+        topics = [self._connections[t] for t in streams if last[t] >= 0]
+        if not topics:
+            return
+        for connection, _, raw in self._reader.messages(topics):
+            topic = connection.topic
+            i = counts[topic]
+            counts[topic] += 1
+            if i > last[topic]:
+                continue
+            if wanted[topic] is None or i in wanted[topic]:
+                stream, intrinsics, stamps_s, _ = streams[topic]
+                offset = _image_header(raw).data_offset
+                image = np.frombuffer(raw, dtype=stream.dtype, count=int(np.prod(stream.shape(intrinsics))), offset=offset)
+                yield stream.name, i, float(stamps_s[i]), image.reshape(stream.shape(intrinsics))
+            if all(counts[t] > last[t] for t in streams):
+                return
 
     def close(self) -> None:
         self._reader.close()
@@ -269,12 +283,11 @@ class RealSenseBag:
     def _read_intrinsics(self, topic: str) -> CameraIntrinsics:
         info = self._first(topic, INFO_TYPE)
         k = [float(v) for v in info.K]
-        intrinsics = CameraIntrinsics(
-            width=int(info.width), height=int(info.height), fx=k[0], fy=k[4], cx=k[2], cy=k[5]
-        )
-        if intrinsics.width < 1 or intrinsics.height < 1 or not (np.isfinite(k).all() and k[0] > 0 and k[4] > 0):
-            raise FormatError(self.path, f'topic "{topic}"', f"{intrinsics}", "a positive image size and focal lengths")
-        return intrinsics
+        width, height = int(info.width), int(info.height)
+        if width < 1 or height < 1 or not (np.isfinite(k).all() and k[0] > 0 and k[4] > 0):
+            found = f"CameraIntrinsics(width={width}, height={height}, fx={k[0]}, fy={k[4]}, cx={k[2]}, cy={k[5]})"
+            raise FormatError(self.path, f'topic "{topic}"', found, "a positive image size and focal lengths")
+        return CameraIntrinsics(width=width, height=height, fx=k[0], fy=k[4], cx=k[2], cy=k[5])
 
     def _read_depth_scale(self) -> float:
         if DEPTH_UNITS_TOPIC not in self._connections:
@@ -286,55 +299,63 @@ class RealSenseBag:
             )
         return scale
 
-    def _scan(self, stream: _Stream, intrinsics: CameraIntrinsics) -> npt.NDArray[np.float64]:
-        """Check every image's encoding and size against camera_info; return the (N,) header stamps in s."""
-        height, width = intrinsics.height, intrinsics.width
-        step = width * stream.channels * np.dtype(stream.dtype).itemsize
-        stamps_ns = []
-        locate = _message_locator(stream.topic)
-        for i, (_, _, raw) in enumerate(self._reader.messages([self._connections[stream.topic]])):
-            image = self._typestore.deserialize_ros1(raw, IMAGE_TYPE)
-            found = (
-                image.encoding,
-                int(image.height),
-                int(image.width),
-                int(image.step),
-                len(image.data),
-                int(image.is_bigendian),
-            )
-            expected = (stream.encoding, height, width, step, step * height, 0)
+    def _scan(self) -> dict[str, npt.NDArray[np.float64]]:
+        """Check every image's encoding and size against camera_info in one pass over both streams,
+        reading only the message headers; return each stream's (N,) header stamps in s."""
+        checks = {}
+        for stream, intrinsics in ((DEPTH, self.intrinsics), (COLOR, self.color_intrinsics)):
+            step = intrinsics.width * stream.channels * np.dtype(stream.dtype).itemsize
+            checks[stream.topic] = (stream, (stream.encoding, intrinsics.height, intrinsics.width, step, step * intrinsics.height, 0))
+        stamps_ns: dict[str, list[int]] = {topic: [] for topic in checks}
+        for connection, _, raw in self._reader.messages([self._connections[t] for t in checks]):
+            stream, expected = checks[connection.topic]
+            i = len(stamps_ns[connection.topic])
+            header = _image_header(raw)
+            found = (header.encoding, header.height, header.width, header.step, header.data_length, header.is_bigendian)
             if found[0] != expected[0]:
-                raise FormatError(self.path, locate(i), f'encoding "{image.encoding}"', f'"{stream.encoding}"')
+                raise FormatError(self.path, _message_locator(stream.topic)(i), f'encoding "{found[0]}"', f'"{expected[0]}"')
             if found != expected:
                 raise FormatError(
                     self.path,
-                    locate(i),
+                    _message_locator(stream.topic)(i),
                     f"{found[2]}x{found[1]} image, step {found[3]}, {found[4]} bytes, big-endian {found[5]}",
-                    f"{width}x{height}, step {step}, {step * height} bytes, little-endian (camera_info)",
+                    f"{expected[2]}x{expected[1]}, step {expected[3]}, {expected[4]} bytes, little-endian (camera_info)",
                 )
-            stamps_ns.append(image.header.stamp.sec * NS_PER_S + image.header.stamp.nanosec)
-        stamps = np.array(stamps_ns, dtype=np.int64)
-        check_increasing(self.path, stamps, "header.stamp (ns)", locate)  # in integer ns: exact, unlike float s
-        return stamps / NS_PER_S
+            stamps_ns[connection.topic].append(header.stamp_ns)
+        result = {}
+        for topic, values in stamps_ns.items():
+            stamps = np.array(values, dtype=np.int64)
+            # In integer ns: exact, unlike float seconds.
+            check_increasing(self.path, stamps, "header.stamp (ns)", _message_locator(topic))
+            result[topic] = stamps / NS_PER_S
+        return result
 
-    def _iter(
-        self,
-        stream: _Stream,
-        intrinsics: CameraIntrinsics,
-        stamps_s: npt.NDArray[np.float64],
-        indices: Iterable[int] | None,
-    ) -> Iterator[tuple[float, np.ndarray]]:
-        wanted = None if indices is None else _checked_indices(indices, len(stamps_s))
-        last = len(stamps_s) - 1 if wanted is None else max(wanted, default=-1)
-        shape = stream.shape(intrinsics)
-        if last < 0:
-            return
-        for i, (_, _, raw) in enumerate(self._reader.messages([self._connections[stream.topic]])):
-            if wanted is None or i in wanted:
-                image = self._typestore.deserialize_ros1(raw, IMAGE_TYPE)
-                yield float(stamps_s[i]), np.frombuffer(image.data, dtype=stream.dtype).reshape(shape)
-            if i == last:
-                return
+
+@dataclass(frozen=True)
+class _ImageHeader:
+    """The fields of a serialised sensor_msgs/Image that come before its pixels."""
+
+    stamp_ns: int
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data_length: int
+    data_offset: int  # byte offset of the pixels in the message
+
+
+def _image_header(raw: bytes | memoryview) -> _ImageHeader:
+    """Parse a ROS1 sensor_msgs/Image's header fields without copying its pixels (ROS1 serialisation:
+    little-endian, strings and arrays prefixed by a uint32 length)."""
+    _, sec, nsec, frame_id_length = struct.unpack_from("<IIII", raw, 0)
+    offset = 16 + frame_id_length
+    height, width, encoding_length = struct.unpack_from("<III", raw, offset)
+    offset += 12
+    encoding = bytes(raw[offset : offset + encoding_length]).decode("ascii", errors="replace")
+    offset += encoding_length
+    is_bigendian, step, data_length = struct.unpack_from("<BII", raw, offset)
+    return _ImageHeader(sec * NS_PER_S + nsec, height, width, encoding, is_bigendian, step, data_length, offset + 9)
 
 
 def open_realsense_bag(path: str | Path) -> RealSenseBag:

@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from formats.camera import CameraIntrinsics
 from formats.errors import FormatError
 from formats.schema import validate
 
@@ -161,9 +162,9 @@ class CameraSpec:
     depth_scale_m: float  # metres per depth unit (0.001: uint16 millimetres)
     rate_hz: float
 
-    def intrinsics(self) -> FloatArray:
-        """The (3, 3) camera matrix K in pixels."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+    def intrinsics(self) -> CameraIntrinsics:
+        """The pinhole intrinsics of this camera's depth stream (``.matrix`` is K)."""
+        return CameraIntrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
 
 @dataclass(frozen=True)

@@ -21,13 +21,12 @@ from collections.abc import Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import BinaryIO, Self
+from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
 
-from formats.atomic import atomic_path
+from formats.atomic import AtomicWriter, atomic_path
 from formats.errors import FormatError
 from formats.timeseries import Locate, check_finite, check_increasing, require_choice
 
@@ -58,7 +57,7 @@ def record_dtype(taxels: int) -> np.dtype:
     return np.dtype([("t_s", TIME_DTYPE), ("forces", FORCE_DTYPE, (taxels, len(AXES)))])
 
 
-class TactileLogWriter:
+class TactileLogWriter(AtomicWriter):
     """Appends frames to a ``.tactile`` log under a temporary name, renamed into place at close.
 
     Use as a context manager: ``with TactileLogWriter.create(path, pads, counts) as log: log.add_frame(t, f)``.
@@ -110,18 +109,6 @@ class TactileLogWriter:
         """Finish the file and rename it into place."""
         self._stack.close()
         logger.info("wrote %d tactile frames to %s", self.frames, self.path)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            # Let atomic_path see the exception, so it removes the temporary file instead of renaming it.
-            self._stack.__exit__(exc_type, exc, tb)
 
 
 def encode_header(pad_names: tuple[str, ...], taxels_per_pad: tuple[int, ...]) -> bytes:

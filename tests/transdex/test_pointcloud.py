@@ -8,10 +8,9 @@ from transdex.geometry.pointcloud import (
     backproject_depth,
     crop_box,
     crop_box_in_frame,
-    invert_pose,
-    transform_points,
     voxel_downsample,
 )
+from transdex.geometry.transforms import invert_pose, transform_points
 
 FX, FY, CX, CY, W, H = 600.0, 610.0, 319.5, 241.25, 640, 480
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from transdex.geometry.pointcloud import transform_points
 from transdex.geometry.registration import register_icp
+from transdex.geometry.transforms import transform_points
 
 
 def _table_scene(rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Point clouds from depth images: back-projection, rigid transforms, box crops, voxel downsampling.
+"""Point clouds from depth images: back-projection, box crops, voxel downsampling.
 
 Frames: back-projected points are in the camera optical frame (OpenCV: x right, y down, z forward,
 metres). Pixel convention: integer pixel (u, v) is the centre of column u, row v, and the principal
@@ -12,6 +12,8 @@ import logging
 
 import numpy as np
 import numpy.typing as npt
+
+from transdex.geometry.transforms import invert_pose, transform_points
 
 logger = logging.getLogger(__name__)
 
@@ -98,32 +100,6 @@ def backproject_depth(
     height, width = depth_mm.shape
     projector = DepthBackprojector(fx, fy, cx, cy, width, height, stride)
     return projector(depth_mm, depth_scale_m, min_depth_m=min_depth_m, max_depth_m=max_depth_m)
-
-
-def transform_points(
-    a_from_b: npt.NDArray[np.floating], points: npt.NDArray[np.floating]
-) -> npt.NDArray[np.floating]:
-    """Points expressed in frame b, (N, 3), mapped into frame a by the (4, 4) pose ``a_from_b``.
-
-    Returns (N, 3) in the dtype of ``points`` (float32 clouds stay float32).
-    """
-    rotation = a_from_b[:3, :3].astype(points.dtype)
-    translation = a_from_b[:3, 3].astype(points.dtype)
-    # Column by column: a (N, 3) @ (3, 3) matmul measured 5-40x slower on 240k points here.
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    moved = np.empty((points.shape[0], 3), dtype=points.dtype)
-    for row in range(3):
-        moved[:, row] = x * rotation[row, 0] + y * rotation[row, 1] + z * rotation[row, 2] + translation[row]
-    return moved
-
-
-def invert_pose(a_from_b: npt.NDArray[np.floating]) -> npt.NDArray[np.float64]:
-    """(4, 4) rigid pose ``b_from_a`` of a rigid ``a_from_b`` (rotation transposed, no matrix inverse)."""
-    rotation = a_from_b[:3, :3]
-    inverse = np.eye(4)
-    inverse[:3, :3] = rotation.T
-    inverse[:3, 3] = -rotation.T @ a_from_b[:3, 3]
-    return inverse
 
 
 def crop_box(

@@ -1,6 +1,7 @@
 """Rotations and rigid poses: xyzw quaternions, rotation vectors, 4x4 matrices and the 6-D EE pose.
 
-Every function is vectorised over leading axes (``...``) and works in float64.
+Every function is vectorised over leading axes (``...``) and works in float64, except ``transform_points``,
+which keeps a float32 cloud float32.
 
 The 6-D end-effector pose (the paper's arm action a_a in R^6, and the first six numbers of the state s)
 is ``[x, y, z, rx, ry, rz]``: the palm position in the arm base frame (m), then the rotation vector
@@ -185,11 +186,23 @@ def invert_pose(matrix: npt.ArrayLike) -> FloatArray:
     return out
 
 
-def transform_points(matrix: npt.ArrayLike, points: npt.ArrayLike) -> FloatArray:
-    """Apply poses (..., 4, 4) to points (..., N, 3)."""
-    m = np.asarray(matrix, dtype=np.float64)
-    p = np.asarray(points, dtype=np.float64)
-    return p @ np.swapaxes(m[..., :3, :3], -1, -2) + m[..., None, :3, 3]
+def transform_points(a_from_b: npt.ArrayLike, points: npt.ArrayLike) -> npt.NDArray[np.floating]:
+    """Points (..., N, 3) in frame b mapped into frame a by the poses ``a_from_b`` (..., 4, 4).
+
+    Returns (..., N, 3) in the dtype of floating ``points`` (float32 clouds stay float32), else float64.
+    """
+    p = np.asarray(points)
+    if not np.issubdtype(p.dtype, np.floating):
+        p = p.astype(np.float64)
+    m = np.asarray(a_from_b).astype(p.dtype, copy=False)
+    rotation, translation = m[..., :3, :3], m[..., :3, 3]
+    # Column by column: a (N, 3) @ (3, 3) matmul measured 5-40x slower on 240k points.
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    moved = np.empty(np.broadcast_shapes(m.shape[:-2] + (1,), p.shape[:-1]) + (3,), dtype=p.dtype)
+    for row in range(3):
+        moved[..., row] = (x * rotation[..., row, 0, None] + y * rotation[..., row, 1, None]
+                           + z * rotation[..., row, 2, None] + translation[..., row, None])
+    return moved
 
 
 def pose6_from_matrix(matrix: npt.ArrayLike, reference_rotation: npt.ArrayLike) -> FloatArray:

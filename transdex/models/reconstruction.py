@@ -30,6 +30,7 @@ import torch.nn.functional as F
 
 from formats.errors import ConfigError
 from transdex.geometry.grouping import gather_points, group_patches
+from transdex.models.attention import Block
 from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.training.config import config_from_dict, config_to_dict
 
@@ -154,55 +155,6 @@ class MiniPointNet(nn.Module):
         return self.second(torch.cat([local, pooled], dim=-1)).amax(dim=2)
 
 
-class Attention(nn.Module):
-    """Multi-head attention of ``x`` over ``context`` (itself for self-attention)."""
-
-    def __init__(self, dim: int, heads: int):
-        super().__init__()
-        self.heads = heads
-        self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
-        self.proj = nn.Linear(dim, dim)
-
-    def forward(self, x: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        B, T, C = x.shape
-        S = context.shape[1]
-        hs = C // self.heads
-        q = self.q(x).view(B, T, self.heads, hs).transpose(1, 2)  # (B, nh, T, hs)
-        k, v = self.kv(context).view(B, S, 2, self.heads, hs).permute(2, 0, 3, 1, 4)  # 2 x (B, nh, S, hs)
-        y = F.scaled_dot_product_attention(q, k, v)  # (B, nh, T, hs)
-        return self.proj(y.transpose(1, 2).reshape(B, T, C))
-
-
-class EncoderBlock(nn.Module):
-    """Pre-norm Transformer block: self-attention over the visible tokens, then an MLP."""
-
-    def __init__(self, dim: int, heads: int, mlp_ratio: float):
-        super().__init__()
-        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
-        self.attn = Attention(dim, heads)
-        self.mlp = MLP([dim, int(dim * mlp_ratio), dim])
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.norm1(x)
-        x = x + self.attn(h, h)
-        return x + self.mlp(self.norm2(x))
-
-
-class DecoderBlock(nn.Module):
-    """Queries cross-attend to the encoder output; no query-query attention, so queries are independent."""
-
-    def __init__(self, dim: int, heads: int, mlp_ratio: float):
-        super().__init__()
-        self.norm_q, self.norm_kv, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim), nn.LayerNorm(dim)
-        self.attn = Attention(dim, heads)
-        self.mlp = MLP([dim, int(dim * mlp_ratio), dim])
-
-    def forward(self, q: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        q = q + self.attn(self.norm_q(q), self.norm_kv(memory))
-        return q + self.mlp(self.norm2(q))
-
-
 # ---------------------------------------------------------------- encoder (exported to the policy)
 
 @dataclass
@@ -225,7 +177,7 @@ class ReconstructionEncoder(nn.Module):
         self.pos_embed = MLP([3, 128, D])  # positional embedding of the patch centres
         self.cls_token = nn.Parameter(torch.zeros(1, 1, D))
         self.cls_pos = nn.Parameter(torch.zeros(1, 1, D))
-        self.blocks = nn.ModuleList([EncoderBlock(D, config.num_heads, config.mlp_ratio) for _ in range(config.depth)])
+        self.blocks = nn.ModuleList([Block(D, config.num_heads, int(D * config.mlp_ratio)) for _ in range(config.depth)])
         self.norm = nn.LayerNorm(D)
 
     def group(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -277,7 +229,7 @@ class QueryDecoder(nn.Module):
         super().__init__()
         D = config.embed_dim
         self.query_embed = MLP([3, 128, D])
-        self.blocks = nn.ModuleList([DecoderBlock(D, config.num_heads, config.mlp_ratio)
+        self.blocks = nn.ModuleList([Block(D, config.num_heads, int(D * config.mlp_ratio), cross=True)
                                      for _ in range(config.decoder_depth)])
         self.norm = nn.LayerNorm(D)
         self.head = nn.Linear(D, 1)

@@ -27,6 +27,7 @@ from torch import nn
 from formats.errors import ConfigError
 from transdex import keys
 from transdex.models import reconstruction
+from transdex.models.attention import Block
 from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
 from transdex.models.scheduler import NoiseScheduler, SchedulerConfig
@@ -244,41 +245,6 @@ class ForceImageEncoder(nn.Module):
 
 # ------------------------------------------------------------------------------------------ fusion
 
-class Attention(nn.Module):
-    """Multi-head attention of queries x (B, Nq, D) over context (B, Nk, D)."""
-
-    def __init__(self, dim: int, heads: int):
-        super().__init__()
-        self.heads = heads
-        self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
-        self.out = nn.Linear(dim, dim)
-
-    def forward(self, x: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        B, Nq, D = x.shape
-        q = self.q(x).reshape(B, Nq, self.heads, D // self.heads).transpose(1, 2)  # (B, nh, Nq, hs)
-        k, v = self.kv(context).reshape(B, -1, 2, self.heads, D // self.heads).permute(2, 0, 3, 1, 4)  # (B, nh, Nk, hs)
-        y = F.scaled_dot_product_attention(q, k, v)  # (B, nh, Nq, hs)
-        return self.out(y.transpose(1, 2).reshape(B, Nq, D))
-
-
-class FusionBlock(nn.Module):
-    """Pre-norm Transformer block: x += Attn(LN(x), LN(context)); x += FFN(LN(x)). Self-attention when context is x."""
-
-    def __init__(self, dim: int, heads: int, ffn_dim: int):
-        super().__init__()
-        self.norm_x = nn.LayerNorm(dim)
-        self.norm_context = nn.LayerNorm(dim)
-        self.attention = Attention(dim, heads)
-        self.norm_ffn = nn.LayerNorm(dim)
-        self.ffn = nn.Sequential(nn.Linear(dim, ffn_dim), nn.GELU(), nn.Linear(ffn_dim, dim))
-
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None) -> torch.Tensor:
-        h = self.norm_x(x)
-        x = x + self.attention(h, h if context is None else self.norm_context(context))
-        return x + self.ffn(self.norm_ffn(x))
-
-
 class Fusion(nn.Module):
     """M rounds of F_s^(m) = SelfAttn(F_s^(m-1)), F_c^(m) = CrossAttn(F_c^(m-1), F_s^(m))."""
 
@@ -288,8 +254,8 @@ class Fusion(nn.Module):
         self.num_s = num_s
         self.time_embedding = nn.Parameter(torch.zeros(config.obs_T, 1, D))  # which frame of the window
         self.modality_embedding = nn.Parameter(torch.zeros(num_s + num_c, D))  # which token of a frame
-        self.self_blocks = nn.ModuleList([FusionBlock(D, config.num_heads, config.ffn_dim) for _ in range(config.fusion_rounds)])
-        self.cross_blocks = nn.ModuleList([FusionBlock(D, config.num_heads, config.ffn_dim) for _ in range(config.fusion_rounds)])
+        self.self_blocks = nn.ModuleList([Block(D, config.num_heads, config.ffn_dim) for _ in range(config.fusion_rounds)])
+        self.cross_blocks = nn.ModuleList([Block(D, config.num_heads, config.ffn_dim, cross=True) for _ in range(config.fusion_rounds)])
         self.norm_s = nn.LayerNorm(D)
         self.norm_c = nn.LayerNorm(D)
 

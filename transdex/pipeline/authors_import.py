@@ -20,7 +20,7 @@ from transdex.geometry.fps import farthest_point_sample
 from transdex.geometry.tactile import image_to_forces
 from transdex.geometry.transforms import pose6_from_matrix, pose_matrix, quat_from_rotvec
 from transdex.pipeline.config import ConvertConfig
-from transdex.pipeline.observations import shape_meta
+from transdex.pipeline.observations import shape_meta, strongest_points
 from transdex.robot.assembly import RobotModel
 
 logger = logging.getLogger(__name__)
@@ -91,16 +91,9 @@ def tactile_frame(
         nearest = np.argmin(distances, axis=1)
         matched = distances[np.arange(points.shape[0]), nearest] <= 0.5 * min(p.pitch_m for p in rig.tactile.pads)
         forces[matched] = tactile_forces[nearest[matched]]
-    order = np.argsort(-forces[:, 2], kind="stable")[:k]
-    positions = np.zeros((k, 3), dtype=np.float32)
-    point_forces = np.zeros((k, 3), dtype=np.float32)
-    mask = np.zeros(k, dtype=bool)
-    positions[: order.size] = points[order]
-    point_forces[: order.size] = forces[order]
-    mask[: order.size] = True
     if points.shape[0] > k:
         logger.debug("%d red points, kept %d", points.shape[0], k)
-    return positions, mask, point_forces
+    return strongest_points(points, forces, k)
 
 
 def _global_cloud(cloud: npt.NDArray[np.float32], count: int) -> npt.NDArray[np.float32]:

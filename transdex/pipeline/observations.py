@@ -16,9 +16,10 @@ import numpy.typing as npt
 from formats.rig import CameraSpec, Rig
 from transdex import keys
 from transdex.geometry.fps import farthest_point_sample, farthest_point_sample_open3d
-from transdex.geometry.pointcloud import DepthBackprojector, crop_box, crop_box_in_frame, transform_points
+from transdex.geometry.pointcloud import DepthBackprojector, crop_box, crop_box_in_frame
 from transdex.geometry.registration import register_icp
 from transdex.geometry.tactile import forces_to_image
+from transdex.geometry.transforms import transform_points
 from transdex.pipeline.config import ConvertConfig
 from transdex.robot.assembly import RobotModel
 
@@ -169,18 +170,8 @@ class ObservationBuilder:
 
         Returns positions (k, 3) base frame, mask (k,), forces (k, 3).
         """
-        k = self.config.tactile_points
-        normal = tactile_forces[:, 2]
-        pressed = np.flatnonzero(normal > self.config.tactile_threshold_n)
-        # Strongest first; ties keep taxel order, so the choice is deterministic.
-        pressed = pressed[np.argsort(-normal[pressed], kind="stable")][:k]
-        positions = np.zeros((k, 3), dtype=np.float32)
-        forces = np.zeros((k, 3), dtype=np.float32)
-        mask = np.zeros(k, dtype=bool)
-        positions[: pressed.size] = taxel_positions[pressed]
-        forces[: pressed.size] = tactile_forces[pressed]
-        mask[: pressed.size] = True
-        return positions, mask, forces
+        pressed = tactile_forces[:, 2] > self.config.tactile_threshold_n
+        return strongest_points(taxel_positions[pressed], tactile_forces[pressed], self.config.tactile_points)
 
     def _register(self, points: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray]) -> None:
         """Re-estimate each non-reference camera's correction every ``icp_every`` frames."""
@@ -199,6 +190,23 @@ class ObservationBuilder:
                 # open3d's ICP sums in parallel, so its last bits vary run to run; rounding to 1e-9
                 # (a nanometre, a nanoradian) makes the output bytes reproducible.
                 self._corrections[name] = np.round(result.target_from_source, ICP_DECIMALS)
+
+
+def strongest_points(
+    positions: npt.NDArray[np.floating], forces: npt.NDArray[np.floating], k: int
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32]]:
+    """The k points (M, 3) of strongest normal force (M, 3), zero-padded: positions (k, 3), mask (k,), forces (k, 3).
+
+    Strongest first; ties keep the input order, so the choice is deterministic.
+    """
+    order = np.argsort(-forces[:, 2], kind="stable")[:k]
+    kept_positions = np.zeros((k, 3), dtype=np.float32)
+    kept_forces = np.zeros((k, 3), dtype=np.float32)
+    mask = np.zeros(k, dtype=bool)
+    kept_positions[: order.size] = positions[order]
+    kept_forces[: order.size] = forces[order]
+    mask[: order.size] = True
+    return kept_positions, mask, kept_forces
 
 
 def state_and_actions(

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet
 
+from formats.camera import CameraIntrinsics
 from formats.errors import ConfigError
 from transdex.geometry.transforms import invert_pose
 
@@ -27,40 +28,16 @@ logger = logging.getLogger(__name__)
 
 # OpenGL camera axes (x right, y up, z backward) expressed in the OpenCV optical frame.
 _OPENCV_FROM_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
+# Render clip planes (m).
+DEFAULT_NEAR_M = 0.05  # below the D435's 0.1 m minimum range, so nothing valid is clipped
+DEFAULT_FAR_M = 4.0  # beyond its 3 m maximum range
 
 
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixels (OpenCV K), image size in pixels, and the render clip planes."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-    near_m: float = 0.05  # below the D435's 0.1 m minimum range, so nothing valid is clipped
-    far_m: float = 4.0  # beyond its 3 m maximum range
-
-    def __post_init__(self) -> None:
-        if self.fx <= 0 or self.fy <= 0:
-            raise ConfigError("fx", f"fx={self.fx}, fy={self.fy}, expected > 0")
-        if self.width <= 0 or self.height <= 0:
-            raise ConfigError("width", f"{self.width}x{self.height}, expected a positive image size")
-        if not 0 < self.near_m < self.far_m:
-            raise ConfigError("near_m", f"near {self.near_m} m, far {self.far_m} m, expected 0 < near < far")
-
-    @classmethod
-    def d435_depth(cls, width: int = 640, height: int = 480) -> CameraIntrinsics:
-        """A D435 depth stream: 87 x 58 degree field of view (Intel datasheet), centred principal point."""
-        fx = 0.5 * width / np.tan(np.radians(87.0) / 2)
-        fy = 0.5 * height / np.tan(np.radians(58.0) / 2)
-        return cls(float(fx), float(fy), (width - 1) / 2, (height - 1) / 2, width, height)
-
-    @property
-    def matrix(self) -> npt.NDArray[np.float64]:
-        """(3, 3) OpenCV camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+def d435_depth(width: int = 640, height: int = 480) -> CameraIntrinsics:
+    """A D435 depth stream: 87 x 58 degree field of view (Intel datasheet), centred principal point."""
+    fx = 0.5 * width / np.tan(np.radians(87.0) / 2)
+    fy = 0.5 * height / np.tan(np.radians(58.0) / 2)
+    return CameraIntrinsics(width, height, float(fx), float(fy), (width - 1) / 2, (height - 1) / 2)
 
 
 @dataclass(frozen=True)
@@ -83,8 +60,10 @@ def view_matrix(base_from_camera: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return _OPENCV_FROM_OPENGL @ camera_from_base
 
 
-def projection_matrix(intrinsics: CameraIntrinsics) -> npt.NDArray[np.float64]:
-    """(4, 4) OpenGL projection matrix reproducing ``intrinsics`` exactly.
+def projection_matrix(
+    intrinsics: CameraIntrinsics, near_m: float = DEFAULT_NEAR_M, far_m: float = DEFAULT_FAR_M
+) -> npt.NDArray[np.float64]:
+    """(4, 4) OpenGL projection matrix reproducing ``intrinsics`` exactly, clipping at ``near_m``, ``far_m``.
 
     TinyRenderer samples its framebuffer column u at x_ndc = 2 u / W - 1 and row j (counted from the
     bottom) at y_ndc = 2 j / H - 1, then flips rows, so image row v sits at y_ndc = 1 - 2 (v + 1) / H
@@ -93,8 +72,10 @@ def projection_matrix(intrinsics: CameraIntrinsics) -> npt.NDArray[np.float64]:
     u = fx x / z + cx the third column carries the principal point offset; y is flipped because
     image rows grow downwards while NDC y grows upwards.
     """
+    if not 0 < near_m < far_m:
+        raise ConfigError("near_m", f"near {near_m} m, far {far_m} m, expected 0 < near < far")
     k = intrinsics
-    near, far = k.near_m, k.far_m
+    near, far = near_m, far_m
     return np.array(
         [
             [2 * k.fx / k.width, 0.0, 1 - 2 * k.cx / k.width, 0.0],
@@ -117,8 +98,11 @@ def render_camera(
     intrinsics: CameraIntrinsics,
     base_from_camera: npt.ArrayLike,
     hidden_bodies: Sequence[int] = (),
+    near_m: float = DEFAULT_NEAR_M,
+    far_m: float = DEFAULT_FAR_M,
 ) -> CameraRender:
-    """Render depth, colour and segmentation from a camera at ``base_from_camera`` (4, 4, OpenCV).
+    """Render depth, colour and segmentation from a camera at ``base_from_camera`` (4, 4, OpenCV),
+    clipping at ``near_m`` and ``far_m`` (m).
 
     ``hidden_bodies`` are left out of this frame (their visual alpha is set to 0, which TinyRenderer
     skips, then restored): render once with the glass and once hiding it to get the background depth
@@ -130,7 +114,7 @@ def render_camera(
             saved.append((body, shape[1], shape[7]))
             pybullet.changeVisualShape(body, shape[1], rgbaColor=[*shape[7][:3], 0.0], physicsClientId=client_id)
     view = view_matrix(base_from_camera)
-    projection = projection_matrix(intrinsics)
+    projection = projection_matrix(intrinsics, near_m, far_m)
     # pybullet reads both matrices as flat column-major lists.
     _, _, rgba, depth_buffer, segmentation = pybullet.getCameraImage(
         intrinsics.width,
@@ -144,7 +128,7 @@ def render_camera(
         pybullet.changeVisualShape(body, link, rgbaColor=list(rgba_color), physicsClientId=client_id)
     shape = (intrinsics.height, intrinsics.width)
     return CameraRender(
-        depth_m=depth_from_buffer(np.reshape(depth_buffer, shape), intrinsics.near_m, intrinsics.far_m),
+        depth_m=depth_from_buffer(np.reshape(depth_buffer, shape), near_m, far_m),
         rgb=np.ascontiguousarray(np.reshape(rgba, shape + (4,))[..., :3], dtype=np.uint8),
         segmentation=np.reshape(segmentation, shape).astype(np.int32),
     )

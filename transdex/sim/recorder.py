@@ -22,7 +22,6 @@ import numpy.typing as npt
 from formats.atomic import atomic_path
 from formats.manus_csv import MANUS_CHANNELS, GloveLog, write_manus_csv
 from formats.motive_csv import MotiveTake, RigidBodyTrack, write_motive_csv
-from formats.realsense_bag import CameraIntrinsics as BagIntrinsics
 from formats.realsense_bag import RealSenseBagWriter
 from formats.rig import CameraSpec, Rig, read_rig
 from formats.robot_csv import RobotLog, write_robot_csv
@@ -151,7 +150,7 @@ def record_session(
             np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0) for pad in rig.tactile.pads
         ])
         bags = {c.name: RealSenseBagWriter.create(
-            staging / "cameras" / f"{c.name}.bag", BagIntrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy),
+            staging / "cameras" / f"{c.name}.bag", c.intrinsics(),
             c.depth_scale_m, compression=config.bag_compression) for c in rig.cameras}
         tactile_writer = TactileLogWriter.create(
             staging / "tactile.tactile", [p.name for p in rig.tactile.pads], [p.taxel_count for p in rig.tactile.pads])

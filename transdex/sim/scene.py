@@ -20,7 +20,7 @@ import pybullet
 from formats.rig import CameraSpec, Rig
 from transdex.geometry.transforms import matrix_from_quat, quat_from_matrix
 from transdex.robot.assembly import RobotModel
-from transdex.sim.camera import CameraIntrinsics, CameraRender, render_camera
+from transdex.sim.camera import CameraRender, render_camera
 from transdex.sim.tactile_model import Contact, contacts_from_pybullet
 
 logger = logging.getLogger(__name__)
@@ -199,8 +199,7 @@ class RigScene:
 
     def render(self, camera: CameraSpec, hidden: tuple[int, ...] = ()) -> CameraRender:
         """Depth (m), colour and segmentation of one camera of the rig."""
-        intrinsics = CameraIntrinsics(camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
-        return render_camera(self.client, intrinsics, self.camera_pose(camera), hidden_bodies=hidden)
+        return render_camera(self.client, camera.intrinsics(), self.camera_pose(camera), hidden_bodies=hidden)
 
     def close(self) -> None:
         pybullet.disconnect(physicsClientId=self.client)

@@ -4,8 +4,9 @@ import numpy as np
 import pybullet
 import pytest
 
+from formats.camera import CameraIntrinsics
 from formats.errors import ConfigError
-from transdex.sim.camera import CameraIntrinsics, look_at, render_camera
+from transdex.sim.camera import look_at, projection_matrix, render_camera
 
 # Off-centre principal point and unequal focal lengths, so a convention error cannot cancel out.
 INTRINSICS = CameraIntrinsics(fx=600.0, fy=610.0, cx=300.3, cy=250.7, width=640, height=480)
@@ -85,4 +86,4 @@ def test_intrinsics_reject_bad_values():
     with pytest.raises(ConfigError, match="config: fx"):
         CameraIntrinsics(fx=0.0, fy=1.0, cx=0.0, cy=0.0, width=4, height=4)
     with pytest.raises(ConfigError, match="config: near_m"):
-        CameraIntrinsics(fx=1.0, fy=1.0, cx=0.0, cy=0.0, width=4, height=4, near_m=2.0, far_m=1.0)
+        projection_matrix(CameraIntrinsics(fx=1.0, fy=1.0, cx=0.0, cy=0.0, width=4, height=4), near_m=2.0, far_m=1.0)
