@@ -17,7 +17,7 @@ class ConvertConfig:
     hand_object_points: int = 1024  # n of P_ho (authors: 1024 input points to the encoder)
     tactile_points: int = 50  # k, zero-padded (authors' setting)
     tactile_threshold_n: float = 0.1  # a taxel "registers a force" above this normal force
-    depth_stride: int = 2  # back-project every 2nd row/column: 76.8k rays per 640x480 camera
+    depth_stride: int = 3  # every 3rd row/column: 34k rays per 640x480 camera, plenty for 1024-point FPS
     min_depth_m: float = 0.1
     max_depth_m: float = 2.0
     # Workspace crop in the arm base frame (objects around x = 0.6 m on a table at z = 0).

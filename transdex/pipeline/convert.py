@@ -14,6 +14,7 @@ committed as one episode each, with the default rig and no MCAP (their files hol
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import json
 import logging
@@ -32,7 +33,7 @@ from formats.authors_layout import authors_episode_checksum, is_authors_episode,
 from formats.dataset_zarr import DatasetReader, DatasetWriter, EpisodeInfo
 from formats.errors import ConfigError, FormatError, TransDexError
 from formats.mcap_session import SessionMcapWriter
-from formats.realsense_bag import open_realsense_bag
+from formats.realsense_bag import RealSenseBag, open_realsense_bag
 from formats.rig import Rig, load_default_rig, read_rig
 from formats.session import Session, is_session_dir, read_session, session_checksum
 from transdex import keys
@@ -132,7 +133,7 @@ def convert_sessions(
     existing = DatasetReader.open(zarr_path).source_sessions() if zarr_path.exists() else {}
     known_checksums = set(existing.values())
     results: list[SessionResult] = []
-    context = multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) if workers > 1 else None
     try:
         for directory in sorted(Path(d) for d in session_dirs):
@@ -169,7 +170,18 @@ def _convert_one(
     started = time.perf_counter()
     rig = read_rig(session.rig_path)
     robot = RobotModel.from_rig(rig)
-    aligned = align_session(session, rig, config)
+    with contextlib.ExitStack() as stack:
+        bags = {c.name: stack.enter_context(open_realsense_bag(session.streams[f"camera/{c.name}"].path))
+                for c in rig.cameras if f"camera/{c.name}" in session.streams}
+        return _convert_open(session, checksum, rig, robot, bags, zarr_path, mcap_dir, config, zarr_format, pool, progress, started)
+
+
+def _convert_open(
+    session: Session, checksum: str, rig: Rig, robot: RobotModel, bags: dict[str, RealSenseBag], zarr_path: Path,
+    mcap_dir: Path | None, config: ConvertConfig, zarr_format: int, pool: cf.Executor | None,
+    progress: Progress | None, started: float,
+) -> SessionResult:
+    aligned = align_session(session, rig, config, bags)
     segments, short = aligned.segments(config.min_segment_frames)
     if not segments:
         raise FormatError(session.manifest_path, "streams", "no run of valid frames long enough to keep",
@@ -189,7 +201,7 @@ def _convert_one(
     with _maybe_mcap(mcap_path, metadata) as mcap:
         export = None if mcap is None else McapExport(mcap, rig, robot.link_names, start_time_ns(session.start_time))
         blocks = _blocks(len(frames), config.icp_every)
-        image_blocks = _image_blocks(session, rig, aligned, frames, blocks)
+        image_blocks = _image_blocks(bags, aligned, frames, blocks)
         done = 0
         for (start, stop), images, block_clouds in _cloud_blocks(rig, robot, config, image_blocks, blocks,
                                                                  link_poses, taxel_positions, aligned, frames, pool):
@@ -266,38 +278,40 @@ def _blocks(count: int, size: int) -> list[tuple[int, int]]:
 
 
 def _image_blocks(
-    session: Session, rig: Rig, aligned: AlignedSession, frames: npt.NDArray[np.int64], blocks: list[tuple[int, int]]
+    bags: dict[str, RealSenseBag], aligned: AlignedSession, frames: npt.NDArray[np.int64], blocks: list[tuple[int, int]]
 ) -> Iterator[list[list[CameraFrame]]]:
     """For each block, per frame the images of every camera, read in one pass over each bag."""
-    readers = []
-    bags = []
-    try:
-        for track in aligned.cameras:
-            bag = open_realsense_bag(session.streams[f"camera/{track.name}"].path)
-            bags.append(bag)
-            depth_indices = track.depth_indices[frames]
-            color_indices = track.color_indices[frames]
-            readers.append((track.name, depth_indices, _repeating(bag.iter_depth(np.unique(depth_indices)), depth_indices),
-                            color_indices, _repeating(bag.iter_color(np.unique(color_indices)), color_indices)))
-        for start, stop in blocks:
-            block = []
-            for _ in range(start, stop):
-                block.append([CameraFrame(name, next(depth), next(color)) for name, _, depth, _, color in readers])
-            yield block
-    finally:
-        for bag in bags:
-            bag.close()
+    cameras = [_CameraImages(bags[t.name], t.depth_indices[frames], t.color_indices[frames], t.name) for t in aligned.cameras]
+    position = 0
+    for start, stop in blocks:
+        block = []
+        for _ in range(start, stop):
+            block.append([camera.frame(position) for camera in cameras])
+            position += 1
+        yield block
 
 
-def _repeating(images: Iterator[tuple[float, np.ndarray]], wanted: npt.NDArray[np.int64]) -> Iterator[np.ndarray]:
-    """Yield the image for each entry of the nondecreasing ``wanted`` indices from an iterator over
-    the unique ones (a camera slower than the dataset clock repeats its last image)."""
-    current_index, current = None, None
-    for index in wanted:
-        if index != current_index:
-            _, current = next(images)
-            current_index = index
-        yield current
+class _CameraImages:
+    """One camera's depth and color for frame after frame, from a single pass over its bag.
+
+    The wanted indices are nondecreasing (the clock moves forward), so only the images still ahead
+    are kept; a camera slower than the dataset clock repeats its last image.
+    """
+
+    def __init__(self, bag: RealSenseBag, depth_indices: npt.NDArray[np.int64], color_indices: npt.NDArray[np.int64], name: str):
+        self.name = name
+        self.wanted = {"depth": depth_indices, "color": color_indices}
+        self.images = bag.iter_images(np.unique(depth_indices), np.unique(color_indices))
+        self.kept: dict[tuple[str, int], np.ndarray] = {}
+
+    def frame(self, position: int) -> CameraFrame:
+        needed = {kind: int(indices[position]) for kind, indices in self.wanted.items()}
+        while any((kind, index) not in self.kept for kind, index in needed.items()):
+            kind, index, _, image = next(self.images)
+            self.kept[(kind, index)] = image
+        for key in [k for k in self.kept if k[1] < needed[k[0]]]:
+            del self.kept[key]
+        return CameraFrame(self.name, self.kept[("depth", needed["depth"])], self.kept[("color", needed["color"])])
 
 
 def _cloud_blocks(
@@ -391,4 +405,5 @@ class _NoMcap:
 
 
 def _maybe_mcap(path: Path | None, metadata: dict[str, dict[str, str]]) -> Any:
-    return _NoMcap() if path is None else SessionMcapWriter.create(path, metadata=metadata)
+    # lz4: a third of zstd's time on raw camera images, which dominate the file.
+    return _NoMcap() if path is None else SessionMcapWriter.create(path, metadata=metadata, compression="lz4")

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from formats.errors import FormatError
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
-from formats.realsense_bag import open_realsense_bag
+from formats.realsense_bag import RealSenseBag
 from formats.rig import Rig
 from formats.robot_csv import read_robot_csv
 from formats.session import Session
@@ -70,8 +70,9 @@ class AlignedSession:
         return [r for r in runs if r[1] - r[0] >= min_frames], [r for r in runs if r[1] - r[0] < min_frames]
 
 
-def align_session(session: Session, rig: Rig, config: ConvertConfig) -> AlignedSession:
-    """Read every stream of ``session`` and align it onto a clock at ``config.fps``."""
+def align_session(session: Session, rig: Rig, config: ConvertConfig, bags: dict[str, RealSenseBag]) -> AlignedSession:
+    """Read every stream of ``session`` and align it onto a clock at ``config.fps``; ``bags`` are the
+    session's opened camera bags by camera name (opened once, read again for the images)."""
     entries = session.streams
     for name in REQUIRED:
         if name not in entries:
@@ -90,11 +91,11 @@ def align_session(session: Session, rig: Rig, config: ConvertConfig) -> AlignedS
     camera_stamps = {}
     for camera in rig.cameras:
         entry = entries[f"camera/{camera.name}"]
-        with open_realsense_bag(entry.path) as bag:
-            if (bag.intrinsics.width, bag.intrinsics.height) != (camera.width, camera.height):
-                raise FormatError(entry.path, "camera_info", f"{bag.intrinsics.width}x{bag.intrinsics.height} images",
-                                  f"{camera.width}x{camera.height} as in the rig")
-            camera_stamps[camera.name] = (bag.depth_stamps_s + entry.clock_offset_s, bag.color_stamps_s + entry.clock_offset_s)
+        bag = bags[camera.name]
+        if (bag.intrinsics.width, bag.intrinsics.height) != (camera.width, camera.height):
+            raise FormatError(entry.path, "camera_info", f"{bag.intrinsics.width}x{bag.intrinsics.height} images",
+                              f"{camera.width}x{camera.height} as in the rig")
+        camera_stamps[camera.name] = (bag.depth_stamps_s + entry.clock_offset_s, bag.color_stamps_s + entry.clock_offset_s)
 
     starts = [robot_t[0], tactile_t[0]] + [max(d[0], c[0]) for d, c in camera_stamps.values()]
     ends = [robot_t[-1], tactile_t[-1]] + [min(d[-1], c[-1]) for d, c in camera_stamps.values()]
