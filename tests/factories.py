@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from formats.rig import default_rig_path
+from transdex.models.reconstruction import ReconstructionEncoder
+from transdex.models.registry import policy_config
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glassware import create_glass_body, sample_glass
 from transdex.sim.scene import RigScene, SceneConfig, home_configuration
+from transdex.training.policy import PolicyTrainConfig, policy_train_config
 
 SMALL_CAMERA_SCALE = 8  # 640x480 -> 80x60: same optics, 64x fewer pixels to render and convert
 
@@ -64,3 +68,16 @@ def record_hold_session(out: Path, rig: Path, seed: int = 0, seconds: float = 1.
 
     record_session("pour", out, seed, RecordConfig(camera_rate_hz=10.0), rig, expert=HoldExpert(seconds))
     return out
+
+
+def tiny_encoder(path: Path) -> Path:
+    """A randomly initialised encoder.pt of the tiny TransDex preset's encoder (what pre-training exports)."""
+    if not path.exists():
+        ReconstructionEncoder(policy_config("transdex", "tiny").encoder).save(path)
+    return path
+
+
+def tiny_run_config(name: str, encoder: Path, total_steps: int = 20, **loop: int) -> PolicyTrainConfig:
+    uses_encoder = getattr(policy_config(name, "tiny"), "pretrained_encoder", False)
+    config = policy_train_config(name, "tiny", encoder if uses_encoder else None)
+    return dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=total_steps, **loop))

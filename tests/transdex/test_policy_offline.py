@@ -11,7 +11,8 @@ import torch
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
-from test_policy_training import one_thread, overfit_run, tiny_encoder  # noqa: F401 (fixture factories, fixture)
+from factories import tiny_encoder
+from test_policy_training import one_thread, overfit_run  # noqa: F401 (fixture factory, fixture)
 from transdex.evaluation.policy_offline import METRICS, action_errors, evaluate_policy_offline
 from transdex.geometry.transforms import matrix_from_quat, matrix_from_rotvec, rotvec_from_matrix
 from transdex.inference import save_policy

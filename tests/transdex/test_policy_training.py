@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import tiny_encoder, tiny_run_config
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
@@ -21,23 +22,10 @@ from transdex.inference import Policy
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import POLICIES, policy_config
 from transdex.training.loop import LoopConfig, read_metrics
-from transdex.training.policy import PolicyDataConfig, PolicyTrainConfig, policy_train_config, train_policy
+from transdex.training.policy import PolicyDataConfig, policy_train_config, train_policy
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
 
 OVERFIT_STEPS = 100
-
-
-def tiny_encoder(path: Path) -> Path:
-    """A randomly initialised encoder.pt of the tiny TransDex preset's encoder (what pre-training exports)."""
-    if not path.exists():
-        ReconstructionEncoder(policy_config("transdex", "tiny").encoder).save(path)
-    return path
-
-
-def tiny_run_config(name: str, encoder: Path, total_steps: int = 20, **loop: int) -> PolicyTrainConfig:
-    uses_encoder = getattr(policy_config(name, "tiny"), "pretrained_encoder", False)
-    config = policy_train_config(name, "tiny", encoder if uses_encoder else None)
-    return dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=total_steps, **loop))
 
 
 def overfit_run(root: Path, dataset: Path) -> Path:
