@@ -29,7 +29,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
 from formats.errors import ConfigError
 from formats.rig import load_default_rig

@@ -131,7 +131,7 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
         t = take.t_s
         body = take.rigid_bodies.get(rig.mocap.rigid_body)
         if body is None:
-            raise FormatError(entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", f"the rig's mocap rigid body")
+            raise FormatError(entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body")
         ranges["position_m"] = _range(body.position_m)
         ranges["visible_fraction"] = (float(np.isfinite(body.position_m[:, 0]).mean()),) * 2
     elif entry.kind == "tactile_log":

@@ -19,7 +19,6 @@ from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
 from transdex import keys
 from transdex.inference import Policy
-from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import POLICIES, policy_config
 from transdex.training.loop import LoopConfig, read_metrics
 from transdex.training.policy import PolicyDataConfig, policy_train_config, train_policy
