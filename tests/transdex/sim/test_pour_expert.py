@@ -11,7 +11,7 @@ from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 
-SEED = 0  # succeeds: 14 of 14 particles in the measuring cup, 16 mm of slip
+SEED = 0  # succeeds: 14 of 14 particles in the measuring cup, 18 mm of slip (tilt 100-109 deg)
 
 
 class _OpensHandBeforeTilting:

@@ -74,7 +74,10 @@ class PourConfig:
     hand_close: tuple[float, ...] = (1.5, -0.35, -0.2, 0.0) + (0.0, 1.6, 1.6) * 4
     squeeze: float = 1.0  # synergy units past first contact, the fist: 0.15 lifted 0 of 8 glasses; 0.5 poured 1 of 10, 1.0 4 of 10
     lift_clearance_m: float = 0.03  # glass bottom above the target's rim while carrying
-    tilt_rad: tuple[float, float] = (2.0, 2.2)  # 115-126 degrees: the mouth points down
+    # 100-109 degrees: the mouth points 10-19 deg below horizontal, enough for the 0.1-friction spheres to roll
+    # out, and only 0.17-0.33 of the weight pulls the glass along its axis out of the hand (0.42-0.59 at 115-126 deg,
+    # where 9 of 20 glasses slid out of the hand); 11 of seeds 0-19 pour vs 8 at 115-126 deg.
+    tilt_rad: tuple[float, float] = (1.75, 1.9)
     quick_tilt_rad: float = 1.0  # turned in the first third of the tilt; the water stays in until ~70 degrees
     pour_drop_m: float = 0.7  # fraction of the glass's depth below its lip that the lip descends while tilting
     flow_lead_m: float = 0.05  # the lip is held this far short of the target's centre, against the flow
