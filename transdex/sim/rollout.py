@@ -6,8 +6,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
-import numpy as np
-
 from transdex.sim.experts.base import Command
 from transdex.sim.scene import RigScene
 
@@ -32,6 +30,7 @@ def run(scene: RigScene, controller: Controller, duration_s: float, hooks: Seque
     dt = scene.config.time_step_s
     control_period = 1.0 / scene.rig.robot_rate_hz
     steps = int(round(duration_s / dt))
+    steps_per_second = max(1, int(round(1.0 / dt)))  # progress once per simulated second
     next_control = 0.0
     command: Command | None = None
     for step in range(steps):
@@ -47,11 +46,7 @@ def run(scene: RigScene, controller: Controller, duration_s: float, hooks: Seque
             controller.observe(t_after, scene)
         for hook in hooks:
             hook(t_after, scene, command)
-        if progress is not None and step % 240 == 0:
+        if progress is not None and step % steps_per_second == 0:
             progress(t_after)
     return steps
 
-
-def settle(scene: RigScene, seconds: float) -> None:
-    """Let the scene come to rest (objects dropped onto the table, robot at its targets)."""
-    scene.step(int(np.ceil(seconds / scene.config.time_step_s)))
