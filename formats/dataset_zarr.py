@@ -18,9 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import re
-import shutil
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -33,6 +31,7 @@ import numpy.typing as npt
 import zarr
 
 from formats.atomic import atomic_path
+from formats.dataset_staging import DATA, _remove_stale_staging, _stage_copy
 from formats.errors import ConfigError, FormatError
 from formats.stats import STAT_NAMES, RunningStats, stats_to_dict
 from transdex.keys import EPISODE_ENDS
@@ -41,7 +40,7 @@ logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 ATTRIBUTE = "transdex_dataset"  # the one entry of the root group's attributes
-DATA, META = "data", "meta"
+META = "meta"
 EPISODE_FIELDS = ("index", "source_session", "task", "success", "source_checksum", "num_frames", "extra")
 _KEY_PATTERN = re.compile(r"[A-Za-z0-9_]+")
 _STATS_BLOCK_BYTES = 32 * 2**20  # frames read per step of the statistics pass: memory bound, not dataset-sized
@@ -553,75 +552,3 @@ def _created_by() -> str:
         return f"transdex {metadata.version('transdex')}"
     except metadata.PackageNotFoundError:
         return "transdex (version unknown)"
-
-
-# --- Staging folders and copy-on-write ------------------------------------------------------------
-
-
-def _chunk_time_index(relative: str) -> int | None:
-    """Time index of a chunk file of an array: v2 "3.0.0" or "3/0/0", v3 "c/3/0/0" or "c.3.0.0"."""
-    tokens = re.split(r"[./]", relative)
-    if tokens and tokens[0] == "c":
-        tokens = tokens[1:]
-    if tokens and all(token.isdigit() for token in tokens):
-        return int(tokens[0])
-    return None
-
-
-def _stage_copy(source: Path, staging: Path, sealed: Mapping[str, int]) -> int:
-    """Mirror ``source`` into ``staging``: hard-link sealed chunks, copy everything else. Returns the link count.
-
-    ``sealed[key]`` counts the chunks of ``data/key`` that lie wholly below the current length; an
-    append only writes at or after that length, so those files are never opened for writing again.
-    """
-    links = 0
-    for directory, subdirectories, files in os.walk(source):
-        subdirectories.sort()
-        relative_dir = Path(directory).relative_to(source)
-        (staging / relative_dir).mkdir(parents=True, exist_ok=True)
-        parts = relative_dir.parts
-        for name in sorted(files):
-            relative = relative_dir / name
-            in_array = len(parts) >= 2 and parts[0] == DATA and parts[1] in sealed
-            index = _chunk_time_index("/".join((*parts[2:], name))) if in_array else None
-            if index is not None and index < sealed[parts[1]]:
-                os.link(source / relative, staging / relative)
-                links += 1
-            else:
-                shutil.copyfile(source / relative, staging / relative)
-    return links
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _remove_stale_staging(path: Path) -> None:
-    """Remove staging folders of ``path`` left by killed writers (``formats.atomic`` names them by pid).
-
-    A live writer's folder makes this raise instead: one writer at a time per dataset.
-    """
-    for kind in ("tmp", "old"):
-        for sibling in sorted(path.parent.glob(f".{path.name}.{kind}-*")):
-            pid_text = sibling.name.rsplit("-", 1)[1]
-            if not pid_text.isdigit():
-                continue
-            pid = int(pid_text)
-            if pid != os.getpid() and _process_alive(pid):
-                raise FormatError(path, None, f"{sibling.name} belongs to running process {pid}",
-                                  "one writer at a time")
-            if kind == "old" and not path.exists():
-                # Killed between the two renames of the swap: the previous dataset is in this folder.
-                raise FormatError(path, None, f"missing, but {sibling.name} holds it from before an interrupted append",
-                                  f"renaming {sibling.name} back to {path.name}")
-            logger.info("removing %s left by process %d", sibling, pid)
-            if sibling.is_dir():
-                shutil.rmtree(sibling)
-            else:
-                sibling.unlink()

@@ -12,7 +12,8 @@ from formats.rig import default_rig_path
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import policy_config
 from transdex.sim.experts.base import Command, Outcome, SceneObject
-from transdex.sim.glassware import create_glass_body, sample_glass
+from transdex.sim.glass_body import create_glass_body
+from transdex.sim.glassware import sample_glass
 from transdex.sim.scene import RigScene, SceneConfig, home_configuration
 from transdex.training.policy import PolicyTrainConfig, policy_train_config
 

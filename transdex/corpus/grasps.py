@@ -43,17 +43,14 @@ from transdex.geometry.kinematics import FIXED, REVOLUTE, KinematicTree
 from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, quat_from_matrix
 from transdex.robot.hand import HAND_JOINT_NAMES, hand_urdf, segment_links
 from transdex.robot.urdf import UrdfModel, parse_urdf
-from transdex.sim.glassware import (
+from transdex.sim.glass_body import (
     GLASS_LATERAL_FRICTION,
     GLASS_ROLLING_FRICTION,
     GLASS_SPINNING_FRICTION,
-    GlassSpec,
     base_from_glass,
-    closed_profile,
-    glass_mesh,
     glass_urdf,
-    rim_height,
 )
+from transdex.sim.glassware import GlassSpec, closed_profile, glass_mesh, rim_height
 
 logger = logging.getLogger(__name__)
 

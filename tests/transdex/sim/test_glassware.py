@@ -7,7 +7,7 @@ import pybullet
 import pytest
 
 from formats.errors import ConfigError
-from transdex.sim import glassware
+from transdex.sim import glass_body, glassware
 from transdex.sim.glassware import CATEGORIES, GlassSpec, sample_glass
 
 # Ranges documented in docs/sim/glassware.md: (max diameter m, rim height m).
@@ -81,13 +81,13 @@ def test_spec_rejects_unknown_key_and_bad_wall():
 def test_body_rests_upright_for_one_second(world, category):
     spec = sample_glass(category, 1, seed=0)
     position = np.array([0.1, -0.05, 0.002])
-    body = glassware.create_glass_body(world, spec, position)
-    np.testing.assert_allclose(glassware.base_from_glass(world, body)[:3, 3], position, atol=1e-9)
+    body = glass_body.create_glass_body(world, spec, position)
+    np.testing.assert_allclose(glass_body.base_from_glass(world, body)[:3, 3], position, atol=1e-9)
     mass = pybullet.getDynamicsInfo(body, -1, physicsClientId=world)[0]
     assert mass == pytest.approx(glassware.glass_mass_kg(spec), rel=1e-6)
     for _ in range(240):
         pybullet.stepSimulation(physicsClientId=world)
-    pose = glassware.base_from_glass(world, body)
+    pose = glass_body.base_from_glass(world, body)
     assert pose[2, 2] > np.cos(np.radians(1.0))  # still upright
     assert abs(pose[2, 3]) < 1e-3  # standing on the plane, not sunk or floating
     np.testing.assert_allclose(pose[:2, 3], position[:2], atol=1e-3)
@@ -96,12 +96,12 @@ def test_body_rests_upright_for_one_second(world, category):
 @pytest.mark.parametrize("category", ["water_cup", "beaker", "conical_flask_wide"])
 def test_particles_stay_inside_upright_glass(world, category):
     spec = sample_glass(category, 0, seed=0)
-    body = glassware.create_glass_body(world, spec, [0.0, 0.0, 0.0])
-    particles = glassware.add_particles(world, body, spec, 20, 0.005, np.random.default_rng(0))
+    body = glass_body.create_glass_body(world, spec, [0.0, 0.0, 0.0])
+    particles = glass_body.add_particles(world, body, spec, 20, 0.005, np.random.default_rng(0))
     assert len(particles) == 20
     for _ in range(240):
         pybullet.stepSimulation(physicsClientId=world)
-    pose = glassware.base_from_glass(world, body)
+    pose = glass_body.base_from_glass(world, body)
     centres = np.array([pybullet.getBasePositionAndOrientation(p, physicsClientId=world)[0] for p in particles])
     local = (centres - pose[:3, 3]) @ pose[:3, :3]
     radial = np.hypot(local[:, 0], local[:, 1])
@@ -114,6 +114,6 @@ def test_particles_stay_inside_upright_glass(world, category):
 
 def test_particles_that_do_not_fit_are_rejected(world):
     spec = sample_glass("conical_flask_narrow", 0, seed=0)
-    body = glassware.create_glass_body(world, spec, [0.0, 0.0, 0.0])
+    body = glass_body.create_glass_body(world, spec, [0.0, 0.0, 0.0])
     with pytest.raises(ConfigError, match="config: count: 5000 particles"):
-        glassware.add_particles(world, body, spec, 5000, 0.005, np.random.default_rng(0))
+        glass_body.add_particles(world, body, spec, 5000, 0.005, np.random.default_rng(0))

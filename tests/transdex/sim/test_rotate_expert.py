@@ -6,7 +6,7 @@ import pytest
 
 from formats.rig import load_default_rig
 from transdex.sim.experts.rotate import RotateExpert
-from transdex.sim.glassware import base_from_glass
+from transdex.sim.glass_body import base_from_glass
 from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.scene import RigScene
 

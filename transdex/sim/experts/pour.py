@@ -19,16 +19,8 @@ import pybullet
 
 from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, quat_from_matrix, transform_points
 from transdex.sim.experts.base import Command, Outcome, SceneObject
-from transdex.sim.glassware import (
-    GlassSpec,
-    add_particles,
-    base_from_glass,
-    create_glass_body,
-    inner_radius_at,
-    mouth_radius,
-    rim_height,
-    sample_glass,
-)
+from transdex.sim.glass_body import add_particles, base_from_glass, create_glass_body
+from transdex.sim.glassware import GlassSpec, inner_radius_at, mouth_radius, rim_height, sample_glass
 from transdex.sim.scene import RigScene, SceneConfig, home_configuration
 
 logger = logging.getLogger(__name__)

@@ -29,7 +29,8 @@ import pybullet
 from formats.errors import ConfigError
 from transdex.geometry.transforms import matrix_from_axis_angle
 from transdex.sim.experts.base import Command, Outcome, SceneObject
-from transdex.sim.glassware import GlassSpec, base_from_glass, create_glass_body, max_radius, rim_height, sample_glass
+from transdex.sim.glass_body import base_from_glass, create_glass_body
+from transdex.sim.glassware import GlassSpec, max_radius, rim_height, sample_glass
 from transdex.sim.scene import SceneConfig, RigScene
 
 logger = logging.getLogger(__name__)

@@ -20,14 +20,8 @@ from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, ro
 from transdex.robot import RobotModel
 from transdex.robot.hand import segment_links
 from transdex.sim.experts.base import Command, Outcome, SceneObject
-from transdex.sim.glassware import (
-    GlassCategory,
-    base_from_glass,
-    create_glass_body,
-    mouth_radius,
-    rim_height,
-    sample_glass,
-)
+from transdex.sim.glass_body import base_from_glass, create_glass_body
+from transdex.sim.glassware import GlassCategory, mouth_radius, rim_height, sample_glass
 from transdex.sim.scene import SceneConfig, RigScene, home_configuration
 
 logger = logging.getLogger(__name__)
