@@ -24,6 +24,8 @@ def recon(
     split: Annotated[str, typer.Option(help="train, val, test_unseen_shapes, test_unseen_category or test.")] = "test",
     mask_ratio: Annotated[float | None, typer.Option(min=0.0, max=0.99,
                                                      help="Patches masked; default: the model's 0.7.")] = None,
+    max_samples: Annotated[int | None, typer.Option(min=1, help="Score only the split's first N samples.")] = None,
+    sweep: Annotated[bool, typer.Option(help="Also sweep the mask ratio from 0 to 0.9 (table + plot).")] = True,
     device: Device = "cpu", json_output: Json = False,
 ) -> None:
     """Score reconstructions (CD-L2, F-score) of a corpus split; writes report.md beside the checkpoint.
@@ -32,13 +34,13 @@ def recon(
 
         transdex eval recon --checkpoint runs/pre/checkpoint.pt --corpus out/corpus.zarr --split test
 
-        transdex eval recon --checkpoint runs/pre/checkpoint.pt --corpus out/corpus.zarr --mask-ratio 0.5 --json
+        transdex eval recon --checkpoint runs/pre/checkpoint.pt --corpus out/corpus.zarr --max-samples 40 --no-sweep --json
     """
-    from transdex.evaluation.recon import evaluate_recon
+    from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        report = evaluate_recon(checkpoint, corpus, split, mask_ratio, device=device,
-                                progress=lambda done, total: bars(f"{split} samples", done, total))
+        report = evaluate_recon(checkpoint, corpus, split, mask_ratio, config=ReconEvalConfig(max_samples=max_samples),
+                                sweep=sweep, device=device, progress=lambda done, total: bars(f"{split} samples", done, total))
     if json_output:
         print_json(report.to_dict())
         return
