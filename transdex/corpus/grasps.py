@@ -39,10 +39,10 @@ import pybullet
 
 from formats.errors import ConfigError
 from formats.rig import FINGERS, Rig
-from transdex.geometry.kinematics import FIXED, REVOLUTE, KinematicTree
+from transdex.geometry.kinematics import KinematicTree
 from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, quat_from_matrix
 from transdex.robot.hand import HAND_JOINT_NAMES, hand_urdf, segment_links
-from transdex.robot.urdf import UrdfModel, parse_urdf
+from transdex.robot.urdf import UrdfModel, kinematic_tree, parse_urdf
 from transdex.sim.glass_body import (
     GLASS_LATERAL_FRICTION,
     GLASS_ROLLING_FRICTION,
@@ -163,30 +163,7 @@ class HandModel:
 
 
 def _hand_tree(model: UrdfModel) -> KinematicTree:
-    by_parent: dict[str, list] = {}
-    for joint in model.joints:
-        by_parent.setdefault(joint.parent, []).append(joint)
-    order, incoming = [model.root], [None]
-    stack = list(reversed(by_parent.get(model.root, [])))
-    while stack:
-        joint = stack.pop()
-        order.append(joint.child)
-        incoming.append(joint)
-        stack.extend(reversed(by_parent.get(joint.child, [])))
-    count = len(order)
-    parent = np.zeros(count, dtype=np.int64)
-    parent_from_joint = np.tile(np.eye(4), (count, 1, 1))
-    axis = np.zeros((count, 3))
-    kind = np.zeros(count, dtype=np.int64)
-    q_index = np.full(count, -1, dtype=np.int64)
-    for i, joint in enumerate(incoming[1:], start=1):
-        parent[i] = order.index(joint.parent)
-        parent_from_joint[i] = joint.parent_from_joint
-        axis[i] = joint.axis
-        kind[i] = FIXED if joint.kind == "fixed" else REVOLUTE
-        if joint.kind != "fixed":
-            q_index[i] = HAND_JOINT_NAMES.index(joint.name)
-    return KinematicTree(tuple(order), parent, parent_from_joint, axis, kind, q_index, len(HAND_JOINT_NAMES))
+    return kinematic_tree(model.root, model.joints, HAND_JOINT_NAMES)
 
 
 @dataclass(frozen=True)

@@ -13,16 +13,15 @@ import numpy.typing as npt
 from formats.atomic import write_text_atomic
 from formats.errors import FormatError
 from formats.rig import GENERATED, PYBULLET_DATA_SCHEME, Rig
-from transdex.geometry.kinematics import FIXED, PRISMATIC, REVOLUTE, KinematicTree
+from transdex.geometry.kinematics import KinematicTree
 from transdex.geometry.tactile import TaxelModel
 from transdex.geometry.transforms import pose6_from_matrix, rpy_from_matrix
 from transdex.robot.hand import HAND_JOINT_NAMES, hand_urdf
-from transdex.robot.urdf import Geometry, Joint, UrdfModel, parse_urdf
+from transdex.robot.urdf import Geometry, Joint, UrdfModel, kinematic_tree, parse_urdf
 
 logger = logging.getLogger(__name__)
 
 MOUNT_JOINT = "hand_mount"
-_KINDS = {"fixed": FIXED, "revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
 
 
 def resolve_urdf_path(reference: str, rig: Rig) -> Path:
@@ -163,17 +162,6 @@ def _combined_tree(rig: Rig, arm: UrdfModel, hand: UrdfModel) -> KinematicTree:
     mount = Joint(MOUNT_JOINT, "fixed", rig.arm.tip_link, hand.root, rig.hand.arm_tip_from_hand.matrix(),
                   np.array([1.0, 0.0, 0.0]), -np.inf, np.inf)
     joints = arm.joints + (mount,) + hand.joints
-    by_parent: dict[str, list[Joint]] = {}
-    for joint in joints:
-        by_parent.setdefault(joint.parent, []).append(joint)
-    order, incoming = [arm.root], [None]
-    # Depth-first in file order, so link indices are deterministic and every parent precedes its children.
-    stack = list(reversed(by_parent.get(arm.root, [])))
-    while stack:
-        joint = stack.pop()
-        order.append(joint.child)
-        incoming.append(joint)
-        stack.extend(reversed(by_parent.get(joint.child, [])))
     movable = {j.name: j for j in joints if j.kind != "fixed"}
     for i, name in enumerate(rig.joint_names):
         if name not in movable:
@@ -182,17 +170,4 @@ def _combined_tree(rig: Rig, arm: UrdfModel, hand: UrdfModel) -> KinematicTree:
     unused = [name for name in movable if name not in rig.joint_names]
     if unused:
         raise FormatError(source, "joints", f"URDF joint {unused[0]!r} is not listed", "every movable URDF joint in joints")
-    count = len(order)
-    parent = np.zeros(count, dtype=np.int64)
-    parent_from_joint = np.tile(np.eye(4), (count, 1, 1))
-    axis = np.zeros((count, 3))
-    kind = np.zeros(count, dtype=np.int64)
-    q_index = np.full(count, -1, dtype=np.int64)
-    for i, joint in enumerate(incoming[1:], start=1):
-        parent[i] = order.index(joint.parent)
-        parent_from_joint[i] = joint.parent_from_joint
-        axis[i] = joint.axis
-        kind[i] = _KINDS[joint.kind]
-        if joint.kind != "fixed":
-            q_index[i] = rig.joint_names.index(joint.name)
-    return KinematicTree(tuple(order), parent, parent_from_joint, axis, kind, q_index, len(rig.joint_names))
+    return kinematic_tree(arm.root, joints, rig.joint_names)

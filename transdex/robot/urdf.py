@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from formats.errors import FormatError
+from transdex.geometry.kinematics import FIXED, PRISMATIC, REVOLUTE, KinematicTree
 from transdex.geometry.transforms import matrix_from_rpy
 
 JOINT_KINDS = ("revolute", "continuous", "prismatic", "fixed")
@@ -164,3 +166,38 @@ def parse_urdf(text: str, source: str | Path) -> UrdfModel:
     if len(roots) != 1:
         raise FormatError(source, None, f"{len(roots)} root links {roots}", "exactly one link that is no joint's child")
     return UrdfModel(robot.get("name", source.stem), roots[0], tuple(links), tuple(joints))
+
+
+_KINDS = {"fixed": FIXED, "revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
+
+
+def kinematic_tree(root: str, joints: Sequence[Joint], joint_names: Sequence[str]) -> KinematicTree:
+    """The tree below ``root`` over URDF ``joints``, with q in the order of ``joint_names``.
+
+    Links are visited depth-first in file order, so indices are deterministic and every parent precedes
+    its children. Every movable joint must be in ``joint_names`` (callers check and report that).
+    """
+    by_parent: dict[str, list[Joint]] = {}
+    for joint in joints:
+        by_parent.setdefault(joint.parent, []).append(joint)
+    order, incoming = [root], [None]
+    stack = list(reversed(by_parent.get(root, [])))
+    while stack:
+        joint = stack.pop()
+        order.append(joint.child)
+        incoming.append(joint)
+        stack.extend(reversed(by_parent.get(joint.child, [])))
+    count = len(order)
+    parent = np.zeros(count, dtype=np.int64)
+    parent_from_joint = np.tile(np.eye(4), (count, 1, 1))
+    axis = np.zeros((count, 3))
+    kind = np.zeros(count, dtype=np.int64)
+    q_index = np.full(count, -1, dtype=np.int64)
+    for i, joint in enumerate(incoming[1:], start=1):
+        parent[i] = order.index(joint.parent)
+        parent_from_joint[i] = joint.parent_from_joint
+        axis[i] = joint.axis
+        kind[i] = _KINDS[joint.kind]
+        if joint.kind != "fixed":
+            q_index[i] = list(joint_names).index(joint.name)
+    return KinematicTree(tuple(order), parent, parent_from_joint, axis, kind, q_index, len(joint_names))
