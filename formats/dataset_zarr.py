@@ -33,6 +33,7 @@ import zarr
 from formats.atomic import atomic_path
 from formats.dataset_staging import DATA, _remove_stale_staging, _stage_copy
 from formats.errors import ConfigError, FormatError
+from formats.rig import Rig, rig_from_document
 from formats.stats import STAT_NAMES, RunningStats, stats_to_dict
 from transdex.keys import EPISODE_ENDS
 
@@ -356,6 +357,11 @@ class DatasetReader:
         if unknown:
             raise KeyError(f"{self.path.name}: key {unknown[0]!r}, expected one of {', '.join(self.data)}")
         return {key: self.data[key][frames] for key in chosen}
+
+    def rig(self) -> Rig:
+        """The rig the dataset was converted with, validated as its own file would be; URDF references of the
+        default rig (``pybullet_data:``, ``generated``) resolve anywhere, relative ones from the dataset's folder."""
+        return rig_from_document(self.rig_document, self.path / "rig.yaml")
 
     def source_sessions(self) -> dict[str, str]:
         """Raw sessions already in the dataset, each with its checksum (to resume a conversion)."""

@@ -12,6 +12,7 @@ Frames, units and the meaning of every field are in docs/rig.md.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -259,8 +260,15 @@ def read_rig(path: str | Path) -> Rig:
         where = f"line {mark.line + 1}" if mark is not None else None
         problem = getattr(error, "problem", None) or "invalid YAML"
         raise FormatError(path, where, problem, "valid YAML") from None
+    return rig_from_document(document, path)
+
+
+def rig_from_document(document: Any, path: str | Path) -> Rig:
+    """A rig from its parsed YAML ``document`` (a file's, or the copy a dataset keeps), validated as
+    ``read_rig`` does; ``path`` names it in errors and relative URDF references resolve from its folder."""
+    path = Path(path)
     validate(document, "rig", path)
-    return _build(document, path)
+    return _build(copy.deepcopy(document), path)
 
 
 def _pose(value: dict[str, Any], path: Path, field: str) -> Pose:

@@ -11,7 +11,6 @@ from transdex_cli.common import print_json, progress_bars, reported_errors, stde
 
 app = typer.Typer(help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True)
 
-CLOSED_LOOP_ISSUE = 9
 
 Json = Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")]
 Device = Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1.")]
@@ -48,32 +47,42 @@ def recon(
                  f"{report.overall.count} samples at mask ratio {report.mask_ratio:.2f} -> {report.report_path}")
 
 
-def _closed_loop_pending(value: str | None) -> None:
-    if value is not None:
-        stderr.print(f"transdex eval policy --sim: closed-loop evaluation is issue #{CLOSED_LOOP_ISSUE}, "
-                     "not available yet", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=2)
-
-
 @app.command("policy")
 def policy(
     checkpoint: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="policy.pt of a policy run.")],
-    dataset: Annotated[Path, typer.Option(exists=True, file_okay=False, help="Dataset zarr from convert.")],
-    split: Annotated[str, typer.Option(help="val or train (the run's episodes), or all.")] = "val",
-    sim: Annotated[str | None, typer.Option("--sim", is_eager=True, callback=_closed_loop_pending,
-                                            help="Closed loop in the simulated rig on this task (issue #9).")] = None,
+    dataset: Annotated[Path | None, typer.Option(exists=True, file_okay=False,
+                                                 help="Dataset zarr from convert; with --sim, default: the one trained on.")] = None,
+    split: Annotated[str, typer.Option(help="Offline: val or train (the run's episodes), or all.")] = "val",
+    sim: Annotated[str | None, typer.Option("--sim", help="Closed loop in the simulated rig on this task: pour, shake, rotate.")] = None,
+    episodes: Annotated[int, typer.Option(min=1, help="--sim: episodes to run.")] = 10,
+    seed: Annotated[int, typer.Option(help="--sim: seed of the first episode (episode i: seed + i).")] = 1000,
+    setting: Annotated[str, typer.Option(help="--sim: seen, unseen_objects or strong_depth.")] = "seen",
+    rrd_episodes: Annotated[int, typer.Option(min=0, help="--sim: write a Rerun recording of the first N episodes.")] = 1,
+    action_steps: Annotated[int | None, typer.Option(min=1, help="--sim: actions executed per chunk (default pred_T).")] = None,
+    out: Annotated[Path | None, typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint).")] = None,
     device: Device = "cpu", json_output: Json = False,
 ) -> None:
-    """Score a policy's action chunks against the recorded actions (arm mm / deg, hand deg, per step and task).
+    """Score a policy offline against the recorded actions, or closed loop in the simulated rig (--sim).
 
-    Writes report.md, report.json and per_step.png to offline_<split>/ beside the checkpoint.
+    Offline (arm mm / deg, hand deg, per step and task) writes report.md, report.json and per_step.png to
+    offline_<split>/ beside the checkpoint. Closed loop runs the episodes in simulation through the
+    recordings' sensor models and writes report.md, report.json and rollout_<seed>.rrd to
+    closed_loop/<task>-<setting>/ beside the checkpoint.
 
     Examples:
 
         transdex eval policy --checkpoint runs/dp3/policy.pt --dataset out/samples.zarr --split val
 
-        transdex eval policy --checkpoint runs/dp3/policy.pt --dataset out/samples.zarr --split all --json
+        transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --episodes 20 --seed 1000 --json
+
+        transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
     """
+    if sim is not None:
+        _closed_loop(checkpoint, dataset, sim, episodes, seed, setting, rrd_episodes, action_steps, out, device, json_output)
+        return
+    if dataset is None:
+        stderr.print("error: --dataset is required without --sim", highlight=False)
+        raise typer.Exit(code=2)
     from transdex.evaluation.policy_offline import evaluate_policy_offline
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
@@ -85,3 +94,21 @@ def policy(
     o = report.overall
     stdout.print(f"{report.policy} on {split} ({report.num_samples} windows): arm {o.arm_position_mm:.1f} mm, "
                  f"{o.arm_rotation_deg:.2f} deg; hand {o.hand_joint_deg:.2f} deg -> {report.report_path}")
+
+
+def _closed_loop(checkpoint: Path, dataset: Path | None, task: str, episodes: int, seed: int, setting: str,
+                 rrd_episodes: int, action_steps: int | None, out: Path | None, device: str, json_output: bool) -> None:
+    from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
+
+    with reported_errors(), progress_bars(enabled=not json_output) as bars:
+        config = ClosedLoopConfig(task=task, episodes=episodes, seed=seed, setting=setting, rrd_episodes=rrd_episodes,
+                                  action_steps=action_steps)
+        report = evaluate_closed_loop(checkpoint, config, dataset, out, device=device,
+                                      progress=lambda done, total: bars(f"{task} episodes", done, total))
+    if json_output:
+        print_json(report.to_dict())
+        return
+    low, high = report.success_ci95
+    modes = ", ".join(f"{k} {v}" for k, v in report.failure_modes.items()) or "none"
+    stdout.print(f"{report.policy} on {task} ({setting}): {report.success_rate:.0%} success over {episodes} episodes "
+                 f"(95% CI {low:.0%}-{high:.0%}); failures: {modes}; {report.wall_s:.0f} s -> {report.report_path}")

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from tests.transdex.test_policy_training import one_thread  # noqa: F401 (autouse: one torch thread)
 from tests.transdex.test_training_loop import tiny_config, write_toy_corpus  # the corpus fixture factory
+from tests.transdex.viz.viz_factories import rrd_verify
 from transdex.training.config import save_config
 from transdex_cli.app import app
 
@@ -61,10 +62,33 @@ def test_bad_inputs_are_one_line_exit_1_and_usage_errors_exit_2(hold_dataset: Pa
     assert result.exit_code == 1 and len(lines) == 1 and "not a TransDex checkpoint" in lines[0]
 
 
-def test_eval_policy_sim_is_not_available_yet():
-    result = runner.invoke(app, ["eval", "policy", "--sim", "pour"])
-    assert result.exit_code == 2
-    assert result.output.strip() == "transdex eval policy --sim: closed-loop evaluation is issue #9, not available yet"
+def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_path: Path):
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["train", "policy", "--dataset", str(hold_dataset), "--policy", "dp3", "--preset", "tiny",
+                                 "--out", str(run), "--max-steps", "2"])
+    assert result.exit_code == 0, result.output
+    reports = []
+    for out in ("a", "b"):
+        result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--sim", "shake",
+                                     "--episodes", "1", "--seed", "7", "--out", str(tmp_path / out), "--json"])
+        assert result.exit_code == 0, result.output
+        reports.append(json.loads(result.stdout))
+    report = reports[0]
+    assert report["task"] == "shake" and report["setting"] == "seen" and len(report["episodes"]) == 1
+    episode = report["episodes"][0]
+    assert episode["seed"] == 7 and episode["reason"] in ("never_grasped", "dropped", "too_small", "shaken")
+    assert 0.0 <= report["success_ci95"][0] <= report["success_rate"] <= report["success_ci95"][1] <= 1.0
+    # The same seed gives the same report bytes (but for the folder it names); the rollout is a valid recording.
+    first, second = ((tmp_path / out / "report.json").read_text() for out in ("a", "b"))
+    assert first.replace(str(tmp_path / "a"), str(tmp_path / "b")) == second
+    assert rrd_verify(Path(episode["rrd"])).returncode == 0
+    assert (tmp_path / "a" / "report.md").read_text().startswith("# Closed-loop evaluation: dp3 on shake (seen)")
+
+    result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--sim", "stir"])
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 1 and lines == ["error: config: task: 'stir', expected one of pour, shake, rotate"]
+    result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt")])
+    assert result.exit_code == 2 and "--dataset is required without --sim" in result.output
 
 
 def test_train_pretrain_json_and_eval_recon_bad_checkpoint(tmp_path: Path):

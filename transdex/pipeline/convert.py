@@ -390,7 +390,7 @@ def _commit(
                 task=task,
                 success=success,
                 source_checksum=checksum,
-                extra={**extra, "segment": index, "segments": len(episodes),
+                extra={**extra, "conversion": config.to_dict(), "segment": index, "segments": len(episodes),
                        "start_s": float(arrays[keys.TIMESTAMP][0]), "end_s": float(arrays[keys.TIMESTAMP][-1])},
             )
             writer.add_episode(arrays, info)

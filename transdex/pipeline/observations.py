@@ -213,18 +213,22 @@ def state_and_actions(
     rig: Rig, robot: RobotModel, joint_positions: npt.NDArray[np.float64],
     target_ee: npt.NDArray[np.float64], hand_targets: npt.NDArray[np.float64],
 ) -> dict[str, npt.NDArray[np.float32]]:
-    """State s (T, 22) = FK EE pose (6) + measured hand joints (16); actions from the commands."""
-    ee = robot.ee_pose6(joint_positions)
-    hand = joint_positions[:, rig.hand_action_indices]
+    """State s (T, 22) (``states``) and the actions from the commands."""
     arm_action = target_ee.astype(np.float32)
     hand_action = hand_targets.astype(np.float32)
     return {
-        keys.STATE: np.concatenate([ee, hand], axis=1).astype(np.float32),
+        keys.STATE: states(rig, robot, joint_positions),
         keys.JOINT_POSITIONS: joint_positions.astype(np.float32),
         keys.ARM_ACTION: arm_action,
         keys.HAND_ACTION: hand_action,
         keys.ACTION: np.concatenate([arm_action, hand_action], axis=1),
     }
+
+
+def states(rig: Rig, robot: RobotModel, joint_positions: npt.NDArray[np.float64]) -> npt.NDArray[np.float32]:
+    """State s (T, 22) = FK EE pose (6) + measured hand joints (16) from joint positions (T, 23)."""
+    ee = robot.ee_pose6(joint_positions)
+    return np.concatenate([ee, joint_positions[:, rig.hand_action_indices]], axis=1).astype(np.float32)
 
 
 def force_images(rig: Rig, tactile_forces: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:

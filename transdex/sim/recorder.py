@@ -23,22 +23,22 @@ from formats.atomic import atomic_path
 from formats.manus_csv import MANUS_CHANNELS, GloveLog, write_manus_csv
 from formats.motive_csv import MotiveTake, RigidBodyTrack, write_motive_csv
 from formats.realsense_bag import RealSenseBagWriter
-from formats.rig import CameraSpec, Rig, read_rig
+from formats.rig import Rig, read_rig
 from formats.robot_csv import RobotLog, write_robot_csv
 from formats.session import manifest_document, write_manifest
 from formats.tactile_log import TactileLogWriter
 from transdex.geometry.transforms import pose6_from_matrix
-from transdex.sim.depth_model import corrupt_depth, tint_glass
 from transdex.sim.experts.base import Command, Expert, Outcome
 from transdex.sim.experts.registry import make_expert
 from transdex.sim.operator_model import OperatorNoiseConfig, glove_from_hand, mocap_from_ee, occlusion_mask
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
-from transdex.sim.tactile_model import TactileNoiseConfig, taxel_forces
+from transdex.sim.sensors import RigSensors, SensorConfig
 
 logger = logging.getLogger(__name__)
 
 SESSION_START = "2026-01-01T09:00:00Z"  # fixed: the same seed gives the same bytes
+SEED_STREAMS = ("expert", "clock", "tactile", "glove", "mocap", "occlusion", "depth", "jitter")  # never reorder
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class RecordConfig:
     camera_jitter_s: float = 0.001
     bag_compression: str | None = "lz4"  # "bz2" for the shipped samples (half the size, slower to write)
     operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
-    tactile: TactileNoiseConfig = field(default_factory=TactileNoiseConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
 
 
 @dataclass(frozen=True)
@@ -112,10 +112,8 @@ def record_session(
     started = time.perf_counter()
     rig_path = Path(rig_path) if rig_path is not None else default_rig_path()
     rig = read_rig(rig_path)
-    streams = np.random.SeedSequence(seed).spawn(8)
-    _, rng_clock, rng_tactile, rng_glove, rng_mocap, rng_occlusion, rng_depth, rng_jitter = (
-        np.random.default_rng(s) for s in streams
-    )
+    rngs = seed_streams(seed)
+    rng_clock, rng_jitter = rngs["clock"], rngs["jitter"]
     expert = expert if expert is not None else make_expert(task)
     # Device clock = session clock + lead; the manifest's clock_offset_s is -lead. Motive stamps frame k
     # at k / rate from the take's start, which is the session's start here.
@@ -128,7 +126,7 @@ def record_session(
         staging.mkdir(parents=True)
         (staging / "cameras").mkdir()
         shutil.copyfile(rig_path, staging / "rig.yaml")
-        expert.setup(scene, expert_rng(seed))
+        expert.setup(scene, rngs["expert"])
         duration = config.seconds if config.seconds is not None else expert.duration_s
         transparent = tuple(o.body for o in expert.objects if o.transparent)
 
@@ -145,10 +143,7 @@ def record_session(
         } | {f"camera/{c.name}": _Schedule(camera_rate or c.rate_hz, leads[f"camera/{c.name}"], config.camera_jitter_s, rng_jitter)
              for c in rig.cameras}
 
-        taxel_links = np.array([scene.link_indices[scene.model.link_names[i]] for i in scene.model.taxel_model.link_index])
-        pad_rotations = np.concatenate([
-            np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0) for pad in rig.tactile.pads
-        ])
+        sensors = RigSensors(scene, transparent, config.sensors, rngs["tactile"], rngs["depth"])
         bags = {c.name: RealSenseBagWriter.create(
             staging / "cameras" / f"{c.name}.bag", c.intrinsics(),
             c.depth_scale_m, compression=config.bag_compression) for c in rig.cameras}
@@ -168,18 +163,13 @@ def record_session(
                 mocap_rows.append((stamp, command.base_from_ee.copy()))
             stamp = schedules["tactile"].due(t)
             if stamp is not None:
-                link_poses = scene.model.link_poses(scene.joint_positions()[None])[0]
-                poses = link_poses[scene.model.taxel_model.link_index]
-                positions = np.einsum("nij,nj->ni", poses[:, :3, :3], scene.model.taxel_model.positions) + poses[:, :3, 3]
-                frames = np.einsum("nij,njk->nik", poses[:, :3, :3], pad_rotations)
-                forces = taxel_forces(scene.contacts(), taxel_links, positions, frames, config.tactile, rng_tactile)
-                tactile_writer.add_frame(stamp, forces)
+                tactile_writer.add_frame(stamp, sensors.tactile_forces())
                 counts["tactile"] += 1
             for camera in rig.cameras:
                 name = f"camera/{camera.name}"
                 stamp = schedules[name].due(t)
                 if stamp is not None:
-                    depth_mm, color = _camera_frame(scene, camera, transparent, rng_depth)
+                    depth_mm, color = sensors.camera_frame(camera)
                     bags[camera.name].add_frame(stamp, depth_mm, color)
                     counts[name] += 1
 
@@ -192,8 +182,8 @@ def record_session(
         outcome = expert.outcome(scene)
 
         _write_robot(staging / "robot.csv", rig, robot_rows)
-        _write_glove(staging / "glove.csv", rig, glove_rows, config.operator, rng_glove)
-        _write_mocap(staging / "mocap.csv", rig, mocap_rows, config.operator, rng_mocap, rng_occlusion)
+        _write_glove(staging / "glove.csv", rig, glove_rows, config.operator, rngs["glove"])
+        _write_mocap(staging / "mocap.csv", rig, mocap_rows, config.operator, rngs["mocap"], rngs["occlusion"])
         counts |= {"robot": len(robot_rows), "glove": len(glove_rows), "mocap": len(mocap_rows)}
         stream_files = {"robot": ("robot_csv", "robot.csv", rig.robot_rate_hz),
                         "glove": ("manus_csv", "glove.csv", config.glove_rate_hz),
@@ -211,17 +201,6 @@ def record_session(
         write_manifest(staging, manifest)
     logger.info("recorded %s seed %d: %s", task, seed, outcome.reason)
     return RecordSummary(out_dir, task, seed, outcome, duration, time.perf_counter() - started, counts)
-
-
-def _camera_frame(scene: RigScene, camera: CameraSpec, transparent: tuple[int, ...],
-                  rng: np.random.Generator) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.uint8]]:
-    """One D435 frame: rendered depth with sensor noise and glass corruption (mm), colour with tinted glass."""
-    render = scene.render(camera)
-    glass = np.isin(render.segmentation, transparent) if transparent else np.zeros(render.segmentation.shape, bool)
-    background = scene.render(camera, hidden=transparent).depth_m if glass.any() else None
-    depth_m = corrupt_depth(render.depth_m, glass, camera.fx, rng, background_depth_m=background)
-    depth_mm = np.clip(np.rint(depth_m / camera.depth_scale_m), 0, np.iinfo(np.uint16).max).astype(np.uint16)
-    return depth_mm, tint_glass(render.rgb, glass)
 
 
 def _write_robot(path: Path, rig: Rig, rows: list) -> None:
@@ -257,10 +236,19 @@ def _write_mocap(path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, r
         markers={}))
 
 
+def seed_streams(seed: int) -> dict[str, np.random.Generator]:
+    """The independent generators of an episode with ``seed``, one per use (``SEED_STREAMS``).
+
+    Recording, expert-only evaluation and closed-loop evaluation all draw from these, so the same seed
+    gives the same object, pose, timing and sensor noise whichever of them runs it.
+    """
+    sequences = np.random.SeedSequence(seed).spawn(len(SEED_STREAMS))
+    return {name: np.random.default_rng(s) for name, s in zip(SEED_STREAMS, sequences)}
+
+
 def expert_rng(seed: int) -> np.random.Generator:
-    """The expert's generator for ``seed``: the same stream ``record_session`` gives the expert, so an
-    evaluation without sensors reproduces the recorded episode's object, pose and timing."""
-    return np.random.default_rng(np.random.SeedSequence(seed).spawn(8)[0])
+    """The expert's generator for ``seed``: object, pose and timing of the recorded episode."""
+    return seed_streams(seed)["expert"]
 
 
 def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None) -> Outcome:

@@ -21,14 +21,12 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import rerun as rr
-import yaml
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, TransDexError
@@ -51,18 +49,6 @@ POINT_RADIUS_M = 0.003
 TACTILE_RADIUS_M = 0.004
 
 
-def dataset_rig(reader: DatasetReader) -> Rig:
-    """The rig stored in a dataset's metadata, validated by ``read_rig`` as if read from its own file.
-
-    URDF references of the default rig (``pybullet_data:`` and ``generated``) resolve anywhere; a
-    rig whose URDFs are relative paths needs its original folder, and raises naming the missing file.
-    """
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / f"{reader.path.name}.rig.yaml"
-        path.write_text(yaml.safe_dump(reader.rig_document, sort_keys=True), encoding="utf-8")
-        return read_rig(path)
-
-
 def _load_policy(checkpoint: Path, device: str) -> Any:
     try:
         from transdex.inference import Policy
@@ -82,7 +68,7 @@ def write_episode_view(dataset_path: str | Path, episode: int, out_rrd: str | Pa
     if not 0 <= episode < reader.num_episodes:
         raise ConfigError("episode", f"{episode}, expected 0 <= episode < {reader.num_episodes} ({reader.path.name})")
     policy = _load_policy(Path(policy_checkpoint), device) if policy_checkpoint is not None else None
-    rig = dataset_rig(reader)
+    rig = reader.rig()
     model = RobotModel.from_rig(rig)
     frames = reader.episode_slice(episode)
     data = reader.get_episode(episode)

@@ -10,7 +10,7 @@ import pytest
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, TransDexError
 from formats.rig import load_default_rig
-from transdex.viz.episode_view import dataset_rig, write_episode_view
+from transdex.viz.episode_view import write_episode_view
 from viz_factories import entity_paths, read_column, rrd_verify, write_policy_checkpoint
 
 
@@ -61,6 +61,6 @@ def test_episode_out_of_range(dataset_path, tmp_path):
 
 
 def test_the_dataset_rig_is_the_rig_it_was_converted_with(dataset_path):
-    rig = dataset_rig(DatasetReader.open(dataset_path))
+    rig = DatasetReader.open(dataset_path).rig()
     default = load_default_rig()
     assert rig.document == default.document and rig.joint_names == default.joint_names
