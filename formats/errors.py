@@ -26,6 +26,10 @@ class FormatError(TransDexError):
         message = problem if expected is None else f"{problem}, expected {expected}"
         super().__init__(": ".join(parts + [message]))
 
+    def __reduce__(self) -> tuple:
+        # Rebuilt from its own arguments, so the error crosses process boundaries (worker pools) intact.
+        return type(self), (self.path, self.field, self.problem, self.expected)
+
 
 class ConfigError(TransDexError):
     """A configuration value that is invalid on its own or together with others."""
@@ -34,3 +38,6 @@ class ConfigError(TransDexError):
         self.field = field
         self.problem = problem
         super().__init__(f"config: {field}: {problem}")
+
+    def __reduce__(self) -> tuple:
+        return type(self), (self.field, self.problem)

@@ -263,6 +263,21 @@ def read_rig(path: str | Path) -> Rig:
     return rig_from_document(document, path)
 
 
+def scale_cameras(document: dict[str, Any], factor: int, name: str) -> dict[str, Any]:
+    """A copy of a rig ``document`` whose cameras have 1/``factor`` of the pixels along each side (same field
+    of view), renamed ``name``: for fast simulation, where rendering bounds the speed."""
+    if factor < 1:
+        raise ValueError(f"scale_cameras: factor {factor}, expected >= 1")
+    scaled = copy.deepcopy(document)
+    for camera in scaled["cameras"]:
+        for key in ("width", "height"):
+            camera[key] = camera[key] // factor
+        for key in ("fx", "fy", "cx", "cy"):
+            camera[key] = camera[key] / factor
+    scaled["name"] = name
+    return scaled
+
+
 def rig_from_document(document: Any, path: str | Path) -> Rig:
     """A rig from its parsed YAML ``document`` (a file's, or the copy a dataset keeps), validated as
     ``read_rig`` does; ``path`` names it in errors and relative URDF references resolve from its folder."""

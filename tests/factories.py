@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from formats.rig import default_rig_path
+from formats.rig import default_rig_path, scale_cameras
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import policy_config
 from transdex.sim.experts.base import Command, Outcome, SceneObject
@@ -22,13 +22,7 @@ SMALL_CAMERA_SCALE = 8  # 640x480 -> 80x60: same optics, 64x fewer pixels to ren
 
 def write_small_rig(path: Path) -> Path:
     """The default rig with its cameras scaled down (same field of view), for fast tests."""
-    document = yaml.safe_load(default_rig_path().read_text())
-    for camera in document["cameras"]:
-        for key in ("width", "height"):
-            camera[key] = camera[key] // SMALL_CAMERA_SCALE
-        for key in ("fx", "fy", "cx", "cy"):
-            camera[key] = camera[key] / SMALL_CAMERA_SCALE
-    document["name"] = "transdex-small-cameras"
+    document = scale_cameras(yaml.safe_load(default_rig_path().read_text()), SMALL_CAMERA_SCALE, "transdex-small-cameras")
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     return path
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -9,8 +10,9 @@ import numpy as np
 import pytest
 import yaml
 
-from formats.errors import FormatError
-from formats.rig import FINGERS, TAXEL_COUNT, default_rig_path, load_default_rig, read_rig, rig_camera
+from formats.errors import ConfigError, FormatError
+from formats.rig import (FINGERS, TAXEL_COUNT, default_rig_path, load_default_rig, read_rig, rig_camera, rig_from_document,
+                         scale_cameras)
 
 
 @pytest.fixture
@@ -107,3 +109,26 @@ def test_unreadable_yaml(tmp_path: Path) -> None:
     path.write_text("name: [unclosed\n", encoding="utf-8")
     with pytest.raises(FormatError, match=r"^rig.yaml: line 2: "):
         read_rig(path)
+
+
+def test_scaled_cameras_keep_their_field_of_view(document: dict[str, Any]) -> None:
+    scaled = scale_cameras(document, 4, "quarter")
+    camera, original = scaled["cameras"][0], document["cameras"][0]
+    assert (camera["width"], camera["height"]) == (original["width"] // 4, original["height"] // 4)
+    assert camera["fx"] / camera["width"] == pytest.approx(original["fx"] / original["width"])
+    assert scaled["name"] == "quarter" and document["name"] == "transdex-default"  # the original is untouched
+
+
+def test_a_rig_kept_as_a_document_validates_like_its_file(document: dict[str, Any]) -> None:
+    assert rig_from_document(document, "dataset.zarr/rig.yaml").joint_names == load_default_rig().joint_names
+    del document["cameras"]
+    with pytest.raises(FormatError, match="^rig.yaml: .*'cameras' is a required property"):
+        rig_from_document(document, "dataset.zarr/rig.yaml")
+
+
+def test_errors_cross_process_boundaries_intact() -> None:
+    error = FormatError("/data/rig.yaml", "cameras", "missing", "two cameras")
+    copy = pickle.loads(pickle.dumps(error))
+    assert type(copy) is FormatError and str(copy) == str(error) == "rig.yaml: cameras: missing, expected two cameras"
+    config = pickle.loads(pickle.dumps(ConfigError("fps", "0, expected > 0")))
+    assert str(config) == "config: fps: 0, expected > 0"

@@ -1,0 +1,303 @@
+"""The paper's Tables 1-3, re-run closed loop in the simulated rig: demonstrations -> dataset -> policies -> success.
+
+Examples:
+    .venv/bin/python benchmarks/paper_tables.py --out /tmp/tables              # the laptop budget (docs/results.md)
+    .venv/bin/python benchmarks/paper_tables.py --out /tmp/tables --json
+    .venv/bin/python benchmarks/paper_tables.py --out runs/tables --budget paper --device cuda --workers 1
+
+Stages, each through the library calls the CLI commands make, and each reused when its output is already in
+``--out`` (an interrupted run resumes):
+
+1. rig: the default rig with its cameras scaled down by ``camera_scale`` (rendering bounds the simulation);
+2. demonstrations: ``transdex sim record`` of each task's scripted expert from seed 0 up, keeping the first
+   ``demos`` successful episodes (teleoperators keep their good demonstrations too);
+3. datasets: ``transdex convert`` of each task's demonstrations into ``<task>.zarr``;
+4. pre-training: ``transdex gen-pretrain`` + ``transdex train pretrain`` for the encoder of the budget's preset
+   (or ``--encoder``);
+5. policies: ``transdex train policy`` of TransDex, its three ablations and the three baselines per task, each
+   for ``steps`` steps of ``batch`` windows;
+6. evaluation: ``transdex eval policy --sim`` on the same ``episodes`` seeds (1000 on) for every policy; TransDex
+   also on unseen objects and under strong depth corruption (Table 3). The scripted expert on those seeds is the
+   baseline every success rate is compared with (its ``x expert`` ratio).
+
+Prints the three tables in the paper's layout with the wall time of each stage, then one JSON object with
+``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from formats.rig import default_rig_path, scale_cameras
+from transdex.keys import TASKS
+
+TABLE1 = (("3D-ViTac", "vitac3d"), ("DP3", "dp3"), ("3DTacDex-P", "tacdex3d_p"), ("TransDex", "transdex"))
+TABLE2 = (("Ours w/o Diff. Pred.", "transdex_no_diff_pred"), ("Ours w/o Tac", "transdex_no_tactile"),
+          ("Ours w/o Pre-train", "transdex_no_pretrain"), ("TransDex", "transdex"))
+TABLE3 = (("Strong depth corruption", "strong_depth"), ("Unseen objects", "unseen_objects"))
+TASK_TITLES = {"pour": "Pouring", "shake": "Shaking", "rotate": "Rotating"}
+EVAL_SEED = 1000
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What one run of the tables costs; ``None`` keeps the preset's own value."""
+
+    preset: str  # the policies' network preset (tiny, fast, paper); pre-training uses the matching encoder
+    demos: int  # successful demonstrations per task
+    steps: int | None  # training steps per policy
+    batch: int | None  # windows per training step
+    episodes: int  # closed-loop episodes per task, policy and setting
+    camera_scale: int  # cameras at 1/scale of the rig's pixels per side
+    corpus_grasps: int  # pre-training corpus (x 4 noisy variants each)
+    pretrain_steps: int | None
+
+
+BUDGETS = {
+    # About an hour on 2 shared CPU cores (docs/results.md has the measured split).
+    "laptop": Budget(preset="tiny", demos=8, steps=800, batch=16, episodes=5, camera_scale=4, corpus_grasps=64,
+                     pretrain_steps=200),
+    # The paper's scale: 10+ trials per task, the authors' network sizes and schedules; a GPU machine.
+    "paper": Budget(preset="paper", demos=50, steps=None, batch=None, episodes=20, camera_scale=1, corpus_grasps=25_000,
+                    pretrain_steps=None),
+}
+
+
+def _policies() -> list[str]:
+    return sorted({name for _, name in TABLE1 + TABLE2})
+
+
+# ------------------------------------------------------------------------------------------ stages
+
+def write_rig(out: Path, scale: int) -> Path:
+    path = out / "rig.yaml"
+    document = scale_cameras(yaml.safe_load(default_rig_path().read_text()), scale, f"transdex-cameras-1-{scale}")
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def record_demos(task: str, out: Path, rig: Path, demos: int) -> list[Path]:
+    """The first ``demos`` successful sessions of ``task``'s expert from seed 0 up (at most 3x as many tried)."""
+    from transdex.sim.recorder import RecordConfig, record_session
+
+    kept: list[Path] = []
+    for seed in range(3 * demos):
+        if len(kept) == demos:
+            break
+        session = out / "demos" / f"{task}-seed{seed}"
+        failed = out / "demos" / f"{task}-seed{seed}.failed"
+        if failed.exists():
+            continue
+        if not (session / "session.json").exists():
+            # Cameras at the dataset's 10 Hz: conversion would drop the other frames anyway.
+            summary = record_session(task, session, seed, RecordConfig(camera_rate_hz=10.0), rig)
+            if not summary.outcome.success:
+                shutil.rmtree(session)
+                failed.write_text(summary.outcome.reason + "\n")
+                continue
+        kept.append(session)
+    return kept
+
+
+def convert_task(task: str, sessions: list[Path], out: Path) -> Path:
+    from transdex.pipeline.config import ConvertConfig
+    from transdex.pipeline.convert import convert_sessions
+
+    dataset = out / f"{task}.zarr"
+    summary = convert_sessions(sessions, dataset, None, ConvertConfig(), append=dataset.exists())
+    if summary.failed:
+        raise RuntimeError(f"{task}: {summary.failed[0].session}: {summary.failed[0].error}")
+    return dataset
+
+
+def pretrain_encoder(out: Path, budget: Budget, device: str, workers: int) -> Path:
+    """encoder.pt for the budget's preset: corpus, then pre-training with the preset's encoder."""
+    from transdex.corpus.generate import CorpusConfig, generate_corpus
+    from transdex.corpus.queries import QueryConfig
+    from transdex.models.registry import policy_config
+    from transdex.training import pretrain
+
+    encoder = out / "pretrain" / "encoder.pt"
+    if encoder.exists():
+        return encoder
+    corpus = out / "corpus.zarr"
+    generate_corpus(corpus, CorpusConfig(), budget.corpus_grasps, seed=0, workers=workers, resume=corpus.exists())
+    model = policy_config("transdex", budget.preset).encoder
+    config = pretrain.preset("paper" if budget.preset == "paper" else "cpu")
+    if model != config.model:  # the tiny preset: the cpu schedule with the tiny encoder and fewer queries
+        config = dataclasses.replace(config, model=model, data=dataclasses.replace(
+            config.data, num_input_points=model.num_points, queries=QueryConfig(num_positive=64, num_negative=448)))
+    if budget.pretrain_steps is not None:
+        config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=budget.pretrain_steps))
+    pretrain.train_pretrain(config, corpus, out / "pretrain", resume=(out / "pretrain" / "checkpoint.pt").exists(),
+                            device=device)
+    return encoder
+
+
+def train_one(name: str, task: str, dataset: Path, out: Path, budget: Budget, encoder: Path, device: str) -> Path:
+    import torch
+
+    from transdex.models.registry import policy_config
+    from transdex.training.policy import policy_train_config, train_policy
+
+    torch.set_num_threads(1)  # workers share the cores
+    run = out / "runs" / f"{task}-{name}"
+    if (run / "policy.pt").exists():
+        return run / "policy.pt"
+    uses_encoder = getattr(policy_config(name, budget.preset), "pretrained_encoder", False)
+    config = policy_train_config(name, budget.preset, encoder if uses_encoder else None)
+    loop = config.loop
+    loop = dataclasses.replace(loop, total_steps=budget.steps or loop.total_steps, batch_size=budget.batch or loop.batch_size,
+                               log_every=max(1, min(loop.log_every, (budget.steps or loop.total_steps) // 10)))
+    config = dataclasses.replace(config, loop=loop)
+    train_policy(config, dataset, run, resume=(run / "checkpoint.pt").exists(), device=device)
+    return run / "policy.pt"
+
+
+def evaluate_one(checkpoint: Path, task: str, setting: str, episodes: int, out: Path, device: str) -> dict[str, Any]:
+    import torch
+
+    from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
+
+    torch.set_num_threads(1)
+    folder = out / "eval" / f"{checkpoint.parent.name}-{setting}"
+    if (folder / "report.json").exists():
+        return json.loads((folder / "report.json").read_text())
+    config = ClosedLoopConfig(task=task, episodes=episodes, seed=EVAL_SEED, setting=setting, rrd_episodes=1)
+    return evaluate_closed_loop(checkpoint, config, out_dir=folder, device=device).to_dict(timings=False)
+
+
+def expert_one(task: str, episodes: int) -> dict[str, Any]:
+    from transdex.sim.recorder import evaluate_expert
+
+    outcomes = [evaluate_expert(task, EVAL_SEED + i) for i in range(episodes)]
+    successes = sum(o.success for o in outcomes)
+    return {"successes": successes, "episodes": episodes, "success_rate": successes / episodes,
+            "failure_modes": sorted(o.reason for o in outcomes if not o.success)}
+
+
+# ------------------------------------------------------------------------------------------ tables
+
+def _cell(result: dict[str, Any] | None) -> str:
+    if result is None:
+        return "-"
+    n = len(result["episodes"])
+    k = sum(e["success"] for e in result["episodes"])
+    return f"{100 * k / n:.0f}% ({k}/{n})"
+
+
+def _rate(result: dict[str, Any] | None) -> float | None:
+    return None if result is None else result["success_rate"]
+
+
+def _table(title: str, header: str, rows: list[tuple[str, list[dict[str, Any] | None]]], tasks: list[str],
+           expert: dict[str, dict[str, Any]]) -> str:
+    head = f"| {header} | " + " | ".join(TASK_TITLES[t] for t in tasks) + " | Avg | x expert |"
+    lines = [f"### {title}", "", head, "|" + "---|" * (len(tasks) + 3)]
+    expert_avg = sum(expert[t]["success_rate"] for t in tasks) / len(tasks)
+    for label, results in rows:
+        rates = [_rate(r) for r in results]
+        avg = None if None in rates else sum(rates) / len(rates)  # type: ignore[arg-type]
+        ratio = "-" if avg is None or expert_avg == 0 else f"{avg / expert_avg:.2f}"
+        lines.append(f"| {label} | " + " | ".join(_cell(r) for r in results)
+                     + f" | {'-' if avg is None else f'{100 * avg:.0f}%'} | {ratio} |")
+    lines.append("| Scripted expert (baseline) | " + " | ".join(
+        f"{100 * expert[t]['success_rate']:.0f}% ({expert[t]['successes']}/{expert[t]['episodes']})" for t in tasks)
+        + f" | {100 * expert_avg:.0f}% | 1.00 |")
+    return "\n".join(lines)
+
+
+def render_tables(results: dict[str, dict[str, dict[str, Any]]], expert: dict[str, dict[str, Any]], tasks: list[str]) -> str:
+    """The three tables (Markdown). ``results[setting][f"{task}-{policy}"]`` is a closed-loop report."""
+    seen = results["seen"]
+    table1 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE1]
+    table2 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE2]
+    table3 = [(label, [results[setting].get(f"{t}-transdex") for t in tasks]) for label, setting in TABLE3]
+    return "\n\n".join([_table("Table 1: success rate of TransDex and baseline policies", "Method", table1, tasks, expert),
+                        _table("Table 2: success rate of the ablations", "Method", table2, tasks, expert),
+                        _table("Table 3: TransDex under perturbations and on unseen objects", "Settings", table3, tasks,
+                               expert)])
+
+
+# ------------------------------------------------------------------------------------------ main
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="working folder (reused: an interrupted run resumes)")
+    parser.add_argument("--budget", choices=sorted(BUDGETS), default="laptop")
+    for name, kind in (("demos", int), ("steps", int), ("batch", int), ("episodes", int), ("camera-scale", int),
+                       ("corpus-grasps", int), ("pretrain-steps", int), ("preset", str)):
+        parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
+    parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated subset of pour,shake,rotate")
+    parser.add_argument("--encoder", type=Path, default=None, help="encoder.pt to use instead of pre-training one")
+    parser.add_argument("--workers", type=int, default=2, help="processes for recording, training and evaluation")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--json", action="store_true", help="also print one JSON object with every number")
+    args = parser.parse_args()
+    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(Budget) if getattr(args, f.name) is not None}
+    budget = dataclasses.replace(BUDGETS[args.budget], **overrides)
+    tasks = [t for t in args.tasks.split(",") if t]
+    if unknown := sorted(set(tasks) - set(TASKS)):
+        parser.error(f"--tasks: unknown task {unknown[0]!r}, expected some of {', '.join(TASKS)}")
+    out: Path = args.out
+    (out / "demos").mkdir(parents=True, exist_ok=True)
+    (out / "budget.json").write_text(json.dumps(dataclasses.asdict(budget), indent=2) + "\n")
+    walls: dict[str, float] = {}
+    started = time.perf_counter()
+    context = multiprocessing.get_context("forkserver")
+    with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
+        def timed(stage: str, futures: dict[Any, cf.Future]) -> dict[Any, Any]:
+            began = time.perf_counter()
+            done = {key: future.result() for key, future in futures.items()}
+            walls[stage] = time.perf_counter() - began
+            print(f"{stage}: {walls[stage]:.0f} s", file=sys.stderr, flush=True)
+            return done
+
+        rig = write_rig(out, budget.camera_scale)
+        demos = timed("demonstrations", {t: pool.submit(record_demos, t, out, rig, budget.demos) for t in tasks})
+        datasets = timed("conversion", {t: pool.submit(convert_task, t, demos[t], out) for t in tasks})
+        began = time.perf_counter()
+        encoder = args.encoder or pretrain_encoder(out, budget, args.device, args.workers)
+        walls["pre-training"] = time.perf_counter() - began
+        print(f"pre-training: {walls['pre-training']:.0f} s", file=sys.stderr, flush=True)
+        policies = timed("training", {(t, p): pool.submit(train_one, p, t, datasets[t], out, budget, encoder, args.device)
+                                      for t in tasks for p in _policies()})
+        jobs = {("seen", t, p): (policies[(t, p)], t, "seen") for t in tasks for p in _policies()}
+        jobs |= {(s, t, "transdex"): (policies[(t, "transdex")], t, s) for _, s in TABLE3 for t in tasks}
+        evaluated = timed("evaluation", {key: pool.submit(evaluate_one, c, t, s, budget.episodes, out, args.device)
+                                         for key, (c, t, s) in jobs.items()}
+                          | {("expert", t, ""): pool.submit(expert_one, t, budget.episodes) for t in tasks})
+    walls["total"] = time.perf_counter() - started
+
+    expert = {t: evaluated[("expert", t, "")] for t in tasks}
+    results: dict[str, dict[str, Any]] = {s: {} for s in ["seen", *(s for _, s in TABLE3)]}
+    for (setting, task, policy), report in evaluated.items():
+        if setting != "expert":
+            results[setting][f"{task}-{policy}"] = report
+    tables = render_tables(results, expert, tasks)
+    timing = " | ".join(f"{stage} {seconds / 60:.1f} min" for stage, seconds in walls.items())
+    budget_line = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(budget).items())
+    print(f"Budget ({args.budget}): {budget_line}; {args.workers} workers on {args.device}\n\n{tables}\n\nWall time: {timing}")
+    (out / "tables.md").write_text(f"{tables}\n\nWall time: {timing}\n")
+    if args.json:
+        summary = {"budget": dataclasses.asdict(budget), "tasks": tasks, "wall_s": walls, "expert": expert,
+                   "success": {s: {k: {"rate": r["success_rate"], "ci95": r["success_ci95"],
+                                       "failure_modes": r["failure_modes"]} for k, r in v.items()}
+                               for s, v in results.items()}}
+        print(json.dumps(summary, sort_keys=True))
+
+
+if __name__ == "__main__":
+    main()
