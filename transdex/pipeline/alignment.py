@@ -154,6 +154,16 @@ def _bracket(
     return left, right, weight, valid
 
 
+def _interpolation_weights(
+    stream_t: npt.NDArray[np.float64], clock_t: npt.NDArray[np.float64], max_gap_s: float | None, stream: str
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """``_bracket`` of the present samples; a stream without any leaves every frame invalid."""
+    if stream_t.size == 0:
+        none = np.zeros(clock_t.size, dtype=np.int64)
+        return none, none, np.zeros(clock_t.size), np.zeros(clock_t.size, dtype=bool)
+    return _bracket(stream_t, clock_t, _resolve_max_gap(stream_t, max_gap_s, stream))
+
+
 def interpolate_linear(
     stream_t: npt.NDArray[np.floating],
     values: npt.NDArray[np.floating],
@@ -180,12 +190,10 @@ def interpolate_linear(
     samples = values[finite].astype(np.float64)
     clock_t = np.asarray(clock_t, dtype=np.float64)
     out = np.full((clock_t.size, values.shape[1]), np.nan, dtype=out_dtype)
-    if stream_t.size == 0:
-        valid = np.zeros(clock_t.size, dtype=bool)
-        return AlignedValues(out, valid, find_gaps(valid, clock_t, stream))
-    left, right, weight, valid = _bracket(stream_t, clock_t, _resolve_max_gap(stream_t, max_gap_s, stream))
-    blended = samples[left] + weight[:, None] * (samples[right] - samples[left])
-    out[valid] = blended[valid]
+    left, right, weight, valid = _interpolation_weights(stream_t, clock_t, max_gap_s, stream)
+    if valid.any():
+        blended = samples[left] + weight[:, None] * (samples[right] - samples[left])
+        out[valid] = blended[valid]
     return AlignedValues(out, valid, find_gaps(valid, clock_t, stream))
 
 
@@ -236,11 +244,9 @@ def interpolate_pose(
     clock_t = np.asarray(clock_t, dtype=np.float64)
     out_positions = np.full((clock_t.size, 3), np.nan, dtype=out_dtype)
     out_quats = np.full((clock_t.size, 4), np.nan, dtype=out_dtype)
-    if stream_t.size == 0:
-        valid = np.zeros(clock_t.size, dtype=bool)
-        return AlignedPose(out_positions, out_quats, valid, find_gaps(valid, clock_t, stream))
-    left, right, weight, valid = _bracket(stream_t, clock_t, _resolve_max_gap(stream_t, max_gap_s, stream))
-    blended = sample_positions[left] + weight[:, None] * (sample_positions[right] - sample_positions[left])
-    out_positions[valid] = blended[valid]
-    out_quats[valid] = slerp(sample_quats[left], sample_quats[right], weight)[valid]
+    left, right, weight, valid = _interpolation_weights(stream_t, clock_t, max_gap_s, stream)
+    if valid.any():
+        blended = sample_positions[left] + weight[:, None] * (sample_positions[right] - sample_positions[left])
+        out_positions[valid] = blended[valid]
+        out_quats[valid] = slerp(sample_quats[left], sample_quats[right], weight)[valid]
     return AlignedPose(out_positions, out_quats, valid, find_gaps(valid, clock_t, stream))
