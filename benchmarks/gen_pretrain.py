@@ -6,17 +6,21 @@ Examples:
 
 Two rows, measured in the same run on the same machine:
 
-- ``generate_corpus``: the library path (analytic synergy closing, short two-phase settling, one
-  pybullet client per worker reset per chunk, cached glass URDFs and meshes, the hand sampled once
-  into a pool and moved per grasp, vectorised noise), ``--workers`` processes, default config
-  (n = m = 2048, V = 4), written to a temporary corpus.
-- ``baseline``: ``--baseline-attempts`` attempts in one process, a fresh pybullet connection per grasp, fingers closed by physics
-  stepping (``close_by_stepping``: 240 steps with a contact query each), five times the settling,
-  the hand's collision shapes meshed and sampled anew for every sample, no caches.
+- ``generate_corpus``: the library path (analytic synergy closing with a bounded distance sweep,
+  settling that stops once the glass rests or drops, one pybullet client per worker reset per chunk
+  and one glass body per grasp moved between attempts, cached glass URDFs and meshes, the hand
+  sampled once into a pool and moved per grasp, vectorised noise), ``--workers`` processes,
+  default config (n = m = 2048, V = 4), written to a temporary corpus.
+- ``baseline``: ``--baseline-attempts`` attempts in one process, a fresh pybullet connection per
+  grasp, fingers closed by physics stepping (``close_by_stepping``: 240 steps with a contact query
+  each), every settling step run (``max_settle_steps``), the hand's collision shapes meshed and
+  sampled anew for every sample, no caches. Same approach, gravity and rejection rules.
 
-Time split: physics (closing + settling, all attempts), sampling, noise, writing, as reported by
-the library. Rates are attempts/s x acceptance; ``speedup`` compares seconds per attempt, since the
-two closings accept different shares. ``extrapolated_100k_min`` is 100,000 samples at the measured samples/s.
+Time split: physics (closing + settling, all attempts), sampling (hand and ground truth), noise
+(the noisy object part), writing, as reported by the library. Rates are attempts/s x acceptance;
+``x base`` is the ratio of accepted grasps per second to the baseline's, ``x/attempt`` that of
+seconds per attempt (the two closings accept different shares). ``extrapolated_100k_min`` is
+100,000 samples at the measured samples/s.
 """
 
 from __future__ import annotations
@@ -107,19 +111,21 @@ def main() -> int:
         row["samples_per_s"] = row["grasps_per_s"] * config.variants_per_grasp
         row["seconds_per_attempt"] = row["seconds"] / row["attempts"]
         row["extrapolated_100k_min"] = 100_000 / row["samples_per_s"] / 60 if row["samples_per_s"] else float("inf")
-    # Speed-up per attempt (the work done), since acceptance differs between the two closings.
-    rows["generate_corpus"]["speedup"] = rows["baseline"]["seconds_per_attempt"] / rows["generate_corpus"]["seconds_per_attempt"]
-    rows["baseline"]["speedup"] = 1.0
+    # Ratios to the baseline: accepted grasps per second (the figure that matters), and seconds per
+    # attempt (the work done per simulation, whatever the acceptance).
+    for row in rows.values():
+        row["speedup"] = row["grasps_per_s"] / rows["baseline"]["grasps_per_s"]
+        row["attempt_speedup"] = rows["baseline"]["seconds_per_attempt"] / row["seconds_per_attempt"]
     if args.json:
         print(json.dumps({"workers": args.workers, "rows": rows}, default=float))
         return 0
     header = f"{'row':<16}{'grasps/s':>10}{'samples/s':>11}{'accept':>8}{'physics':>9}{'sampling':>10}{'noise':>7}" \
-             f"{'writing':>9}{'total s':>9}{'100k min':>10}{'speedup':>9}"
+             f"{'writing':>9}{'total s':>9}{'100k min':>10}{'x base':>8}{'x/attempt':>10}"
     print(header)
     for name, r in rows.items():
         print(f"{name:<16}{r['grasps_per_s']:>10.2f}{r['samples_per_s']:>11.1f}{r['acceptance']:>8.1%}"
               f"{r['physics_s']:>9.1f}{r['sampling_s']:>10.2f}{r['noise_s']:>7.2f}{r['writing_s']:>9.2f}"
-              f"{r['seconds']:>9.1f}{r['extrapolated_100k_min']:>10.0f}{r['speedup']:>9.1f}")
+              f"{r['seconds']:>9.1f}{r['extrapolated_100k_min']:>10.1f}{r['speedup']:>8.1f}{r['attempt_speedup']:>10.1f}")
     print(f"(physics/sampling/noise/writing: seconds summed over {args.workers} workers for generate_corpus)")
     return 0
 

@@ -19,6 +19,8 @@ def gen_pretrain(
     shard_index: Annotated[int, typer.Option(min=0, help="This machine's shard (e.g. $SLURM_ARRAY_TASK_ID).")] = 0,
     num_shards: Annotated[int, typer.Option(min=1, help="Machines building the corpus together.")] = 1,
     resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted run: done chunks are kept.")] = False,
+    depth_view: Annotated[bool, typer.Option("--depth-view", help="Object points from a rendered depth view through "
+                                             "the simulated D435 instead of surface sampling plus point noise.")] = False,
     json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
 ) -> None:
     """Generate the pre-training corpus: simulated hand grasps of glassware, noisy clouds, ground truth.
@@ -28,13 +30,17 @@ def gen_pretrain(
         transdex gen-pretrain --out out/corpus.zarr --num-grasps 64 --workers 2
 
         transdex gen-pretrain --out corpus.zarr --num-grasps 25000 --shard-index 3 --num-shards 8 --resume
+
+        transdex gen-pretrain --out out/corpus-depth.zarr --num-grasps 64 --depth-view
     """
     from dataclasses import replace
 
+    from transdex.corpus.depth_view import DepthViewConfig
     from transdex.corpus.generate import CorpusConfig, generate_corpus
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        config = replace(CorpusConfig(), variants_per_grasp=variants_per_grasp)
+        config = replace(CorpusConfig(), variants_per_grasp=variants_per_grasp,
+                         depth_view=DepthViewConfig(enabled=depth_view))
         done = {"grasps": 0}
 
         def advance(grasps: int) -> None:

@@ -29,3 +29,12 @@ def test_existing_shard_needs_resume(tmp_path: Path):
     again = runner.invoke(app, args)
     assert again.exit_code == 1 and "expected --resume to continue it" in again.output
     assert runner.invoke(app, [*args, "--resume"]).exit_code == 0
+
+
+def test_depth_view_corpus_validates(tmp_path: Path):
+    corpus = tmp_path / "corpus.zarr"
+    args = ["gen-pretrain", "--out", str(corpus), "--num-grasps", "1", "--variants-per-grasp", "2", "--depth-view", "--json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["samples_written"] == 2
+    assert json.loads(runner.invoke(app, ["inspect", str(corpus), "--json"]).output)["facts"]["samples"] == 2

@@ -22,7 +22,7 @@ import multiprocessing
 import queue
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ import numpy.typing as npt
 from formats.corpus_zarr import SPLITS, CorpusLayout, create_corpus, done_chunks, write_chunk
 from formats.errors import ConfigError
 from formats.rig import load_default_rig
+from transdex.corpus.depth_view import DepthViewConfig, DepthViewer
 from transdex.corpus.grasps import REJECTIONS, AttemptStats, ClearanceSpheres, GraspConfig, GraspSimulator, HandModel, synthesize_grasp
 from transdex.corpus.noise import NoiseConfig, apply_noise, draw_noise
 from transdex.corpus.sampling import LinkSurfacePool, SurfaceMesh
@@ -61,6 +62,7 @@ class CorpusConfig:
     hand_pool_points: int = 65536  # dense hand samples per worker, subsampled per variant
     grasp: GraspConfig = field(default_factory=GraspConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
+    depth_view: DepthViewConfig = field(default_factory=DepthViewConfig)  # object points from a rendered view
 
     def __post_init__(self) -> None:
         if self.num_input_points < 2 or self.num_object_points < 1:
@@ -104,16 +106,23 @@ class CorpusConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CorpusConfig:
         """Rebuild from ``to_dict`` output; unknown keys raise ``ConfigError``."""
-        def build(kind: type, values: dict[str, Any], prefix: str) -> Any:
-            names = {f.name for f in fields(kind)}
-            unknown = sorted(set(values) - names)
-            if unknown:
-                raise ConfigError(f"{prefix}{unknown[0]}", "unknown key")
-            return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-        data = dict(data)
-        grasp = build(GraspConfig, data.pop("grasp", {}), "grasp.")
-        noise = build(NoiseConfig, data.pop("noise", {}), "noise.")
-        return build(cls, {**data, "grasp": grasp, "noise": noise}, "")
+        return _build(cls, data, "")
+
+
+def _build(kind: type, values: dict[str, Any], prefix: str) -> Any:
+    """The dataclass ``kind`` from a JSON dict, nested configs included (their defaults tell their type)."""
+    known = {f.name: f for f in fields(kind)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ConfigError(f"{prefix}{unknown[0]}", "unknown key")
+    built = {}
+    for name, value in values.items():
+        f = known[name]
+        default = f.default_factory() if f.default_factory is not MISSING else f.default
+        if is_dataclass(default) and isinstance(value, dict):
+            value = _build(type(default), value, f"{prefix}{name}.")
+        built[name] = tuple(value) if isinstance(value, list) else value
+    return kind(**built)
 
 
 @dataclass(frozen=True)
@@ -193,6 +202,7 @@ class ChunkGenerator:
         self.pool = LinkSurfacePool.build(links, config.hand_pool_points, child_rng(seed, 2**31))
         self.meshes: dict[str, SurfaceMesh] = {}
         self.sim = GraspSimulator(self.hand, config.grasp)
+        self.viewer = DepthViewer(config.depth_view) if config.depth_view.enabled else None
 
     def __enter__(self) -> ChunkGenerator:
         self.sim.__enter__()
@@ -205,6 +215,18 @@ class ChunkGenerator:
         if key not in self.meshes:
             self.meshes[key] = SurfaceMesh.from_trimesh(glass_mesh(spec))
         return self.meshes[key]
+
+    def _noisy_object(self, palm_from_object: npt.NDArray[np.float64], mesh: SurfaceMesh, centre: npt.NDArray[np.float64],
+                      count: int, rng: np.random.Generator) -> npt.NDArray[np.float64]:
+        """The noisy object part (count, 3) of one variant, palm frame: the point noise model on fresh
+        surface samples, or, with ``depth_view``, the points of a rendered and corrupted depth view
+        of the world as the accepted grasp left it."""
+        noise = self.config.noise
+        if self.viewer is not None:
+            return self.viewer.object_points(self.sim.client, self.sim.object_body, centre, count,
+                                             noise.view_distance_m, noise.refill_jitter_m, rng)
+        points = transform_points(palm_from_object, mesh.sample(count, rng)[0])
+        return apply_noise(points, draw_noise(noise, points.mean(axis=0), rng), noise, rng)
 
     def chunk(self, chunk: int) -> tuple[dict[str, npt.NDArray[Any]], AttemptStats, dict[str, float]]:
         """Arrays (sample-major) of ``chunk``, its attempt statistics and seconds per stage."""
@@ -245,10 +267,8 @@ class ChunkGenerator:
             for v in range(variants):
                 rng = child_rng(self.seed, g, 3, v)
                 hand_points = self.pool.sample(link_poses, n - k, rng)
-                object_points = transform_points(grasp.palm_from_object, mesh.sample(k, rng)[0])
                 noise_began = time.perf_counter()
-                draw = draw_noise(config.noise, object_points.mean(axis=0), rng)
-                object_points = apply_noise(object_points, draw, config.noise, rng)
+                object_points = self._noisy_object(grasp.palm_from_object, mesh, truth.mean(axis=0), k, rng)
                 seconds["noise"] += time.perf_counter() - noise_began
                 # Shuffle so that a point's position in the cloud says nothing about its label.
                 order = rng.permutation(n)

@@ -8,7 +8,7 @@ One attempt:
 
 1. Approach. A side grasp holds the glass's axis across the palm (along +-y, thumb up or down) at a
    random height of its body, tilted a little; a top grasp faces the palm onto the rim (object z
-   along -x). The glass is pushed out along x until the palm clears it by a random gap.
+   along -x). The glass is pushed out along x until the open hand clears it by a random gap.
 2. Closing. Each finger follows a straight joint-space synergy from an open pose towards a fist and
    stops at its first contact. The sweep is evaluated analytically and vectorised over the whole
    synergy: the glass is a body of revolution, so the signed distance of a point is a 2-D distance
@@ -16,9 +16,9 @@ One attempt:
    physics step is spent on closing (``close_by_stepping`` is the physics version, kept as the
    reference the benchmark compares against).
 3. Settling. The hand's position targets go a little past contact (the squeeze), gravity is on, and
-   the physics runs a short fixed number of steps.
+   the physics runs until the glass is at rest or lost, within a step budget.
 4. Rejection: too few contact points or fingers in contact, penetration beyond a threshold, the
-   object moved or turned too far, or still moving (slipping out).
+   object moved or turned too far, or not at rest (slipping out).
 
 A rejected attempt is retried with the next attempt seed; the glass stays the same, so which object
 a grasp holds is known before any physics runs.
@@ -40,7 +40,7 @@ import pybullet
 from formats.errors import ConfigError
 from formats.rig import FINGERS, Rig
 from transdex.geometry.kinematics import KinematicTree
-from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, quat_from_matrix
+from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, pose_matrix, quat_from_matrix
 from transdex.robot.hand import HAND_JOINT_NAMES, hand_urdf, segment_links
 from transdex.robot.urdf import UrdfModel, kinematic_tree, parse_urdf
 from transdex.sim.glass_body import (
@@ -63,7 +63,9 @@ _AXIS_SPHERES = 8
 # Palmar face sample grid (along y, along z) standing in for the palm box in the analytic sweep.
 _PALM_GRID = (6, 8)
 GRAVITY_M_S2 = 9.81
-_CHECK_EVERY = 8  # settling steps between checks for a dropped glass
+# Beyond this margin (m) past the largest sphere, a clearance is only bounded from below.
+_EXACT_MARGIN_M = 0.01
+_CHECK_EVERY = 4  # settling steps between checks for a glass at rest or dropped
 
 
 @dataclass(frozen=True)
@@ -72,15 +74,18 @@ class GraspConfig:
 
     top_grasp_probability: float = 0.25
     thumb_up_probability: float = 0.7  # side grasps: thumb towards the rim, as people hold a glass
-    # The hand's attitude: 0 holds the glass upright by friction alone, which this hand's flat palm
-    # and short fingers rarely manage in simulation (benchmarks/gen_pretrain.py); tilting the palm
-    # up lets the palm carry part of the weight, as a hand cradling a glass does.
+    # The hand's attitude (``gravity_vector``). Side grasps: 0 holds the glass upright by friction
+    # alone, which this hand's flat palm and short fingers rarely manage in simulation; tilting the
+    # palm up lets the palm carry part of the weight, as a hand cradling a glass does.
     palm_up_angle_rad: tuple[float, float] = (0.9, 1.5)
+    # Top grasps: gravity into the palm, tilted this much towards the fingertips (more slides the
+    # glass off the palm: acceptance 2 % at 0.9-1.5 rad, 15 % at 0-0.5).
+    top_tilt_rad: tuple[float, float] = (0.0, 0.5)
     height_fraction: tuple[float, float] = (0.25, 0.75)  # side grasps: palm centre height / rim height
     finger_axis_offset_m: tuple[float, float] = (0.05, 0.09)  # side: object axis position along palm z
     top_rim_offset_m: tuple[float, float] = (0.06, 0.10)  # top: rim centre position along palm z
     lateral_offset_m: tuple[float, float] = (-0.015, 0.015)  # along palm y (side) / palm y (top)
-    palm_gap_m: tuple[float, float] = (0.0, 0.012)  # clearance between palm and glass before closing
+    hand_gap_m: tuple[float, float] = (0.0, 0.012)  # clearance between the open hand and the glass before closing
     tilt_rad: float = 0.25  # largest tilt of the glass axis away from the nominal approach axis
     thumb_open_spread_rad: tuple[float, float] = (0.0, 0.4)  # the open thumb lies near the palm plane
     thumb_spread_rad: tuple[float, float] = (1.3, 1.75)  # opposition the closing thumb swings to
@@ -94,29 +99,31 @@ class GraspConfig:
     grip_torque_nm: float = 0.4  # motor torque limit while settling: holds a 0.3 kg glass, no crushing through its 3 mm walls
     time_step_s: float = 1.0 / 120.0  # physics settling step; stable at 120 Hz with 20 solver iterations
     grip_steps: int = 24  # steps without gravity to build the grip, as a hand closes before lifting
-    settle_steps: int = 32  # then steps with gravity: 0.27 s at 120 Hz
+    max_settle_steps: int = 96  # then at most this many steps with gravity (0.8 s at 120 Hz) ...
+    settled_speed_m_s: float = 0.01  # ... stopping once the glass is slower than this at two checks in a row
     solver_iterations: int = 20
     position_gain: float = 0.3
     min_contacts: int = 3
     min_fingers: int = 2  # distinct fingers (palm not counted) touching the glass after settling
     max_penetration_m: float = 0.004
     max_push_m: float = 0.05  # how far closing may push the glass before gravity is on
-    max_translation_m: float = 0.02  # under gravity, from the gripped pose
-    max_rotation_rad: float = 0.35
-    max_speed_m_s: float = 0.05  # faster than this at the end counts as slipping out
+    # Under gravity, from the gripped pose: a glass that slides into the curled fingers and rests
+    # there is held; one that moves farther is falling out (measured: held glasses settle within 4 cm).
+    max_translation_m: float = 0.05
+    max_rotation_rad: float = 1.0
     max_attempts: int = 64
 
     def __post_init__(self) -> None:
         for name in ("top_grasp_probability", "thumb_up_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"grasp.{name}", f"{getattr(self, name)}, expected in [0, 1]")
-        for name in ("height_fraction", "finger_axis_offset_m", "top_rim_offset_m", "lateral_offset_m", "palm_gap_m",
-                     "thumb_open_spread_rad", "thumb_spread_rad", "close_scale", "palm_up_angle_rad"):
+        for name in ("height_fraction", "finger_axis_offset_m", "top_rim_offset_m", "lateral_offset_m", "hand_gap_m",
+                     "thumb_open_spread_rad", "thumb_spread_rad", "close_scale", "palm_up_angle_rad", "top_tilt_rad"):
             low, high = getattr(self, name)
             if not low <= high:
                 raise ConfigError(f"grasp.{name}", f"{[low, high]}, expected low <= high")
-        if self.sweep_steps < 2 or self.settle_steps < 1 or self.solver_iterations < 1:
-            raise ConfigError("grasp.sweep_steps", "sweep_steps >= 2, settle_steps >= 1, solver_iterations >= 1")
+        if self.sweep_steps < 2 or self.max_settle_steps < 1 or self.solver_iterations < 1:
+            raise ConfigError("grasp.sweep_steps", "sweep_steps >= 2, max_settle_steps >= 1, solver_iterations >= 1")
         if self.time_step_s <= 0 or self.time_step_s > 0.02:
             raise ConfigError("grasp.time_step_s", f"{self.time_step_s}, expected in (0, 0.02] s")
         if self.min_fingers < 1 or self.min_fingers > len(FINGERS):
@@ -198,6 +205,10 @@ class ClearanceSpheres:
         fingers.append(np.full(len(palm), -1))
         return cls(np.concatenate(centres), np.concatenate(links), np.concatenate(radii), np.concatenate(fingers))
 
+    def subset(self, mask: npt.NDArray[np.bool_]) -> ClearanceSpheres:
+        """The spheres selected by ``mask`` (K,)."""
+        return ClearanceSpheres(self.centres[mask], self.link[mask], self.radius[mask], self.finger[mask])
+
 
 # ----------------------------------------------------------------------------------------------
 # Object distance
@@ -220,21 +231,29 @@ class ProfileDistance:
         surface = ~((start[:, 0] < 1e-9) & (end[:, 0] < 1e-9))
         return cls(start[surface], end[surface], loop, float(loop[:, 0].max() + loop[:, 1].max()))
 
-    def __call__(self, points: FloatArray) -> FloatArray:
-        """Signed distance (P,) m of object-frame points (P, 3)."""
-        rz = np.stack([np.hypot(points[:, 0], points[:, 1]), points[:, 2]], axis=1)  # (P, 2)
-        d = self.end - self.start  # (S, 2)
-        rel = rz[:, None, :] - self.start[None]  # (P, S, 2)
-        t = np.clip(np.einsum("psk,sk->ps", rel, d) / np.maximum(np.einsum("sk,sk->s", d, d), 1e-18), 0.0, 1.0)
-        distance = np.sqrt(np.min(np.sum((rel - t[..., None] * d) ** 2, axis=2), axis=1))
+    def __call__(self, points: FloatArray, exact_within: float = np.inf) -> FloatArray:
+        """Signed distance (P,) m of object-frame points (P, 3).
+
+        Points farther than ``exact_within`` from the glass's bounding cylinder get that cylinder's
+        distance instead, a lower bound (>= ``exact_within``) that costs no per-segment work: most
+        of a closing sweep is far from the glass.
+        """
+        r, z = np.hypot(points[:, 0], points[:, 1]), points[:, 2]
+        out = np.maximum.reduce([r - self.loop[:, 0].max(), -z, z - self.loop[:, 1].max()])
+        near = np.flatnonzero(out < exact_within)
+        r, z = r[near, None], z[near, None]  # (N, 1)
+        seg_r, seg_z = self.end[:, 0] - self.start[:, 0], self.end[:, 1] - self.start[:, 1]  # (S,)
+        rel_r, rel_z = r - self.start[:, 0], z - self.start[:, 1]  # (N, S)
+        t = np.clip((rel_r * seg_r + rel_z * seg_z) / np.maximum(seg_r**2 + seg_z**2, 1e-18), 0.0, 1.0)
+        distance = np.sqrt(np.min((rel_r - t * seg_r) ** 2 + (rel_z - t * seg_z) ** 2, axis=1))
         # Crossing number of a ray towards +r in the (r, z) plane.
         a, b = self.loop, np.roll(self.loop, -1, axis=0)
-        z = rz[:, 1:2]
-        straddle = (a[None, :, 1] > z) != (b[None, :, 1] > z)
+        straddle = (a[:, 1] > z) != (b[:, 1] > z)
         with np.errstate(divide="ignore", invalid="ignore"):
-            r_cross = a[:, 0] + (z - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-        inside = np.sum(straddle & (r_cross > rz[:, :1]), axis=1) % 2 == 1
-        return np.where(inside, -distance, distance)
+            r_cross = a[:, 0] + (z - a[:, 1]) * ((b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1]))
+        inside = np.count_nonzero(straddle & (r_cross > r), axis=1) % 2 == 1
+        out[near] = np.where(inside, -distance, distance)
+        return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -256,7 +275,7 @@ def _random_rotation_about(axis: FloatArray, angle: float) -> FloatArray:
 
 
 def sample_approach(spec: GlassSpec, hand: HandModel, config: GraspConfig, rng: np.random.Generator) -> Approach:
-    """Draw an approach pose and synergy (before the palm gap is enforced, see ``place_against_palm``)."""
+    """Draw an approach pose and synergy (before the gap is enforced, see ``place_against_hand``)."""
     height = rim_height(spec)
     top = bool(rng.uniform() < config.top_grasp_probability)
     if top:
@@ -306,27 +325,35 @@ def sample_approach(spec: GlassSpec, hand: HandModel, config: GraspConfig, rng: 
 
 def _clearance(spheres: ClearanceSpheres, poses: FloatArray, object_from_palm: FloatArray,
                distance: ProfileDistance) -> FloatArray:
-    """Clearance (F, K) m of every sphere to the glass for link poses (F, L, 4, 4)."""
+    """Clearance (F, K) m of every sphere to the glass for link poses (F, L, 4, 4).
+
+    Exact up to ``_EXACT_MARGIN_M``; beyond it a lower bound, which is all a sweep needs there.
+    """
     link_poses = poses[:, spheres.link]  # (F, K, 4, 4)
     centres = np.einsum("fkij,kj->fki", link_poses[..., :3, :3], spheres.centres) + link_poses[..., :3, 3]
     frames = centres.shape[0]
     local = centres.reshape(-1, 3) @ object_from_palm[:3, :3].T + object_from_palm[:3, 3]
-    return distance(local).reshape(frames, -1) - spheres.radius
+    exact_within = float(spheres.radius.max()) + _EXACT_MARGIN_M
+    return distance(local, exact_within).reshape(frames, -1) - spheres.radius
 
 
-def place_against_palm(approach: Approach, hand: HandModel, spheres: ClearanceSpheres, distance: ProfileDistance,
+def place_against_hand(approach: Approach, hand: HandModel, spheres: ClearanceSpheres, distance: ProfileDistance,
                        gap_m: float) -> Approach:
-    """Slide the glass along the palm normal until the palm clears it by ``gap_m``."""
+    """Slide the glass along the palm normal until the open hand (palm and fingers) clears it by ``gap_m``.
+
+    Clearing the palm alone left a third of the attempts with a slightly flexed open finger already
+    inside the glass (rejected as ``start_collision``).
+    """
     poses = hand.link_poses(approach.q_open[None])
-    palm = spheres.finger < 0
     pose = approach.palm_from_object.copy()
-    palm_spheres = ClearanceSpheres(spheres.centres[palm], spheres.link[palm], spheres.radius[palm], spheres.finger[palm])
-    # Start clear of the palm plane (x = thickness / 2) by the glass's reach, then slide back towards
-    # it by the clearance minus the gap: moving by less than the distance never penetrates, so the
-    # iteration approaches the gap from outside.
-    pose[0, 3] = float(spheres.centres[palm, 0].max()) + distance.reach + gap_m
+    # Start beyond the hand's highest point along x by the glass's reach, then slide back by the
+    # clearance minus the gap: moving by less than the distance never penetrates, so the iteration
+    # approaches the gap from outside.
+    top = float((np.einsum("kij,kj->ki", poses[0, spheres.link, :3, :3], spheres.centres)[:, 0]
+                 + poses[0, spheres.link, 0, 3] + spheres.radius).max())
+    pose[0, 3] = top + distance.reach + gap_m
     for _ in range(8):
-        clearance = float(_clearance(palm_spheres, poses, invert_pose(pose), distance).min())
+        clearance = float(_clearance(spheres, poses, invert_pose(pose), distance).min())
         pose[0, 3] -= clearance - gap_m
     return Approach(approach.kind, pose, approach.q_open, approach.q_close)
 
@@ -340,13 +367,17 @@ def close_fingers(approach: Approach, hand: HandModel, spheres: ClearanceSpheres
     """
     t = np.linspace(0.0, 1.0, config.sweep_steps)
     q = approach.q_open + t[:, None] * (approach.q_close - approach.q_open)  # (T, 16)
-    clearance = _clearance(spheres, hand.link_poses(q), invert_pose(approach.palm_from_object), distance)  # (T, K)
-    if clearance[0].min() < 0.0:
+    poses, object_from_palm = hand.link_poses(q), invert_pose(approach.palm_from_object)
+    # The palm does not move along the synergy: only the open hand's palm is checked.
+    fingers = spheres.subset(spheres.finger >= 0)
+    clearance = _clearance(fingers, poses, object_from_palm, distance)  # (T, K)
+    palm = _clearance(spheres.subset(spheres.finger < 0), poses[:1], object_from_palm, distance)
+    if min(clearance[0].min(), palm.min()) < 0.0:
         return None
     stop = np.ones(len(FINGERS))
     touched = np.zeros(len(FINGERS), dtype=bool)
     for f in range(len(FINGERS)):
-        finger = clearance[:, spheres.finger == f].min(axis=1)  # (T,)
+        finger = clearance[:, fingers.finger == f].min(axis=1)  # (T,)
         hits = np.flatnonzero(finger <= 0.0)
         if len(hits):
             i = int(hits[0])
@@ -418,6 +449,7 @@ class GraspSimulator:
         self._urdfs: OrderedDict[str, Path] = OrderedDict()
         self.hand_body = -1
         self.object_body = -1
+        self._object_from_com = np.eye(4)
         self.joint_index = np.zeros(len(HAND_JOINT_NAMES), dtype=np.int64)
         self.link_finger: dict[int, str] = {}
 
@@ -475,18 +507,28 @@ class GraspSimulator:
             old.with_suffix(".obj").unlink()
         return path
 
-    def place_object(self, spec: GlassSpec, palm_from_object: FloatArray) -> None:
-        """Replace the glass in the world by ``spec`` at ``palm_from_object`` (4, 4), at rest."""
+    def load_object(self, spec: GlassSpec) -> None:
+        """Replace the glass in the world by a freshly loaded ``spec``, out of the way until ``pose_object``."""
         c = self.client
         if self.object_body >= 0:
             pybullet.removeBody(self.object_body, physicsClientId=c)
         self.object_body = pybullet.loadURDF(
-            str(self.glass_urdf_path(spec)), basePosition=list(palm_from_object[:3, 3]),
-            baseOrientation=list(quat_from_matrix(palm_from_object[:3, :3])),
+            str(self.glass_urdf_path(spec)), basePosition=[0.0, 0.0, 10.0],
             flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER, physicsClientId=c)
         pybullet.changeDynamics(self.object_body, -1, lateralFriction=GLASS_LATERAL_FRICTION,
                                 spinningFriction=GLASS_SPINNING_FRICTION, rollingFriction=GLASS_ROLLING_FRICTION,
                                 physicsClientId=c)
+        position, orientation = pybullet.getDynamicsInfo(self.object_body, -1, physicsClientId=c)[3:5]
+        self._object_from_com = pose_matrix(position, orientation)
+
+    def pose_object(self, palm_from_object: FloatArray) -> None:
+        """Put the loaded glass at ``palm_from_object`` (4, 4), at rest: one body serves every attempt
+        on a glass, 2.5 ms of URDF loading saved per attempt."""
+        c = self.client
+        palm_from_com = palm_from_object @ self._object_from_com
+        pybullet.resetBasePositionAndOrientation(self.object_body, list(palm_from_com[:3, 3]),
+                                                 list(quat_from_matrix(palm_from_com[:3, :3])), physicsClientId=c)
+        pybullet.resetBaseVelocity(self.object_body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=c)
 
     def set_hand(self, q: FloatArray, target: FloatArray) -> None:
         """Put the hand joints at ``q`` (16,) at rest and drive them towards ``target`` (16,)."""
@@ -516,36 +558,48 @@ class GraspSimulator:
         depth = max([0.0] + [-p[8] for p in points])
         return len(points), parts, depth
 
-    def settle(self, spec: GlassSpec, palm_from_object: FloatArray, q_start: FloatArray, q_target: FloatArray,
-               gravity: FloatArray, grip_steps: int, steps: int) -> tuple[FloatArray, FloatArray, bool]:
-        """Place glass and hand, close for ``grip_steps`` without gravity, then run ``steps`` physics
-        steps under ``gravity`` (3,) m/s^2; returns the final object pose (4, 4)."""
-        self.place_object(spec, palm_from_object)
+    def settle(self, palm_from_object: FloatArray, q_start: FloatArray, q_target: FloatArray,
+               gravity: FloatArray, early_exit: bool = True) -> tuple[FloatArray, FloatArray, bool]:
+        """Pose the loaded glass and the hand, close for ``grip_steps`` without gravity, then step under
+        ``gravity`` (3,) m/s^2 until the glass is at rest, lost (moved beyond ``max_translation_m``) or
+        ``max_settle_steps`` ran out (always, without ``early_exit``). Returns the gripped and final
+        object poses (4, 4) and whether it came to rest."""
+        c, config = self.client, self.config
+        self.pose_object(palm_from_object)
         self.set_hand(q_start, q_target)
-        pybullet.setGravity(0.0, 0.0, 0.0, physicsClientId=self.client)
+        pybullet.setGravity(0.0, 0.0, 0.0, physicsClientId=c)
         # While the fingers close the glass is heavily damped, so they conform around it instead of
         # squeezing it out like a pip; the damping is lifted before gravity is switched on.
-        pybullet.changeDynamics(self.object_body, -1, linearDamping=self.config.grip_damping,
-                                angularDamping=self.config.grip_damping, physicsClientId=self.client)
-        for _ in range(grip_steps):
-            pybullet.stepSimulation(physicsClientId=self.client)
+        pybullet.changeDynamics(self.object_body, -1, linearDamping=config.grip_damping,
+                                angularDamping=config.grip_damping, physicsClientId=c)
+        for _ in range(config.grip_steps):
+            pybullet.stepSimulation(physicsClientId=c)
         gripped = self.object_pose()
-        pybullet.changeDynamics(self.object_body, -1, linearDamping=0.04, angularDamping=0.04, physicsClientId=self.client)
-        pybullet.setGravity(*[float(v) for v in gravity], physicsClientId=self.client)
-        for step in range(1, steps + 1):
-            pybullet.stepSimulation(physicsClientId=self.client)
-            # A glass that has already dropped is rejected without simulating the rest of its fall.
-            if step % _CHECK_EVERY == 0 and step < steps:
-                if np.linalg.norm(self.object_pose()[:3, 3] - gripped[:3, 3]) > self.config.max_translation_m:
-                    return gripped, self.object_pose(), False
-        return gripped, self.object_pose(), True
+        start = np.array(pybullet.getBasePositionAndOrientation(self.object_body, physicsClientId=c)[0])
+        pybullet.changeDynamics(self.object_body, -1, linearDamping=0.04, angularDamping=0.04, physicsClientId=c)
+        pybullet.setGravity(*[float(v) for v in gravity], physicsClientId=c)
+        calm = 0
+        for step in range(1, config.max_settle_steps + 1):
+            pybullet.stepSimulation(physicsClientId=c)
+            if step % _CHECK_EVERY and step < config.max_settle_steps:
+                continue
+            # Most grasps come to rest or drop within 30-60 steps (benchmarks/gen_pretrain.py); two calm
+            # checks in a row tell rest from the turning point of a bounce.
+            position = pybullet.getBasePositionAndOrientation(self.object_body, physicsClientId=c)[0]
+            if early_exit and np.linalg.norm(np.array(position) - start) > config.max_translation_m:
+                return gripped, self.object_pose(), False
+            speed = np.linalg.norm(pybullet.getBaseVelocity(self.object_body, physicsClientId=c)[0])
+            calm = calm + 1 if speed < config.settled_speed_m_s else 0
+            if early_exit and calm == 2:
+                return gripped, self.object_pose(), True
+        return gripped, self.object_pose(), calm > 0
 
 
 def judge(sim: GraspSimulator, start_pose: FloatArray, gripped_pose: FloatArray, final_pose: FloatArray,
-          config: GraspConfig) -> tuple[str | None, tuple[int, tuple[str, ...], float, float]]:
+          at_rest: bool, config: GraspConfig) -> tuple[str | None, tuple[int, tuple[str, ...], float, float]]:
     """The rejection reason (None: accepted) and (contacts, parts, penetration, translation) of a settled grasp.
 
-    Closing may push the glass (up to ``max_push_m``); under gravity it must then stay put: the
+    Closing may push the glass (up to ``max_push_m``); under gravity it must then come to rest: the
     translation and rotation limits apply from the gripped pose to the final one.
     """
     contacts, parts, depth = sim.contacts()
@@ -553,14 +607,13 @@ def judge(sim: GraspSimulator, start_pose: FloatArray, gripped_pose: FloatArray,
     translation = float(np.linalg.norm(final_pose[:3, 3] - gripped_pose[:3, 3]))
     relative = gripped_pose[:3, :3].T @ final_pose[:3, :3]
     rotation = float(np.arccos(np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0)))
-    speed = float(np.linalg.norm(pybullet.getBaseVelocity(sim.object_body, physicsClientId=sim.client)[0]))
     fingers = [p for p in parts if p != PALM]
     reason = None
     if pushed > config.max_push_m:
         reason = "pushed"
     elif translation > config.max_translation_m or rotation > config.max_rotation_rad:
         reason = "moved"
-    elif speed > config.max_speed_m_s:
+    elif not at_rest:
         reason = "slipping"
     elif contacts < config.min_contacts:
         reason = "few_contacts"
@@ -571,17 +624,19 @@ def judge(sim: GraspSimulator, start_pose: FloatArray, gripped_pose: FloatArray,
     return reason, (contacts, parts, depth, translation)
 
 
-def gravity_vector(approach: Approach, palm_up_angle: float) -> FloatArray:
-    """Gravity (3,) m/s^2 in the palm frame: down the glass's axis tilted by ``palm_up_angle`` (rad)
-    towards the palm (0: the glass upright; pi/2: the glass lies in the upturned palm)."""
-    axis = approach.palm_from_object[:3, 2]
-    # Into the palm and towards the curled fingertips, which then cradle the glass like a hook.
-    into_palm = np.array([-1.0, 0.0, 1.0])
-    into_palm = into_palm - axis * float(into_palm @ axis)
-    norm = float(np.linalg.norm(into_palm))
-    if norm < 1e-6:  # a top grasp: the axis already runs into the palm
-        return -GRAVITY_M_S2 * axis
-    return -GRAVITY_M_S2 * (np.cos(palm_up_angle) * axis - np.sin(palm_up_angle) * into_palm / norm)
+def gravity_vector(approach: Approach, tilt: float) -> FloatArray:
+    """Gravity (3,) m/s^2 in the palm frame, from "down" tilted by ``tilt`` (rad) into the palm and
+    towards the curled fingertips, which then cradle the glass like a hook.
+
+    "Down" runs down the glass's axis for a side grasp (0: the glass upright; pi/2: it lies in the
+    upturned palm), and into the palm for a top grasp: hanging from fingers on its rim, a glass
+    falls out whatever the grip (none of 40 attempts held), so the hand holds it from below.
+    """
+    down = -approach.palm_from_object[:3, 2] if approach.kind == "side" else np.array([-1.0, 0.0, 0.0])
+    cradle = np.array([-1.0, 0.0, 1.0])
+    cradle = cradle - down * float(cradle @ down)
+    cradle /= max(float(np.linalg.norm(cradle)), 1e-12)
+    return GRAVITY_M_S2 * (np.cos(tilt) * down + np.sin(tilt) * cradle)
 
 
 def attempt_rng(seed: int, grasp_index: int, attempt: int, redraw: int = 0) -> np.random.Generator:
@@ -600,15 +655,17 @@ def synthesize_grasp(sim: GraspSimulator, spheres: ClearanceSpheres, spec: Glass
     config, hand = sim.config, sim.hand
     stats = stats if stats is not None else AttemptStats()
     distance = ProfileDistance.from_spec(spec)
+    sim.load_object(spec)
     for attempt in range(config.max_attempts):
         rng = attempt_rng(seed, grasp_index, attempt, redraw)
         stats.attempts += 1
         approach = sample_approach(spec, hand, config, rng)
-        approach = place_against_palm(approach, hand, spheres, distance, rng.uniform(*config.palm_gap_m))
-        gravity = gravity_vector(approach, rng.uniform(*config.palm_up_angle_rad))
+        approach = place_against_hand(approach, hand, spheres, distance, rng.uniform(*config.hand_gap_m))
+        tilt = config.palm_up_angle_rad if approach.kind == "side" else config.top_tilt_rad
+        gravity = gravity_vector(approach, rng.uniform(*tilt))
         began = time.perf_counter()
         if stepping:
-            closed = close_by_stepping(sim, spec, approach)
+            closed = close_by_stepping(sim, approach)
             if closed is None:
                 stats.rejected["start_collision"] += 1
                 stats.physics_s += time.perf_counter() - began
@@ -626,12 +683,11 @@ def synthesize_grasp(sim: GraspSimulator, spheres: ClearanceSpheres, spec: Glass
             continue
         q_start = synergy_joints(approach, stop)
         q_target = synergy_joints(approach, np.minimum(stop + config.squeeze, 1.0))
-        # The reference settles five times longer, the "full settling" the fast path shortens.
-        steps = config.settle_steps * (5 if stepping else 1)
-        gripped, final, held = sim.settle(spec, approach.palm_from_object, q_start, q_target, gravity, config.grip_steps,
-                                          steps)
-        reason, (contacts, parts, depth, translation) = judge(sim, approach.palm_from_object, gripped, final, config)
-        reason = reason if held else "moved"
+        # The reference runs every settling step, the "full settling" the fast path cuts short.
+        gripped, final, at_rest = sim.settle(approach.palm_from_object, q_start, q_target, gravity,
+                                             early_exit=not stepping)
+        reason, (contacts, parts, depth, translation) = judge(sim, approach.palm_from_object, gripped, final, at_rest,
+                                                              config)
         q_final = sim.hand_joints()
         stats.physics_s += time.perf_counter() - began
         if reason is not None:
@@ -643,12 +699,12 @@ def synthesize_grasp(sim: GraspSimulator, spheres: ClearanceSpheres, spec: Glass
                       f"{config.max_attempts} attempts")
 
 
-def close_by_stepping(sim: GraspSimulator, spec: GlassSpec, approach: Approach,
+def close_by_stepping(sim: GraspSimulator, approach: Approach,
                       steps: int = 240) -> tuple[FloatArray, npt.NDArray[np.bool_]] | None:
     """Reference closing with physics: the synergy target advances every step, without gravity, and
     a finger stops (holds its current target) at its first contact. Same output as ``close_fingers``."""
     c = sim.client
-    sim.place_object(spec, approach.palm_from_object)
+    sim.pose_object(approach.palm_from_object)
     pybullet.setGravity(0.0, 0.0, 0.0, physicsClientId=c)
     pybullet.changeDynamics(sim.object_body, -1, linearDamping=sim.config.grip_damping,
                             angularDamping=sim.config.grip_damping, physicsClientId=c)

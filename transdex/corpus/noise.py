@@ -114,10 +114,14 @@ def missing_regions(points: FloatArray, fraction: float, blobs: int, jitter_m: f
         nearest = np.atleast_1d(nearest)
         fresh = nearest[~dropped[nearest]][:size]
         dropped[fresh] = True
-    kept = points[~dropped]
-    copies = kept[rng.integers(len(kept), size=int(dropped.sum()))]
+    return refill(points[~dropped], count, jitter_m, rng), dropped
+
+
+def refill(points: FloatArray, count: int, jitter_m: float, rng: np.random.Generator) -> FloatArray:
+    """``points`` (k, 3) followed by copies of random ones, each jittered by ``jitter_m``, up to ``count`` points."""
+    copies = points[rng.integers(len(points), size=count - len(points))]
     copies = copies + rng.normal(0.0, jitter_m, copies.shape) if jitter_m > 0 else copies
-    return np.concatenate([kept, copies]), dropped
+    return np.concatenate([points, copies])
 
 
 def view_ray_offsets(points: FloatArray, viewpoint: FloatArray, fraction: float, scale_m: float,

@@ -1,5 +1,7 @@
 """Corpus generation: the same seed gives the same bytes whatever the workers, shards or interruptions."""
 
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +10,7 @@ import zarr
 
 from formats.corpus_zarr import PROGRESS, SPLITS, validate_corpus
 from formats.errors import ConfigError
+from transdex.corpus.depth_view import DepthViewConfig
 from transdex.corpus.generate import CorpusConfig, generate_corpus, grasp_object, split_code
 
 CONFIG = CorpusConfig(num_input_points=256, num_object_points=128, variants_per_grasp=2, chunk_grasps=2,
@@ -95,6 +98,10 @@ def test_splits_hold_out_the_category_and_shapes():
 
 def test_config_round_trips_and_rejects_unknown_keys():
     assert CorpusConfig.from_dict(CONFIG.to_dict()) == CONFIG
+    depth = replace(CONFIG, depth_view=DepthViewConfig(enabled=True, window_px=128))
+    assert CorpusConfig.from_dict(json.loads(json.dumps(depth.to_dict()))) == depth
+    with pytest.raises(ConfigError, match=r"^config: depth_view.corruption.bogus: unknown key$"):
+        CorpusConfig.from_dict({**CONFIG.to_dict(), "depth_view": {"corruption": {"bogus": 1}}})
     with pytest.raises(ConfigError, match=r"^config: grasp.bogus: unknown key$"):
         CorpusConfig.from_dict({**CONFIG.to_dict(), "grasp": {"bogus": 1}})
     with pytest.raises(ConfigError, match="held_out_category"):

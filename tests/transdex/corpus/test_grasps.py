@@ -66,6 +66,17 @@ def test_profile_distance_sign_and_value():
     assert d[2] < 0  # inside the solid bottom
 
 
+def test_profile_distance_is_exact_near_and_a_lower_bound_far():
+    spec = sample_glass("wine_glass", 1, 0)
+    distance = ProfileDistance.from_spec(spec)
+    points = np.random.default_rng(0).uniform([-0.15, -0.15, -0.1], [0.15, 0.15, 0.35], (4000, 3))
+    exact, bounded = distance(points), distance(points, exact_within=0.02)
+    near = exact < 0.02
+    np.testing.assert_array_equal(bounded[near], exact[near])
+    assert (bounded[~near] >= 0.02).all() and (bounded[~near] <= exact[~near] + 1e-12).all()
+    assert near.any() and (~near).any()
+
+
 def test_surface_sampling_is_exact_count_and_area_weighted():
     box = SurfaceMesh.from_trimesh(trimesh.creation.box(extents=(1.0, 2.0, 3.0)))
     points, _ = box.sample(60000, np.random.default_rng(0))
