@@ -75,8 +75,7 @@ BUDGETS = {
 }
 
 
-def _policies() -> list[str]:
-    return sorted({name for _, name in TABLE1 + TABLE2})
+POLICIES = sorted({name for _, name in TABLE1 + TABLE2})
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -179,10 +178,14 @@ def evaluate_one(checkpoint: Path, task: str, setting: str, episodes: int, out: 
     return evaluate_closed_loop(checkpoint, config, out_dir=folder, device=device).to_dict(timings=False)
 
 
-def expert_one(task: str, episodes: int) -> dict[str, Any]:
+def expert_one(task: str, episodes: int, setting: str) -> dict[str, Any]:
+    """The scripted expert on the evaluation seeds: the baseline of each table (its sensors play no part,
+    so only ``unseen_objects`` changes it)."""
+    from transdex.sim.experts.registry import UNSEEN_CATEGORIES
     from transdex.sim.recorder import evaluate_expert
 
-    outcomes = [evaluate_expert(task, EVAL_SEED + i) for i in range(episodes)]
+    categories = UNSEEN_CATEGORIES[task] if setting == "unseen_objects" else None
+    outcomes = [evaluate_expert(task, EVAL_SEED + i, categories=categories) for i in range(episodes)]
     successes = sum(o.success for o in outcomes)
     return {"successes": successes, "episodes": episodes, "success_rate": successes / episodes,
             "failure_modes": sorted(o.reason for o in outcomes if not o.success)}
@@ -203,32 +206,39 @@ def _rate(result: dict[str, Any] | None) -> float | None:
 
 
 def _table(title: str, header: str, rows: list[tuple[str, list[dict[str, Any] | None]]], tasks: list[str],
-           expert: dict[str, dict[str, Any]]) -> str:
+           baselines: list[tuple[str, dict[str, dict[str, Any]]]]) -> str:
+    """One table; ``x expert`` divides each row's average by the first baseline's."""
     head = f"| {header} | " + " | ".join(TASK_TITLES[t] for t in tasks) + " | Avg | x expert |"
     lines = [f"### {title}", "", head, "|" + "---|" * (len(tasks) + 3)]
-    expert_avg = sum(expert[t]["success_rate"] for t in tasks) / len(tasks)
+    expert_avg = sum(baselines[0][1][t]["success_rate"] for t in tasks) / len(tasks)
     for label, results in rows:
         rates = [_rate(r) for r in results]
         avg = None if None in rates else sum(rates) / len(rates)  # type: ignore[arg-type]
         ratio = "-" if avg is None or expert_avg == 0 else f"{avg / expert_avg:.2f}"
         lines.append(f"| {label} | " + " | ".join(_cell(r) for r in results)
                      + f" | {'-' if avg is None else f'{100 * avg:.0f}%'} | {ratio} |")
-    lines.append("| Scripted expert (baseline) | " + " | ".join(
-        f"{100 * expert[t]['success_rate']:.0f}% ({expert[t]['successes']}/{expert[t]['episodes']})" for t in tasks)
-        + f" | {100 * expert_avg:.0f}% | 1.00 |")
+    for label, expert in baselines:
+        average = sum(expert[t]["success_rate"] for t in tasks) / len(tasks)
+        lines.append(f"| {label} | " + " | ".join(
+            f"{100 * expert[t]['success_rate']:.0f}% ({expert[t]['successes']}/{expert[t]['episodes']})" for t in tasks)
+            + f" | {100 * average:.0f}% | {average / expert_avg if expert_avg else 0:.2f} |")
     return "\n".join(lines)
 
 
-def render_tables(results: dict[str, dict[str, dict[str, Any]]], expert: dict[str, dict[str, Any]], tasks: list[str]) -> str:
-    """The three tables (Markdown). ``results[setting][f"{task}-{policy}"]`` is a closed-loop report."""
+def render_tables(results: dict[str, dict[str, dict[str, Any]]], expert: dict[str, dict[str, dict[str, Any]]],
+                  tasks: list[str]) -> str:
+    """The three tables (Markdown). ``results[setting][f"{task}-{policy}"]`` is a closed-loop report,
+    ``expert[setting][task]`` the scripted expert's record on the same seeds."""
     seen = results["seen"]
     table1 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE1]
     table2 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE2]
     table3 = [(label, [results[setting].get(f"{t}-transdex") for t in tasks]) for label, setting in TABLE3]
-    return "\n\n".join([_table("Table 1: success rate of TransDex and baseline policies", "Method", table1, tasks, expert),
-                        _table("Table 2: success rate of the ablations", "Method", table2, tasks, expert),
-                        _table("Table 3: TransDex under perturbations and on unseen objects", "Settings", table3, tasks,
-                               expert)])
+    baseline = [("Scripted expert (baseline)", expert["seen"])]
+    return "\n\n".join([
+        _table("Table 1: success rate of TransDex and baseline policies", "Method", table1, tasks, baseline),
+        _table("Table 2: success rate of the ablations", "Method", table2, tasks, baseline),
+        _table("Table 3: TransDex under perturbations and on unseen objects", "Settings", table3, tasks,
+               baseline + [("Scripted expert, unseen objects", expert["unseen_objects"])])])
 
 
 # ------------------------------------------------------------------------------------------ main
@@ -241,6 +251,7 @@ def main() -> None:
                        ("corpus-grasps", int), ("pretrain-steps", int), ("preset", str)):
         parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
     parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated subset of pour,shake,rotate")
+    parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated subset of the tables' policies")
     parser.add_argument("--encoder", type=Path, default=None, help="encoder.pt to use instead of pre-training one")
     parser.add_argument("--workers", type=int, default=2, help="processes for recording, training and evaluation")
     parser.add_argument("--device", default="cpu")
@@ -251,6 +262,9 @@ def main() -> None:
     tasks = [t for t in args.tasks.split(",") if t]
     if unknown := sorted(set(tasks) - set(TASKS)):
         parser.error(f"--tasks: unknown task {unknown[0]!r}, expected some of {', '.join(TASKS)}")
+    policies = [p for p in args.policies.split(",") if p]
+    if unknown := sorted(set(policies) - set(POLICIES)):
+        parser.error(f"--policies: unknown policy {unknown[0]!r}, expected some of {', '.join(POLICIES)}")
     out: Path = args.out
     (out / "demos").mkdir(parents=True, exist_ok=True)
     (out / "budget.json").write_text(json.dumps(dataclasses.asdict(budget), indent=2) + "\n")
@@ -272,16 +286,18 @@ def main() -> None:
         encoder = args.encoder or pretrain_encoder(out, budget, args.device, args.workers)
         walls["pre-training"] = time.perf_counter() - began
         print(f"pre-training: {walls['pre-training']:.0f} s", file=sys.stderr, flush=True)
-        policies = timed("training", {(t, p): pool.submit(train_one, p, t, datasets[t], out, budget, encoder, args.device)
-                                      for t in tasks for p in _policies()})
-        jobs = {("seen", t, p): (policies[(t, p)], t, "seen") for t in tasks for p in _policies()}
-        jobs |= {(s, t, "transdex"): (policies[(t, "transdex")], t, s) for _, s in TABLE3 for t in tasks}
+        trained = timed("training", {(t, p): pool.submit(train_one, p, t, datasets[t], out, budget, encoder, args.device)
+                                      for t in tasks for p in policies})
+        jobs = {("seen", t, p): (trained[(t, p)], t, "seen") for t in tasks for p in policies}
+        if "transdex" in policies:
+            jobs |= {(s, t, "transdex"): (trained[(t, "transdex")], t, s) for _, s in TABLE3 for t in tasks}
         evaluated = timed("evaluation", {key: pool.submit(evaluate_one, c, t, s, budget.episodes, out, args.device)
                                          for key, (c, t, s) in jobs.items()}
-                          | {("expert", t, ""): pool.submit(expert_one, t, budget.episodes) for t in tasks})
+                          | {("expert", t, s): pool.submit(expert_one, t, budget.episodes, s)
+                             for t in tasks for s in ("seen", "unseen_objects")})
     walls["total"] = time.perf_counter() - started
 
-    expert = {t: evaluated[("expert", t, "")] for t in tasks}
+    expert = {s: {t: evaluated[("expert", t, s)] for t in tasks} for s in ("seen", "unseen_objects")}
     results: dict[str, dict[str, Any]] = {s: {} for s in ["seen", *(s for _, s in TABLE3)]}
     for (setting, task, policy), report in evaluated.items():
         if setting != "expert":

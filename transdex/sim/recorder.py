@@ -251,12 +251,14 @@ def expert_rng(seed: int) -> np.random.Generator:
     return seed_streams(seed)["expert"]
 
 
-def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None) -> Outcome:
-    """Run the ``task`` expert for ``seed`` without recording any sensor, and judge its outcome."""
+def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None,
+                    categories: tuple[str, ...] | None = None) -> Outcome:
+    """Run the ``task`` expert for ``seed`` without recording any sensor, and judge its outcome;
+    ``categories`` replaces the glassware categories it draws from (``make_expert``)."""
     from formats.rig import default_rig_path
 
     rig = read_rig(Path(rig_path) if rig_path is not None else default_rig_path())
-    expert = make_expert(task)
+    expert = make_expert(task, categories)
     with RigScene(rig, expert.scene_config) as scene:
         expert.setup(scene, expert_rng(seed))
         run(scene, expert, seconds if seconds is not None else expert.duration_s)
