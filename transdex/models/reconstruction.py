@@ -91,9 +91,14 @@ def paper() -> ReconstructionConfig:
 
 
 def cpu() -> ReconstructionConfig:
-    """Small enough to train in about an hour on 2 CPU cores (benchmarks/pretrain.py)."""
+    """Small enough to train in about an hour on 2 CPU cores (benchmarks/pretrain.py).
+
+    lambda 0.1, not the authors' 0.01: with in-batch NT-Xent over 16 samples and 0.01 the cls feature
+    collapsed to a constant (pairwise cosine 0.9997, docs/pretraining.md); 0.1 with pretrain.cpu()'s
+    learning rate keeps it informative at the same CD-L2.
+    """
     return ReconstructionConfig(num_groups=32, group_size=32, embed_dim=192, depth=4, num_heads=4,
-                                pre_encoder_width=128)
+                                pre_encoder_width=128, contrastive_weight=0.1)
 
 
 def unit_sphere_normalize(points: torch.Tensor) -> torch.Tensor:

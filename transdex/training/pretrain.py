@@ -64,7 +64,10 @@ def cpu() -> PretrainConfig:
     """
     return PretrainConfig(model=reconstruction.cpu(),
                           data=CorpusDataConfig(queries=QueryConfig(num_positive=256, num_negative=1792)),
-                          optim=OptimConfig(lr=1e-3, warmup_steps=50),
+                          # 3e-4, not 1e-3: at 1e-3 the cls feature collapses as the warm-up ends even with lambda
+                          # 0.1; at 3e-4 its spread over clouds is 34% of its norm (1.6% before) and CD-L2 at
+                          # step 300 is the same within 40 samples' noise (3.15e-2 vs 3.01e-2; docs/pretraining.md).
+                          optim=OptimConfig(lr=3e-4, warmup_steps=50),
                           loop=LoopConfig(total_steps=1000, batch_size=16, log_every=10, checkpoint_every=100))
 
 
