@@ -141,6 +141,20 @@ def _replace_path(config: Any, parts: list[str], value: Any, prefix: str) -> Any
     return dataclasses.replace(config, **{head: new})
 
 
+RUN_CONFIG_NAME = "config.json"  # a run folder's full config, written when the run starts
+
+
+def run_config(cls: type[T], config: T | None, run_dir: Path, resume: bool) -> tuple[T, Path]:
+    """The config a run uses and the path of its ``config.json``: ``config``, or on resume without one,
+    the run's own file."""
+    path = run_dir / RUN_CONFIG_NAME
+    if config is None:
+        if not resume:
+            raise ConfigError("config", "missing, expected a config (or --resume with an existing run)")
+        config = load_config(cls, path)
+    return config, path
+
+
 def save_config(config: Any, path: str | Path) -> None:
     """Write ``config`` as indented JSON, atomically."""
     write_text_atomic(path, json.dumps(config_to_dict(config), indent=2, sort_keys=True) + "\n")

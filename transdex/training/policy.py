@@ -26,7 +26,7 @@ from formats.errors import ConfigError
 from transdex.inference import POLICY_KIND
 from transdex.models.registry import build_policy, policy_config
 from transdex.training.checkpoint import Checkpoint, save_checkpoint
-from transdex.training.config import apply_overrides, config_to_dict, load_config, save_config
+from transdex.training.config import apply_overrides, config_to_dict, run_config, save_config
 from transdex.training.corpus_dataset import batch_positions, rows_at
 from transdex.training.loop import (DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult, distributed,
                                     train_loop)
@@ -36,7 +36,6 @@ from transdex.training.sampler import train_val_split
 logger = logging.getLogger(__name__)
 
 POLICY_RUN_KIND = "policy_run"
-CONFIG_NAME = "config.json"
 POLICY_NAME = "policy.pt"
 VAL_SEED = 12345  # the diffusion noise and steps of the validation loss: the same at every logged step
 
@@ -137,11 +136,7 @@ def train_policy(config: PolicyTrainConfig | None, dataset_path: str | Path, run
     Under torchrun each process calls this same function (rank 0 writes the files).
     """
     run_dir = Path(run_dir)
-    config_path = run_dir / CONFIG_NAME
-    if config is None:
-        if not resume:
-            raise ConfigError("config", "missing, expected a config (or --resume with an existing run)")
-        config = load_config(PolicyTrainConfig, config_path)
+    config, config_path = run_config(PolicyTrainConfig, config, run_dir, resume)
     model_config = config.model_config()
     reader = DatasetReader.open(dataset_path)
     val_mask = train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed)

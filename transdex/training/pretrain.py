@@ -23,7 +23,7 @@ from transdex.corpus.queries import QueryConfig
 from transdex.models import reconstruction
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionNetwork
 from transdex.training.checkpoint import load_checkpoint
-from transdex.training.config import config_from_dict, config_to_dict, load_config, save_config
+from transdex.training.config import config_from_dict, config_to_dict, run_config, save_config
 from transdex.training.corpus_dataset import Corpus, CorpusDataConfig, PretrainBatches
 from transdex.training.loop import (CHECKPOINT_NAME, DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult,
                                     distributed, train_loop)
@@ -31,7 +31,6 @@ from transdex.training.loop import (CHECKPOINT_NAME, DistContext, LoopConfig, Op
 logger = logging.getLogger(__name__)
 
 PRETRAIN_KIND = "pretrain_run"
-CONFIG_NAME = "config.json"
 ENCODER_NAME = "encoder.pt"
 
 
@@ -112,11 +111,7 @@ def train_pretrain(config: PretrainConfig | None, corpus_path: str | Path, run_d
     each process calls this same function (rank 0 writes the files).
     """
     run_dir = Path(run_dir)
-    config_path = run_dir / CONFIG_NAME
-    if config is None:
-        if not resume:
-            raise ConfigError("config", "missing, expected a config (or --resume with an existing run)")
-        config = load_config(PretrainConfig, config_path)
+    config, config_path = run_config(PretrainConfig, config, run_dir, resume)
     corpus = Corpus.open(corpus_path)
     batches = PretrainBatches(corpus, config.data, config.loop.batch_size, config.loop.seed)
     with distributed(device) as ctx:
