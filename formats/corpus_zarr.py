@@ -205,10 +205,10 @@ def _missing_ranges(layout: CorpusLayout, done: npt.NDArray[np.bool_]) -> tuple[
     return tuple((a, b) for a, b in ranges)
 
 
-def validate_corpus(path: str | Path, require_complete: bool = True,
-                    progress: Callable[[int], None] | None = None) -> CorpusInfo:
-    """Check a corpus's metadata, layout, dtypes, shapes, values and completeness; the first fault
-    raises a one-line ``FormatError``. ``progress`` is called with the samples checked after each chunk."""
+def open_corpus(path: str | Path) -> tuple[dict[str, Any], CorpusLayout, dict[str, Any]]:
+    """Check a corpus's metadata and layout (keys, version, categories, sizes, every sample array's dtype,
+    shape and chunking) without reading sample values; return its metadata, layout and sample arrays
+    (zarr arrays by name). The first fault raises a one-line ``FormatError``."""
     path = Path(path)
     meta = read_meta(path)
     field = f"attrs.{CORPUS_ATTR}"
@@ -246,6 +246,17 @@ def validate_corpus(path: str | Path, require_complete: bool = True,
         arrays[name] = array
     if f"{PROGRESS}/{CHUNK_DONE}" not in root or root[f"{PROGRESS}/{CHUNK_DONE}"].shape != (layout.num_chunks,):
         raise FormatError(path, f"{PROGRESS}/{CHUNK_DONE}", "missing or of the wrong length", f"({layout.num_chunks},)")
+    return meta, layout, arrays
+
+
+def validate_corpus(path: str | Path, require_complete: bool = True,
+                    progress: Callable[[int], None] | None = None) -> CorpusInfo:
+    """Check a corpus's metadata, layout, dtypes, shapes, values and completeness; the first fault
+    raises a one-line ``FormatError``. ``progress`` is called with the samples checked after each chunk."""
+    path = Path(path)
+    meta, layout, arrays = open_corpus(path)
+    field = f"attrs.{CORPUS_ATTR}"
+    categories, held_out = meta["categories"], meta["held_out_category"]
     done = done_chunks(path, layout)
     gaps = _missing_ranges(layout, done)
     if require_complete and gaps:

@@ -154,18 +154,9 @@ class CameraSpec:
     name: str
     parent: str
     parent_from_camera: Pose
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+    intrinsics: CameraIntrinsics  # of the depth stream (``.matrix`` is K)
     depth_scale_m: float  # metres per depth unit (0.001: uint16 millimetres)
     rate_hz: float
-
-    def intrinsics(self) -> CameraIntrinsics:
-        """The pinhole intrinsics of this camera's depth stream (``.matrix`` is K)."""
-        return CameraIntrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
 
 @dataclass(frozen=True)
@@ -408,7 +399,8 @@ def _build(document: dict[str, Any], path: Path) -> Rig:
         raise FormatError(path, "cameras", "duplicate camera names", "unique names")
     cameras = tuple(
         CameraSpec(c["name"], c["parent"], _pose(c["parent_from_camera"], path, f"cameras.{i}.parent_from_camera"),
-                   int(c["width"]), int(c["height"]), float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]),
+                   CameraIntrinsics(int(c["width"]), int(c["height"]), float(c["fx"]), float(c["fy"]), float(c["cx"]),
+                                    float(c["cy"])),
                    float(c["depth_scale_m"]), float(c["rate_hz"]))
         for i, c in enumerate(document["cameras"])
     )

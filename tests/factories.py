@@ -76,3 +76,53 @@ def tiny_run_config(name: str, encoder: Path, total_steps: int = 20, **loop: int
     uses_encoder = getattr(policy_config(name, "tiny"), "pretrained_encoder", False)
     config = policy_train_config(name, "tiny", encoder if uses_encoder else None)
     return dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=total_steps, **loop))
+
+
+TOY_CATEGORIES = ("sphere", "cylinder")  # cylinders are the held-out category
+
+
+def _toy_surface(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
+    if kind == "sphere":
+        v = rng.normal(size=(n, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+    angle, height = rng.uniform(0, 2 * np.pi, n), rng.uniform(-1, 1, n)
+    return np.stack([np.cos(angle), np.sin(angle), height], axis=1)
+
+
+def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 256, seed: int = 0,
+                     splits: list[int] | None = None) -> Path:
+    """A corpus.zarr written by the corpus format's own writer (``formats.corpus_zarr``), one sample per
+    grasp: spheres and cylinders (noisy object points) held by a slab of "hand" points. ``splits`` gives
+    each row's split code; by default row 0 is val, row 2 test_unseen_shapes and the cylinders among the
+    last 4 rows test_unseen_category."""
+    from formats.corpus_zarr import SPLITS, CorpusLayout, create_corpus, write_chunk
+
+    rng = np.random.default_rng(seed)
+    columns: dict[str, list] = {name: [] for name in ("input_points", "input_is_object", "object_points", "category")}
+    for i in range(num_samples):
+        kind = TOY_CATEGORIES[i % 2]
+        size, centre = rng.uniform(0.03, 0.06), rng.uniform(-0.1, 0.1, 3)
+        num_hand = n // 4
+        noisy = centre + size * _toy_surface(kind, n - num_hand, rng) + rng.normal(0, 0.002, (n - num_hand, 3))
+        hand = centre + np.array([size * 1.5, 0, 0]) + rng.uniform(-0.02, 0.02, (num_hand, 3)) * [0.2, 1, 1]
+        columns["input_points"].append(np.concatenate([hand, noisy]))
+        columns["input_is_object"].append(np.arange(n) >= num_hand)
+        columns["object_points"].append(centre + size * _toy_surface(kind, m, rng))
+        columns["category"].append(i % 2)
+    if splits is None:
+        splits = [3 if i % 2 and i >= num_samples - 4 else 1 if i == 0 else 2 if i == 2 else 0 for i in range(num_samples)]
+    columns.update(shape_index=list(range(num_samples)), grasp_index=list(range(num_samples)), split=splits)
+    layout = CorpusLayout(num_grasps=num_samples, variants_per_grasp=1, chunk_grasps=4, num_input_points=n,
+                          num_object_points=m)
+    meta = {"format_version": 1, "categories": list(TOY_CATEGORIES), "held_out_category": "cylinder",
+            "num_samples": num_samples, "num_grasps": num_samples, "variants_per_grasp": 1, "chunk_grasps": 4,
+            "num_input_points": n, "num_object_points": m, "seed": seed, "config": {"toy": True},
+            "splits": {name: splits.count(code) for code, name in enumerate(SPLITS)}}
+    create_corpus(path, layout, meta)
+    dtypes = {"input_points": np.float32, "input_is_object": np.bool_, "object_points": np.float32,
+              "category": np.int16, "shape_index": np.int32, "split": np.uint8, "grasp_index": np.int64}
+    for chunk in range(layout.num_chunks):
+        rows = layout.chunk_grasp_range(chunk)
+        write_chunk(path, layout, chunk, {name: np.asarray(columns[name][rows.start:rows.stop], dtype=dtype)
+                                          for name, dtype in dtypes.items()})
+    return path

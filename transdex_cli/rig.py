@@ -36,7 +36,7 @@ def show(
         "hand_action_joints": list(profile.hand_action_joints), "links": list(model.link_names),
         "pads": {p.name: {"link": p.link, "taxels": p.taxel_count} for p in profile.tactile.pads},
         "taxels": profile.tactile.taxel_count,
-        "cameras": {c.name: {"parent": c.parent, "size": [c.width, c.height], "rate_hz": c.rate_hz} for c in profile.cameras},
+        "cameras": {c.name: {"parent": c.parent, "size": [c.intrinsics.width, c.intrinsics.height], "rate_hz": c.rate_hz} for c in profile.cameras},
     }
     if json_output:
         print_json(result)

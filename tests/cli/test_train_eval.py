@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from factories import write_toy_corpus
 from tests.transdex.test_policy_training import one_thread  # noqa: F401 (autouse: one torch thread)
-from tests.transdex.test_training_loop import tiny_config, write_toy_corpus  # the corpus fixture factory
+from tests.transdex.test_training_loop import tiny_config
 from tests.transdex.viz.viz_factories import rrd_verify
 from transdex.training.config import save_config
 from transdex_cli.app import app

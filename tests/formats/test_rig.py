@@ -43,7 +43,7 @@ def test_default_rig_reads_with_the_papers_shapes() -> None:
     np.testing.assert_allclose(rig.tactile.force_ranges, [[-15, 15], [-15, 15], [0, 25]])
     np.testing.assert_allclose(rig.ee_reference @ rig.ee_reference.T, np.eye(3), atol=1e-12)
     wrist = rig_camera(rig, "wrist")
-    assert (wrist.width, wrist.height, wrist.depth_scale_m) == (640, 480, 0.001)
+    assert (wrist.intrinsics.width, wrist.intrinsics.height, wrist.depth_scale_m) == (640, 480, 0.001)
     assert rig.glove.joint_positions(np.zeros((2, 20))).shape == (2, 16)
     assert rig.document["name"] == rig.name == "transdex-default"
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from formats.errors import ConfigError
-from test_training_loop import tiny_config, write_toy_corpus  # the corpus fixture factory
+from factories import write_toy_corpus
+from test_training_loop import tiny_config
 from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 from transdex.training.pretrain import train_pretrain
 

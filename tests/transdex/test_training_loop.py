@@ -1,7 +1,7 @@
 """Tests of transdex/training/{config,checkpoint,loop,corpus_dataset,pretrain}.py.
 
-``write_toy_corpus`` is the fixture factory of the corpus CONTRACT layout (plain zarr, v2 format):
-spheres and cylinders held by a few "hand" points; test_recon_eval.py imports it too.
+The corpus comes from ``factories.write_toy_corpus`` (spheres and cylinders held by a few "hand"
+points, written by the corpus format's own writer).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import torch
 import torch.multiprocessing as mp
 import zarr
 
+from factories import write_toy_corpus
 from formats.errors import ConfigError, FormatError
 from transdex.corpus.queries import QueryConfig
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
@@ -26,45 +27,6 @@ from transdex.training.config import apply_overrides, config_from_dict, config_t
 from transdex.training.corpus_dataset import Corpus, CorpusDataConfig, PretrainBatches, batch_positions, rows_at
 from transdex.training.loop import LoopConfig, OptimConfig, cosine_lr, read_metrics
 from transdex.training.pretrain import PretrainConfig, export_encoder, train_pretrain
-
-CATEGORIES = ["sphere", "cylinder"]
-
-
-def _surface(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
-    if kind == "sphere":
-        v = rng.normal(size=(n, 3))
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-    angle, height = rng.uniform(0, 2 * np.pi, n), rng.uniform(-1, 1, n)
-    return np.stack([np.cos(angle), np.sin(angle), height], axis=1)
-
-
-def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 256, seed: int = 0) -> Path:
-    """A corpus.zarr in the CONTRACT layout: splits 0,0,..,1,2,3 (cylinders are the held-out category)."""
-    rng = np.random.default_rng(seed)
-    inputs, is_object, objects, category, split = [], [], [], [], []
-    for i in range(num_samples):
-        kind = CATEGORIES[i % 2]
-        size, centre = rng.uniform(0.03, 0.06), rng.uniform(-0.1, 0.1, 3)
-        num_hand = n // 4
-        obj_in = centre + size * _surface(kind, n - num_hand, rng) + rng.normal(0, 0.002, (n - num_hand, 3))
-        hand = centre + np.array([size * 1.5, 0, 0]) + rng.uniform(-0.02, 0.02, (num_hand, 3)) * [0.2, 1, 1]
-        inputs.append(np.concatenate([hand, obj_in]))
-        is_object.append(np.arange(n) >= num_hand)
-        objects.append(centre + size * _surface(kind, m, rng))
-        category.append(i % 2)
-        split.append(3 if kind == "cylinder" and i >= num_samples - 4 else (1 if i == 0 else (2 if i == 2 else 0)))
-    root = zarr.open_group(path, mode="w", zarr_format=2)
-    samples = root.create_group("samples")
-    for name, value, dtype in [("input_points", inputs, np.float32), ("input_is_object", is_object, np.bool_),
-                               ("object_points", objects, np.float32), ("category", category, np.int16),
-                               ("shape_index", list(range(num_samples)), np.int32), ("split", split, np.uint8),
-                               ("grasp_index", list(range(num_samples)), np.int64)]:
-        array = np.asarray(value, dtype=dtype)
-        samples.create_array(name, shape=array.shape, dtype=dtype, chunks=(4, *array.shape[1:]))[...] = array
-    root.attrs["transdex_corpus"] = {"format_version": 1, "categories": CATEGORIES, "held_out_category": "cylinder",
-                                     "num_samples": num_samples}
-    return path
-
 
 def tiny_config(total_steps: int = 6, contrastive: str = "ntxent") -> PretrainConfig:
     """A network of a few thousand parameters: 8 patches of 16 points, 32-d, 1 block."""

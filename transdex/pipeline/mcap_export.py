@@ -65,8 +65,8 @@ class McapExport:
             camera = next(c for c in self.rig.cameras if c.name == image.name)
             frame_id = f"camera_{image.name}"
             base = f"/camera/{image.name}"
-            w.write_camera_calibration(f"{base}/calibration", t, frame_id, camera.width, camera.height,
-                                       camera.intrinsics().matrix, np.zeros(5))
+            k = camera.intrinsics
+            w.write_camera_calibration(f"{base}/calibration", t, frame_id, k.width, k.height, k.matrix, np.zeros(5))
             w.write_raw_image(f"{base}/depth", t, frame_id, image.depth_mm, "16UC1")
             w.write_raw_image(f"{base}/color", t, frame_id, image.color, "rgb8")
         cloud = clouds.global_cloud

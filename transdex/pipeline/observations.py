@@ -89,7 +89,8 @@ class ObservationBuilder:
         self.config = config
         self.cameras: dict[str, CameraSpec] = {c.name: c for c in rig.cameras}
         self._projectors = {
-            c.name: DepthBackprojector(c.fx, c.fy, c.cx, c.cy, c.width, c.height, config.depth_stride) for c in rig.cameras
+            c.name: DepthBackprojector(k.fx, k.fy, k.cx, k.cy, k.width, k.height, config.depth_stride)
+            for c in rig.cameras for k in [c.intrinsics]
         }
         self._reference = next((c.name for c in rig.cameras if c.parent == BASE), None)
         self._corrections = {c.name: np.eye(4) for c in rig.cameras}

@@ -92,9 +92,10 @@ def align_session(session: Session, rig: Rig, config: ConvertConfig, bags: dict[
     for camera in rig.cameras:
         entry = entries[f"camera/{camera.name}"]
         bag = bags[camera.name]
-        if (bag.intrinsics.width, bag.intrinsics.height) != (camera.width, camera.height):
-            raise FormatError(entry.path, "camera_info", f"{bag.intrinsics.width}x{bag.intrinsics.height} images",
-                              f"{camera.width}x{camera.height} as in the rig")
+        found, expected = bag.intrinsics, camera.intrinsics
+        if (found.width, found.height) != (expected.width, expected.height):
+            raise FormatError(entry.path, "camera_info", f"{found.width}x{found.height} images",
+                              f"{expected.width}x{expected.height} as in the rig")
         camera_stamps[camera.name] = (bag.depth_stamps_s + entry.clock_offset_s, bag.color_stamps_s + entry.clock_offset_s)
 
     starts = [robot_t[0], tactile_t[0]] + [max(d[0], c[0]) for d, c in camera_stamps.values()]

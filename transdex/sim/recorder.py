@@ -145,7 +145,7 @@ def record_session(
 
         sensors = RigSensors(scene, transparent, config.sensors, rngs["tactile"], rngs["depth"])
         bags = {c.name: RealSenseBagWriter.create(
-            staging / "cameras" / f"{c.name}.bag", c.intrinsics(),
+            staging / "cameras" / f"{c.name}.bag", c.intrinsics,
             c.depth_scale_m, compression=config.bag_compression) for c in rig.cameras}
         tactile_writer = TactileLogWriter.create(
             staging / "tactile.tactile", [p.name for p in rig.tactile.pads], [p.taxel_count for p in rig.tactile.pads])

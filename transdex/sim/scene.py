@@ -198,7 +198,7 @@ class RigScene:
 
     def render(self, camera: CameraSpec, hidden: tuple[int, ...] = ()) -> CameraRender:
         """Depth (m), colour and segmentation of one camera of the rig."""
-        return render_camera(self.client, camera.intrinsics(), self.camera_pose(camera), hidden_bodies=hidden)
+        return render_camera(self.client, camera.intrinsics, self.camera_pose(camera), hidden_bodies=hidden)
 
     def close(self) -> None:
         pybullet.disconnect(physicsClientId=self.client)

@@ -46,11 +46,14 @@ class RigSensors:
             np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0) for pad in scene.rig.tactile.pads
         ])
 
-    def tactile_forces(self) -> npt.NDArray[np.float32]:
-        """Forces (taxels, 3) [Fx, Fy, Fz] N in each pad's frame, from the scene's contacts now."""
+    def tactile_forces(self, link_poses: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float32]:
+        """Forces (taxels, 3) [Fx, Fy, Fz] N in each pad's frame, from the scene's contacts now;
+        ``link_poses`` (links, 4, 4) are the robot model's link poses now, when the caller has them."""
         scene = self.scene
         taxels = scene.model.taxel_model
-        poses = scene.model.link_poses(scene.joint_positions()[None])[0][taxels.link_index]
+        if link_poses is None:
+            link_poses = scene.model.link_poses(scene.joint_positions()[None])[0]
+        poses = link_poses[taxels.link_index]
         positions = np.einsum("nij,nj->ni", poses[:, :3, :3], taxels.positions) + poses[:, :3, 3]
         frames = np.einsum("nij,njk->nik", poses[:, :3, :3], self._pad_rotations)
         return taxel_forces(scene.contacts(), self._taxel_links, positions, frames, self.config.tactile, self.rng_tactile)
@@ -61,7 +64,7 @@ class RigSensors:
         render = scene.render(camera)
         glass = np.isin(render.segmentation, transparent) if transparent else np.zeros(render.segmentation.shape, bool)
         background = scene.render(camera, hidden=transparent).depth_m if glass.any() else None
-        depth_m = corrupt_depth(render.depth_m, glass, camera.fx, self.rng_depth, noise=self.config.depth_noise,
+        depth_m = corrupt_depth(render.depth_m, glass, camera.intrinsics.fx, self.rng_depth, noise=self.config.depth_noise,
                                 corruption=self.config.corruption, background_depth_m=background)
         depth_mm = np.clip(np.rint(depth_m / camera.depth_scale_m), 0, np.iinfo(np.uint16).max).astype(np.uint16)
         return depth_mm, tint_glass(render.rgb, glass)

@@ -27,22 +27,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import torch
-import zarr
 
+from formats.corpus_zarr import open_corpus
 from formats.errors import ConfigError, FormatError
 from transdex.corpus.queries import QueryConfig, make_queries
 from transdex.geometry.fps import farthest_point_sample
 
 logger = logging.getLogger(__name__)
 
-CORPUS_ATTR = "transdex_corpus"
-CORPUS_FORMAT_VERSION = 1
 SPLIT_CODES = {"train": (0,), "val": (1,), "test_unseen_shapes": (2,), "test_unseen_category": (3,), "test": (2, 3)}
-_ARRAYS = {  # name: (dtype, trailing shape; None = the corpus's n or m)
-    "input_points": (np.float32, (None, 3)), "input_is_object": (np.bool_, (None,)),
-    "object_points": (np.float32, (None, 3)), "category": (np.int16, ()), "shape_index": (np.int32, ()),
-    "split": (np.uint8, ()), "grasp_index": (np.int64, ()),
-}
 
 
 @dataclass(frozen=True)
@@ -65,7 +58,7 @@ class Corpus:
     """An opened, validated corpus: the zarr group plus its metadata."""
 
     path: Path
-    samples: Any  # the zarr group ``samples``
+    samples: dict[str, Any]  # the zarr arrays of ``samples/`` by name
     categories: tuple[str, ...]
     held_out_category: str | None
     num_samples: int
@@ -74,45 +67,12 @@ class Corpus:
 
     @classmethod
     def open(cls, path: str | Path) -> Corpus:
-        """Open ``corpus.zarr`` read-only, checking the attrs and every array's dtype and shape."""
-        path = Path(path)
-        if not path.exists():
-            raise FormatError(path, None, "no such corpus")
-        try:
-            root = zarr.open_group(path, mode="r")
-        except (FileNotFoundError, ValueError, zarr.errors.BaseZarrError) as error:
-            raise FormatError(path, None, f"not a zarr group ({error})") from None
-        meta = root.attrs.get(CORPUS_ATTR)
-        if not isinstance(meta, dict):
-            raise FormatError(path, f"attrs.{CORPUS_ATTR}", "missing", "the corpus metadata object")
-        if meta.get("format_version") != CORPUS_FORMAT_VERSION:
-            raise FormatError(path, f"attrs.{CORPUS_ATTR}.format_version", f"{meta.get('format_version')!r}",
-                              str(CORPUS_FORMAT_VERSION))
-        categories = meta.get("categories")
-        if not isinstance(categories, list) or not all(isinstance(c, str) for c in categories):
-            raise FormatError(path, f"attrs.{CORPUS_ATTR}.categories", f"{categories!r}", "a list of names")
-        if "samples" not in root:
-            raise FormatError(path, "samples", "missing", "a group of sample arrays")
-        samples = root["samples"]
-        num = None
-        for name, (dtype, trailing) in _ARRAYS.items():
-            key = f"samples/{name}"
-            if name not in samples:
-                raise FormatError(path, key, "missing", f"an array of {np.dtype(dtype).name}")
-            array = samples[name]
-            if array.dtype != dtype:
-                raise FormatError(path, key, f"dtype {array.dtype}", np.dtype(dtype).name)
-            num = array.shape[0] if num is None else num
-            tail = array.shape[1:]
-            if array.shape[0] != num or len(tail) != len(trailing) or any(
-                    t is not None and t != s for t, s in zip(trailing, tail)):
-                raise FormatError(path, key, f"shape {array.shape}", f"({num}, {', '.join('n' if t is None else str(t) for t in trailing)})")
-        category = np.asarray(samples["category"][:])
-        if len(category) and not 0 <= int(category.min()) <= int(category.max()) < len(categories):
-            raise FormatError(path, "samples/category", f"index {int(category.max())}", f"< {len(categories)} categories")
-        held_out = meta.get("held_out_category")
-        return cls(path=path, samples=samples, categories=tuple(categories), held_out_category=held_out,
-                   num_samples=int(num or 0), split=np.asarray(samples["split"][:]), category=category)
+        """Open ``corpus.zarr`` read-only, checking its metadata and layout (``formats.corpus_zarr.open_corpus``;
+        ``validate_corpus`` also reads every sample value)."""
+        meta, layout, arrays = open_corpus(path)
+        return cls(path=Path(path), samples=arrays, categories=tuple(meta["categories"]),
+                   held_out_category=meta["held_out_category"], num_samples=layout.num_samples,
+                   split=np.asarray(arrays["split"][:]), category=np.asarray(arrays["category"][:]))
 
     def indices(self, split: str) -> npt.NDArray[np.int64]:
         """Sorted row indices of ``split`` (``train``, ``val``, ``test_unseen_shapes``, ``test_unseen_category``, ``test``)."""

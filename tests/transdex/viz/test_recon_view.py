@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 import torch
 
+from factories import write_toy_corpus
 from formats.errors import ConfigError
 from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 from transdex.models.reconstruction import num_visible
 from transdex.training.corpus_dataset import Corpus, normalize_input
 from transdex.training.pretrain import load_network
 from transdex.viz.recon_view import reconstruct_sample, write_recon_frame_view, write_recon_view
-from viz_factories import entity_paths, read_column, rrd_verify, train_pretrain_checkpoint, write_corpus, write_dataset
+from viz_factories import entity_paths, read_column, rrd_verify, train_pretrain_checkpoint, write_dataset
 
 FAST = ReconEvalConfig(num_queries=2000, num_points=150, sweep_ratios=())
 
@@ -22,7 +23,7 @@ FAST = ReconEvalConfig(num_queries=2000, num_points=150, sweep_ratios=())
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("recon")
-    corpus = write_corpus(root / "corpus.zarr")
+    corpus = write_toy_corpus(root / "corpus.zarr", num_samples=6, n=192, m=192, splits=[0, 0, 0, 0, 2, 3])
     return train_pretrain_checkpoint(corpus, root / "run", steps=3), corpus
 
 

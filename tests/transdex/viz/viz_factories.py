@@ -173,47 +173,6 @@ def write_policy_checkpoint(path: Path, dataset: Path) -> Path:
     return path
 
 
-CORPUS_CATEGORIES = ["sphere", "box"]
-
-
-def write_corpus(path: Path, num_samples: int = 6, n: int = 192, m: int = 192, seed: int = 0) -> Path:
-    """A corpus.zarr in the layout ``transdex.training.corpus_dataset.Corpus`` reads: spheres and boxes
-    (object points with noise) held by a slab of "hand" points; rows 4 and 5 are the test split."""
-    import zarr
-
-    rng = np.random.default_rng(seed)
-    arrays: dict[str, list] = {name: [] for name in ("input_points", "input_is_object", "object_points", "category")}
-    for i in range(num_samples):
-        kind = i % 2
-        size, centre = rng.uniform(0.03, 0.05), rng.uniform(-0.1, 0.1, 3)
-
-        def surface(count: int) -> np.ndarray:
-            v = rng.normal(size=(count, 3))
-            if kind == 0:
-                return v / np.linalg.norm(v, axis=1, keepdims=True)
-            return v / np.abs(v).max(axis=1, keepdims=True)
-
-        hand_count = n // 4
-        hand = centre + [1.5 * size, 0.0, 0.0] + rng.uniform(-0.02, 0.02, (hand_count, 3)) * [0.2, 1, 1]
-        noisy = centre + size * surface(n - hand_count) + rng.normal(0, 0.003, (n - hand_count, 3))
-        arrays["input_points"].append(np.concatenate([hand, noisy]))
-        arrays["input_is_object"].append(np.arange(n) >= hand_count)
-        arrays["object_points"].append(centre + size * surface(m))
-        arrays["category"].append(kind)
-    root = zarr.open_group(path, mode="w", zarr_format=2)
-    samples = root.create_group("samples")
-    columns = {**arrays, "shape_index": list(range(num_samples)), "grasp_index": list(range(num_samples)),
-               "split": [0] * (num_samples - 2) + [2, 3]}
-    dtypes = {"input_points": np.float32, "input_is_object": np.bool_, "object_points": np.float32,
-              "category": np.int16, "shape_index": np.int32, "split": np.uint8, "grasp_index": np.int64}
-    for name, dtype in dtypes.items():
-        array = np.asarray(columns[name], dtype=dtype)
-        samples.create_array(name, shape=array.shape, dtype=dtype, chunks=(2, *array.shape[1:]))[...] = array
-    root.attrs["transdex_corpus"] = {"format_version": 1, "categories": CORPUS_CATEGORIES, "held_out_category": "box",
-                                     "num_samples": num_samples}
-    return path
-
-
 def train_pretrain_checkpoint(corpus: Path, run_dir: Path, steps: int = 8) -> Path:
     """A pre-training run of a few-thousand-parameter network for ``steps`` steps; returns its checkpoint."""
     from transdex.corpus.queries import QueryConfig
