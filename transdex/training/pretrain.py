@@ -57,9 +57,10 @@ def paper() -> PretrainConfig:
 
 
 def cpu() -> PretrainConfig:
-    """About an hour on 2 CPU cores: 192-d x 4 encoder, 256 + 1792 queries, 1000 steps of 16.
+    """Under an hour on 2 CPU cores: 192-d x 4 encoder, 256 + 1792 queries, 2500 steps of 16.
 
-    benchmarks/pretrain.py measured 3.3 samples/s on 2 busy cores (16k samples in ~80 min).
+    Measured on 2 idle cores with the 100k-sample corpus: 15.4 samples/s, the whole schedule in 43 min
+    (docs/pretraining.md); 1000 steps, the earlier schedule, left half the hour unused.
     """
     return PretrainConfig(model=reconstruction.cpu(),
                           data=CorpusDataConfig(queries=QueryConfig(num_positive=256, num_negative=1792)),
@@ -67,7 +68,7 @@ def cpu() -> PretrainConfig:
                           # 0.1; at 3e-4 its spread over clouds is 34% of its norm (1.6% before) and CD-L2 at
                           # step 300 is the same within 40 samples' noise (3.15e-2 vs 3.01e-2; docs/pretraining.md).
                           optim=OptimConfig(lr=3e-4, warmup_steps=50),
-                          loop=LoopConfig(total_steps=1000, batch_size=16, log_every=10, checkpoint_every=100))
+                          loop=LoopConfig(total_steps=2500, batch_size=16, log_every=10, checkpoint_every=250))
 
 
 PRESETS = {"paper": paper, "cpu": cpu}
