@@ -59,8 +59,7 @@ class DepthViewer:
         full = d435_depth(FULL_WIDTH_PX, FULL_HEIGHT_PX)
         size = config.window_px
         self.intrinsics = CameraIntrinsics(size, size, full.fx, full.fy, (size - 1) / 2, (size - 1) / 2)
-        k = self.intrinsics
-        self.backproject = DepthBackprojector(k.fx, k.fy, k.cx, k.cy, k.width, k.height)
+        self.backproject = DepthBackprojector.from_intrinsics(self.intrinsics)
         # corrupt_depth scales its pixel sizes by width / 640; undo that for a window of the full frame.
         scale = FULL_WIDTH_PX / size
         c = config.corruption

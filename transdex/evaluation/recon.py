@@ -94,7 +94,7 @@ class ReconReport:
     steps_trained: int
     overall: GroupScore
     per_category: dict[str, GroupScore]
-    held_out_category: str | None
+    held_out_category: str
     held_out: GroupScore | None
     sweep: list[dict[str, float]]
     samples: list[SampleScore] = field(repr=False)
@@ -181,7 +181,7 @@ def evaluate_recon(checkpoint: str | Path, corpus_path: str | Path, split: str =
     held_name = corpus.held_out_category
     report = ReconReport(checkpoint=checkpoint, split=split, mask_ratio=ratio, steps_trained=steps,
                          overall=_group(scores), per_category=per_category, held_out_category=held_name,
-                         held_out=per_category.get(held_name) if held_name else None, sweep=sweep_rows, samples=scores)
+                         held_out=per_category.get(held_name), sweep=sweep_rows, samples=scores)
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"recon_{split}"
     out.mkdir(parents=True, exist_ok=True)
     paths = {"report_path": out / "report.md", "json_path": out / "report.json",

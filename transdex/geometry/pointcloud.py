@@ -13,6 +13,7 @@ import logging
 import numpy as np
 import numpy.typing as npt
 
+from formats.camera import CameraIntrinsics
 from transdex.geometry.transforms import invert_pose, transform_points
 
 logger = logging.getLogger(__name__)
@@ -46,6 +47,11 @@ class DepthBackprojector:
         self._ray_x = np.tile(((u - cx) / fx).astype(np.float32), v.size)
         self._ray_y = np.repeat(((v - cy) / fy).astype(np.float32), u.size)
         self._pixel_index = (v[:, None] * width + u[None, :]).reshape(-1).astype(np.int64)
+
+    @classmethod
+    def from_intrinsics(cls, k: CameraIntrinsics, stride: int = 1) -> DepthBackprojector:
+        """The back-projector of a camera's pinhole intrinsics."""
+        return cls(k.fx, k.fy, k.cx, k.cy, k.width, k.height, stride)
 
     def __call__(
         self,

@@ -89,8 +89,7 @@ class ObservationBuilder:
         self.config = config
         self.cameras: dict[str, CameraSpec] = {c.name: c for c in rig.cameras}
         self._projectors = {
-            c.name: DepthBackprojector(k.fx, k.fy, k.cx, k.cy, k.width, k.height, config.depth_stride)
-            for c in rig.cameras for k in [c.intrinsics]
+            c.name: DepthBackprojector.from_intrinsics(c.intrinsics, config.depth_stride) for c in rig.cameras
         }
         self._reference = next((c.name for c in rig.cameras if c.parent == BASE), None)
         self._corrections = {c.name: np.eye(4) for c in rig.cameras}

@@ -60,7 +60,7 @@ class Corpus:
     path: Path
     samples: dict[str, Any]  # the zarr arrays of ``samples/`` by name
     categories: tuple[str, ...]
-    held_out_category: str | None
+    held_out_category: str
     num_samples: int
     split: npt.NDArray[np.uint8]
     category: npt.NDArray[np.int16]
