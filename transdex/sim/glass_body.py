@@ -54,6 +54,11 @@ GLASS_SPINNING_FRICTION = 0.001
 GLASS_ROLLING_FRICTION = 0.0001
 # Water particles: low friction so they flow out when the cup is tilted.
 PARTICLE_LATERAL_FRICTION = 0.1
+# Water does not roll: a free sphere rolls down a tilted glass, leaves the lip at ~1 m/s and flies past
+# the target. Drag (pybullet's linearDamping: speed x 0.1 per second) stands in for the viscosity that
+# makes a real pour leave the lip slowly; it slows a 15 cm fall by ~20 %. Pour expert, seeds 0-39:
+# 25 of 40 poured, 22 without it (docs/sim/experts.md).
+PARTICLE_LINEAR_DAMPING = 0.9
 
 
 @dataclass(frozen=True)
@@ -301,7 +306,8 @@ def add_particles(
         body = pybullet.createMultiBody(mass, collision, visual, basePosition=list(position),
                                         physicsClientId=client_id)
         pybullet.changeDynamics(body, -1, lateralFriction=PARTICLE_LATERAL_FRICTION, rollingFriction=0.0,
-                                spinningFriction=0.0, restitution=0.0, physicsClientId=client_id)
+                                spinningFriction=0.0, restitution=0.0, linearDamping=PARTICLE_LINEAR_DAMPING,
+                                physicsClientId=client_id)
         bodies.append(body)
     logger.debug("%s: %d particles of radius %.1f mm", spec.object_id, count, 1e3 * radius)
     return bodies

@@ -40,6 +40,9 @@ class SceneConfig:
     hand_force_n: float = 4.0  # per joint: strong enough to hold a 0.5 kg glass with 4-5 fingers
     hand_position_gain: float = 0.2
     finger_friction: float = 1.2  # silicone fingertip skin on glass
+    # pybullet's friction anchors on the hand links: static contacts stop creeping under a steady load
+    # (a glass held upside down); a sliding push (rotate) is tuned without them.
+    friction_anchor: bool = False
     ik_iterations: int = 100
     ik_residual_m: float = 1e-5
 
@@ -83,7 +86,8 @@ class RigScene:
         self._ik_slot = {joint: slot for slot, joint in enumerate(self._movable)}
         hand_links = {links[name] for name in self.model.link_names if name in links and self._is_hand_link(name)}
         for link in hand_links:
-            pybullet.changeDynamics(self.robot, link, lateralFriction=config.finger_friction, physicsClientId=p)
+            pybullet.changeDynamics(self.robot, link, lateralFriction=config.finger_friction,
+                                    frictionAnchor=int(config.friction_anchor), physicsClientId=p)
         self.hand_links = frozenset(hand_links)
         self.objects: list[int] = []
 

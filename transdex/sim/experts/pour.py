@@ -4,7 +4,8 @@ Phases (each duration jittered): approach from a ready pose beside the glass, re
 facing it, close the fingers along a synergy (each finger stops at its first contact, then its target
 moves on towards the fist, which sets the grip force), lift, carry the glass over the target container, tilt about the fingers'
 axis (the iiwa's joint 7, palm z) around the lip the water leaves by, hold while the particles
-fall, and turn back upright. The expert reads privileged state (glass pose, contacts) to plan, as a
+fall, and turn back upright. While tilted the arm keeps moving the lip, as the glass actually lies in
+hand, to where its flow lands in the target (closed-loop aim). The expert reads privileged state (glass pose, contacts) to plan, as a
 teleoperator looks at the scene; its commands are EE targets and hand joint targets only.
 """
 
@@ -66,13 +67,17 @@ class PourConfig:
     hand_close: tuple[float, ...] = (1.5, -0.35, -0.2, 0.0) + (0.0, 1.6, 1.6) * 4
     squeeze: float = 1.0  # synergy units past first contact, the fist: 0.15 lifted 0 of 8 glasses; 0.5 poured 1 of 10, 1.0 4 of 10
     lift_clearance_m: float = 0.03  # glass bottom above the target's rim while carrying
-    # 100-109 degrees: the mouth points 10-19 deg below horizontal, enough for the 0.1-friction spheres to roll
-    # out, and only 0.17-0.33 of the weight pulls the glass along its axis out of the hand (0.42-0.59 at 115-126 deg,
-    # where 9 of 20 glasses slid out of the hand); 11 of seeds 0-19 pour vs 8 at 115-126 deg.
-    tilt_rad: tuple[float, float] = (1.75, 1.9)
+    # 115-126 degrees: the mouth 25-36 deg below horizontal, so the spheres roll out. With friction anchors the
+    # grip holds there (slip <= 2.5 cm); without them 9 of 20 glasses slid out, and 100-109 deg poured too little.
+    tilt_rad: tuple[float, float] = (2.0, 2.2)
     quick_tilt_rad: float = 1.0  # turned in the first third of the tilt; the water stays in until ~70 degrees
     pour_drop_m: float = 0.7  # fraction of the glass's depth below its lip that the lip descends while tilting
     flow_lead_m: float = 0.05  # the lip is held this far short of the target's centre, against the flow
+    # Closed-loop aim while tilted: the glass still turns a little in hand, so once its axis is this far from
+    # vertical the arm moves the lip, by this fraction of its error per tick, to where its flow lands in the target.
+    aim_from_rad: float = 1.05
+    aim_gain: float = 0.1
+    aim_max_m: float = 0.06
     # Success (paper): the water in the measuring cup, the glass held without slipping or dropping.
     min_poured_fraction: float = 0.6
     max_slip_m: float = 0.03
@@ -123,8 +128,9 @@ def inside_container(spec: GlassSpec, base_from_container: FloatArray, points: F
     return in_height & (np.linalg.norm(local[:, :2], axis=1) < radius)
 
 
-# Holding a glass upside down takes a firmer grip than shaking or rotating does.
-POUR_SCENE = SceneConfig(hand_force_n=10.0, finger_friction=1.5)
+# Holding a glass upside down takes a firmer grip than shaking or rotating does, and static contacts
+# (friction anchors) so that it does not creep out of the hand under its steady weight.
+POUR_SCENE = SceneConfig(hand_force_n=10.0, finger_friction=1.5, friction_anchor=True)
 
 
 class PourExpert:
@@ -149,7 +155,8 @@ class PourExpert:
         glass_xy = np.asarray(c.glass_xy_m) + jitter
         yaw = rng.uniform(-np.pi, np.pi)
         self.glass = create_glass_body(client, self.spec, [*glass_xy, 0.0], quat_from_matrix(matrix_from_axis_angle([0, 0, 1], yaw)))
-        pybullet.changeDynamics(self.glass, -1, lateralFriction=c.glass_friction, physicsClientId=client)
+        pybullet.changeDynamics(self.glass, -1, lateralFriction=c.glass_friction,
+                                frictionAnchor=int(self.scene_config.friction_anchor), physicsClientId=client)
         self.target_spec = sample_target(rng, c, int(rng.integers(c.shape_indices)))
         target_xy = glass_xy + [rng.uniform(*c.target_offset_x_m), rng.uniform(*c.target_offset_y_m)]
         self.target = create_glass_body(client, self.target_spec, [*target_xy, 0.0])
@@ -215,6 +222,7 @@ class PourExpert:
         self.stop = np.zeros(len(FINGERS))  # synergy parameter per finger, 0 open .. 1 closed
         self.touched = np.zeros(len(FINGERS), dtype=bool)
         self.ee_from_glass: FloatArray | None = None  # the grasp, measured at the end of the lift
+        self.aim_offset = np.zeros(3)  # closed-loop correction of the EE position while tilted
         self.last_t = 0.0
         self.max_slip_m = 0.0
         self.contact_lost_s = 0.0
@@ -267,7 +275,23 @@ class PourExpert:
         angle = {"tilt": self._tilt_angle(u), "pour": self.tilt, "return": (1.0 - s) * self.tilt}.get(phase, 0.0)
         drop = {"tilt": _smooth(min(1.0, 1.5 * u)), "pour": 1.0, "return": 1.0 - s}.get(phase, 0.0) * self.drop_m
         pivot = self.pivot - [0, 0, drop]
-        return Command(_rotate_about(_translate(self.base_from_pour, [0, 0, -drop]), pivot, self.tilt_axis, angle), hand)
+        if phase in ("tilt", "pour"):
+            self._aim(scene)
+        ee = _rotate_about(_translate(self.base_from_pour, [0, 0, -drop]), pivot, self.tilt_axis, angle)
+        return Command(_translate(ee, self.aim_offset), hand)
+
+    def _aim(self, scene: RigScene) -> None:
+        """Move the lip (the rim's lowest point, as the glass lies in hand now) towards where its flow,
+        along the glass's actual mouth direction, lands in the target's centre."""
+        c = self.config
+        glass = base_from_glass(scene.client, self.glass)
+        if np.arccos(np.clip(glass[2, 2], -1.0, 1.0)) < c.aim_from_rad:
+            return
+        rim = transform_points(glass, self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]])))
+        lip = rim[int(np.argmin(rim[:, 2]))]
+        flow = glass[:2, 2] / max(float(np.linalg.norm(glass[:2, 2])), 1e-9)
+        error = self.target_xy0 - c.flow_lead_m * flow - lip[:2]
+        self.aim_offset[:2] = np.clip(self.aim_offset[:2] + c.aim_gain * error, -c.aim_max_m, c.aim_max_m)
 
     def _tilt_angle(self, u: float) -> float:
         """Tilt (rad) at fraction ``u`` of the tilt phase: quickly to where the water is about to flow, then
