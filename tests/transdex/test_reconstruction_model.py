@@ -7,7 +7,8 @@ import torch
 
 from formats.errors import ConfigError, FormatError
 from transdex.models.reconstruction import (ReconstructionConfig, ReconstructionEncoder, ReconstructionNetwork,
-                                            classification_loss, cpu, nt_xent, paper, random_visible)
+                                            classification_loss, cpu, fourier_features, nt_xent, paper,
+                                            random_visible)
 
 TINY = ReconstructionConfig(num_points=128, num_groups=8, group_size=16, embed_dim=32, depth=2, num_heads=2,
                             pre_encoder_width=32, moco_queue=8)
@@ -93,11 +94,28 @@ def test_encoder_exports_and_loads_alone(tmp_path):
         load_checkpoint(path, kind="pretrain_run")
 
 
+def test_fourier_features_of_the_queries():
+    points = torch.tensor([[0.25, -0.5, 1.0]])
+    assert torch.equal(fourier_features(points, 0), points)
+    features = fourier_features(points, 2)  # xyz, sin(pi x), sin(2 pi x), cos(pi x), cos(2 pi x)
+    angles = torch.pi * torch.tensor([0.25, -0.5, 1.0, 0.5, -1.0, 2.0])
+    torch.testing.assert_close(features, torch.cat([points[0], angles.sin(), angles.cos()])[None])
+    # The decoder takes them: a network with octaves trains like the plain one.
+    network = ReconstructionNetwork(dataclasses.replace(TINY, query_frequencies=4), generator=torch.Generator().manual_seed(1))
+    points, queries = _inputs()
+    out = network(points, queries, torch.ones(2, 50, dtype=torch.long), generator=torch.Generator().manual_seed(3))
+    assert out.logits.shape == (2, 50)
+    out.loss.backward()
+    assert network.decoder.query_embed.net[0].weight.grad.shape == (128, 3 + 6 * 4)
+
+
 def test_config_checks_and_presets():
     with pytest.raises(ConfigError, match="embed_dim"):
         ReconstructionConfig(embed_dim=100, num_heads=6)
     with pytest.raises(ConfigError, match="mask_ratio_range"):
         ReconstructionConfig(mask_ratio_range=(0.8, 0.2))
+    with pytest.raises(ConfigError, match="query_frequencies"):
+        ReconstructionConfig(query_frequencies=-1)
     assert (paper().embed_dim, paper().depth, paper().num_heads, paper().num_groups) == (384, 12, 6, 64)
     assert paper().contrastive == "moco" and cpu().contrastive == "ntxent" and cpu().embed_dim < 384
 

@@ -51,6 +51,7 @@ class ReconstructionConfig:
     num_heads: int = 6
     mlp_ratio: float = 4.0
     decoder_depth: int = 1  # cross-attention blocks; queries do not attend to each other
+    query_frequencies: int = 0  # octaves of sin/cos features of the query xyz; 0 = xyz alone (authors)
     pre_encoder_width: int = 256  # mini-PointNet hidden width (first layer half of it)
     mask_ratio: float | None = None  # fixed training ratio; None draws U[mask_ratio_range] per step
     mask_ratio_range: tuple[float, float] = (0.20, 0.75)  # authors
@@ -79,6 +80,8 @@ class ReconstructionConfig:
             value = getattr(self, name)
             if value is not None and not 0.0 <= value < 1.0:
                 raise ConfigError(name, f"{value}, expected in [0, 1)")
+        if self.query_frequencies < 0:
+            raise ConfigError("query_frequencies", f"{self.query_frequencies}, expected >= 0")
         if self.temperature <= 0:
             raise ConfigError("temperature", f"{self.temperature}, expected > 0")
         if not 0.0 <= self.moco_momentum < 1.0:
@@ -227,13 +230,28 @@ class ReconstructionEncoder(nn.Module):
 
 # ---------------------------------------------------------------- decoder and the whole network
 
+def fourier_features(points: torch.Tensor, octaves: int) -> torch.Tensor:
+    """(..., 3) -> (..., 3 + 6 * octaves): xyz, then sin and cos of 2^k * pi * xyz for k < octaves."""
+    if octaves == 0:
+        return points
+    scales = torch.pi * 2.0 ** torch.arange(octaves, dtype=points.dtype, device=points.device)
+    angles = (points[..., None, :] * scales[:, None]).flatten(-2)  # (..., 3 * octaves)
+    return torch.cat([points, angles.sin(), angles.cos()], dim=-1)
+
+
 class QueryDecoder(nn.Module):
-    """Query encoder (MLP on xyz) + cross-attention decoder + binary head -> one logit per query."""
+    """Query encoder (MLP on xyz, optionally its Fourier features) + cross-attention decoder + binary
+    head -> one logit per query.
+
+    An MLP on raw xyz can only draw smooth occupancy (its spectral bias): the kept queries form a
+    shell several point spacings thick. Sin/cos features of the query let it place a sharp boundary.
+    """
 
     def __init__(self, config: ReconstructionConfig):
         super().__init__()
         D = config.embed_dim
-        self.query_embed = MLP([3, 128, D])
+        self.octaves = config.query_frequencies
+        self.query_embed = MLP([3 + 6 * self.octaves, 128, D])
         self.blocks = nn.ModuleList([Block(D, config.num_heads, int(D * config.mlp_ratio), cross=True)
                                      for _ in range(config.decoder_depth)])
         self.norm = nn.LayerNorm(D)
@@ -241,7 +259,7 @@ class QueryDecoder(nn.Module):
 
     def forward(self, queries: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         # queries (B, Q, 3), memory (B, 1 + V, D) -> logits (B, Q)
-        q = self.query_embed(queries)
+        q = self.query_embed(fourier_features(queries, self.octaves))
         for block in self.blocks:
             q = block(q, memory)
         return self.head(self.norm(q)).squeeze(-1)
