@@ -202,7 +202,7 @@ class PolicyController:
         q = scene.joint_positions()
         link_poses = robot.link_poses(q[None])
         taxel_positions, _ = robot.taxel_model.taxels(link_poses)
-        forces = self.sensors.tactile_forces(link_poses[0])
+        forces = self.sensors.tactile_forces(link_poses[0], taxel_positions[0])
         images = [CameraFrame(c.name, *self.sensors.camera_frame(c)) for c in rig.cameras]
         cloud = self.builder.clouds(images, link_poses[0], taxel_positions[0], forces)
         frame = {

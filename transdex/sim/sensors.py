@@ -46,15 +46,19 @@ class RigSensors:
             np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0) for pad in scene.rig.tactile.pads
         ])
 
-    def tactile_forces(self, link_poses: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float32]:
-        """Forces (taxels, 3) [Fx, Fy, Fz] N in each pad's frame, from the scene's contacts now;
-        ``link_poses`` (links, 4, 4) are the robot model's link poses now, when the caller has them."""
+    def tactile_forces(self, link_poses: npt.NDArray[np.float64] | None = None,
+                       taxel_positions: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float32]:
+        """Forces (taxels, 3) [Fx, Fy, Fz] N in each pad's frame, from the scene's contacts now.
+
+        ``link_poses`` (links, 4, 4) and ``taxel_positions`` (taxels, 3), the robot model's now, when the
+        caller has them (``TaxelModel.taxels`` of the same poses); computed here otherwise.
+        """
         scene = self.scene
         taxels = scene.model.taxel_model
         if link_poses is None:
             link_poses = scene.model.link_poses(scene.joint_positions()[None])[0]
+        positions = taxels.taxels(link_poses[None])[0][0] if taxel_positions is None else taxel_positions
         poses = link_poses[taxels.link_index]
-        positions = np.einsum("nij,nj->ni", poses[:, :3, :3], taxels.positions) + poses[:, :3, 3]
         frames = np.einsum("nij,njk->nik", poses[:, :3, :3], self._pad_rotations)
         return taxel_forces(scene.contacts(), self._taxel_links, positions, frames, self.config.tactile, self.rng_tactile)
 
