@@ -53,7 +53,7 @@ META_KEYS = ("format_version", "categories", "held_out_category", "num_samples",
 _CODEC = numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE)  # DP3's setting
 
 
-def _arrays(n: int, m: int) -> dict[str, tuple[type, tuple[int, ...]]]:
+def sample_arrays(n: int, m: int) -> dict[str, tuple[type, tuple[int, ...]]]:
     """Every sample array: (dtype, per-sample shape)."""
     return {
         "input_points": (np.float32, (n, 3)),
@@ -139,7 +139,7 @@ def create_corpus(path: str | Path, layout: CorpusLayout, meta: Mapping[str, Any
         shutil.rmtree(tmp, ignore_errors=True)
         root = zarr.open_group(tmp, mode="w", zarr_format=2)
         samples = root.create_group(SAMPLES)
-        for name, (dtype, shape) in _arrays(layout.num_input_points, layout.num_object_points).items():
+        for name, (dtype, shape) in sample_arrays(layout.num_input_points, layout.num_object_points).items():
             samples.create_array(name, shape=(layout.num_samples, *shape), chunks=(layout.chunk_samples, *shape),
                                  dtype=dtype, compressors=_CODEC, fill_value=0)
         root.create_group(PROGRESS).create_array(CHUNK_DONE, shape=(layout.num_chunks,), chunks=(1,), dtype=np.uint8,
@@ -179,7 +179,7 @@ def write_chunk(path: str | Path, layout: CorpusLayout, chunk: int, arrays: Mapp
     path = Path(path)
     grasps = layout.chunk_grasp_range(chunk)
     region = slice(grasps.start * layout.variants_per_grasp, grasps.stop * layout.variants_per_grasp)
-    for name, (dtype, shape) in _arrays(layout.num_input_points, layout.num_object_points).items():
+    for name, (dtype, shape) in sample_arrays(layout.num_input_points, layout.num_object_points).items():
         value = np.asarray(arrays[name])
         expected = (region.stop - region.start, *shape)
         if value.shape != expected or value.dtype != dtype:
@@ -232,7 +232,7 @@ def open_corpus(path: str | Path) -> tuple[dict[str, Any], CorpusLayout, dict[st
                           f"{layout.num_samples} (num_grasps x variants_per_grasp)")
     root = zarr.open_group(path, mode="r", zarr_format=2)
     arrays = {}
-    for name, (dtype, shape) in _arrays(layout.num_input_points, layout.num_object_points).items():
+    for name, (dtype, shape) in sample_arrays(layout.num_input_points, layout.num_object_points).items():
         key = f"{SAMPLES}/{name}"
         if key not in root:
             raise FormatError(path, key, "missing", f"a {np.dtype(dtype).name} array")

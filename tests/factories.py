@@ -95,7 +95,7 @@ def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 2
     grasp: spheres and cylinders (noisy object points) held by a slab of "hand" points. ``splits`` gives
     each row's split code; by default row 0 is val, row 2 test_unseen_shapes and the cylinders among the
     last 4 rows test_unseen_category."""
-    from formats.corpus_zarr import SPLITS, CorpusLayout, create_corpus, write_chunk
+    from formats.corpus_zarr import SPLITS, CorpusLayout, create_corpus, sample_arrays, write_chunk
 
     rng = np.random.default_rng(seed)
     columns: dict[str, list] = {name: [] for name in ("input_points", "input_is_object", "object_points", "category")}
@@ -119,10 +119,8 @@ def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 2
             "num_input_points": n, "num_object_points": m, "seed": seed, "config": {"toy": True},
             "splits": {name: splits.count(code) for code, name in enumerate(SPLITS)}}
     create_corpus(path, layout, meta)
-    dtypes = {"input_points": np.float32, "input_is_object": np.bool_, "object_points": np.float32,
-              "category": np.int16, "shape_index": np.int32, "split": np.uint8, "grasp_index": np.int64}
     for chunk in range(layout.num_chunks):
         rows = layout.chunk_grasp_range(chunk)
         write_chunk(path, layout, chunk, {name: np.asarray(columns[name][rows.start:rows.stop], dtype=dtype)
-                                          for name, dtype in dtypes.items()})
+                                          for name, (dtype, _) in sample_arrays(n, m).items()})
     return path
