@@ -5,8 +5,9 @@ facing it, close the fingers along a synergy (each finger stops at its first con
 moves on towards the fist, which sets the grip force), lift, carry the glass over the target container, tilt about the fingers'
 axis (the iiwa's joint 7, palm z) around the lip the water leaves by, hold while the particles
 fall, and turn back upright. While tilted the arm keeps moving the lip, as the glass actually lies in
-hand, to where its flow lands in the target (closed-loop aim). The expert reads privileged state (glass pose, contacts) to plan, as a
-teleoperator looks at the scene; its commands are EE targets and hand joint targets only.
+hand, to where its flow lands in the target (closed-loop aim). The expert reads privileged state
+(glass pose, contacts) to plan, as a teleoperator looks at the scene; its commands are EE targets and
+hand joint targets only.
 """
 
 from __future__ import annotations
@@ -67,8 +68,8 @@ class PourConfig:
     hand_close: tuple[float, ...] = (1.5, -0.35, -0.2, 0.0) + (0.0, 1.6, 1.6) * 4
     squeeze: float = 1.0  # synergy units past first contact, the fist: 0.15 lifted 0 of 8 glasses; 0.5 poured 1 of 10, 1.0 4 of 10
     lift_clearance_m: float = 0.03  # glass bottom above the target's rim while carrying
-    # 115-126 degrees: the mouth 25-36 deg below horizontal, so the spheres roll out. With friction anchors the
-    # grip holds there (slip <= 2.5 cm); without them 9 of 20 glasses slid out, and 100-109 deg poured too little.
+    # 115-126 degrees: the mouth 25-36 deg below horizontal, so the spheres run out. Friction anchors keep most
+    # grips there (without them 9 of 20 glasses slid out); at 100-109 deg the steadied glasses poured too little.
     tilt_rad: tuple[float, float] = (2.0, 2.2)
     quick_tilt_rad: float = 1.0  # turned in the first third of the tilt; the water stays in until ~70 degrees
     pour_drop_m: float = 0.7  # fraction of the glass's depth below its lip that the lip descends while tilting
