@@ -152,6 +152,7 @@ class PourExpert:
         client = scene.client
         category = str(rng.choice(c.categories))
         self.spec = sample_glass(category, int(rng.integers(c.shape_indices)), c.glass_seed)
+        self.rim = self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]]))  # object frame
         jitter = rng.uniform(-c.position_jitter_m, c.position_jitter_m, size=2)
         glass_xy = np.asarray(c.glass_xy_m) + jitter
         yaw = rng.uniform(-np.pi, np.pi)
@@ -288,7 +289,7 @@ class PourExpert:
         glass = base_from_glass(scene.client, self.glass)
         if np.arccos(np.clip(glass[2, 2], -1.0, 1.0)) < c.aim_from_rad:
             return
-        rim = transform_points(glass, self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]])))
+        rim = transform_points(glass, self.rim)
         lip = rim[int(np.argmin(rim[:, 2]))]
         flow = glass[:2, 2] / max(float(np.linalg.norm(glass[:2, 2])), 1e-9)
         error = self.target_xy0 - c.flow_lead_m * flow - lip[:2]
@@ -331,8 +332,7 @@ class PourExpert:
         self.ee_from_glass = invert_pose(scene.ee_pose()) @ glass
         self.grasped = bool(scene.object_contacts(self.glass)) and glass[2, 3] - self.glass_z0 > 0.5 * self._lift_height()
         base_from_glass_lifted = lifted @ self.ee_from_glass
-        rim = self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]]))
-        rim_world = transform_points(base_from_glass_lifted, rim)
+        rim_world = transform_points(base_from_glass_lifted, self.rim)
         tilted = rim_world @ matrix_from_axis_angle(self.tilt_axis, self.tilt).T
         lip = rim_world[int(np.argmin(tilted[:, 2]))]
         # The water rolls out along the tilted glass's axis: aim the lip short of the centre by the carry of that flow.
