@@ -291,9 +291,14 @@ class PourExpert:
             return
         rim = transform_points(glass, self.rim)
         lip = rim[int(np.argmin(rim[:, 2]))]
-        flow = glass[:2, 2] / max(float(np.linalg.norm(glass[:2, 2])), 1e-9)
-        error = self.target_xy0 - c.flow_lead_m * flow - lip[:2]
+        error = self._lip_goal(self.target_xy0, glass[:3, 2]) - lip[:2]
         self.aim_offset[:2] = np.clip(self.aim_offset[:2] + c.aim_gain * error, -c.aim_max_m, c.aim_max_m)
+
+    def _lip_goal(self, target_xy: FloatArray, mouth: FloatArray) -> FloatArray:
+        """Where the lip goes (xy) so that water leaving it along the glass's mouth direction ``mouth`` (3,)
+        lands on ``target_xy``: short of it by the carry of that flow."""
+        flow = mouth[:2] / max(float(np.linalg.norm(mouth[:2])), 1e-9)
+        return target_xy - self.config.flow_lead_m * flow
 
     def _tilt_angle(self, u: float) -> float:
         """Tilt (rad) at fraction ``u`` of the tilt phase: quickly to where the water is about to flow, then
@@ -337,11 +342,10 @@ class PourExpert:
         lip = rim_world[int(np.argmin(tilted[:, 2]))]
         # The water rolls out along the tilted glass's axis: aim the lip short of the centre by the carry of that flow.
         mouth = matrix_from_axis_angle(self.tilt_axis, self.tilt) @ base_from_glass_lifted[:3, 2]
-        flow = np.array([mouth[0], mouth[1], 0.0])
         hull = transform_points(base_from_glass_lifted, self._revolved(np.asarray(self.spec.outer_profile)))
         target = base_from_glass(scene.client, self.target)[:3, 3]
         lowest = hull[:, 2].min() - lip[2]  # lowest point of the glass relative to the lip (< 0)
-        aim = target[:2] - c.flow_lead_m * flow[:2] / max(np.linalg.norm(flow[:2]), 1e-9)
+        aim = self._lip_goal(target[:2], mouth)
         self.pivot = np.array([aim[0], aim[1], rim_height(self.target_spec) + c.lift_clearance_m - lowest])
         self.target_xy0 = target[:2].copy()
         self.base_from_pour = _translate(lifted, self.pivot - lip)
@@ -356,14 +360,14 @@ class PourExpert:
             return
         # Slip: how far the gripped section of the glass (its axis at the grasp height) moved on the palm.
         gripped = np.array([0.0, 0.0, self.grasp_height_m, 1.0])
-        ee_from_glass = invert_pose(scene.ee_pose()) @ base_from_glass(scene.client, self.glass)
+        glass = base_from_glass(scene.client, self.glass)
+        ee_from_glass = invert_pose(scene.ee_pose()) @ glass
         moved = (ee_from_glass @ gripped - self.ee_from_glass @ gripped)[:3]
         self.max_slip_m = max(self.max_slip_m, float(np.linalg.norm(moved)))
         self.contact_lost_s = 0.0 if scene.object_contacts(self.glass) else self.contact_lost_s + dt
         if self.contact_lost_s > self.config.max_contact_loss_s or self.max_slip_m > self.config.max_slip_m:
             self.dropped = True
-        axis = base_from_glass(scene.client, self.glass)[:3, 2]
-        self.max_tilt_rad = max(self.max_tilt_rad, float(np.arccos(np.clip(axis[2], -1.0, 1.0))))
+        self.max_tilt_rad = max(self.max_tilt_rad, float(np.arccos(np.clip(glass[2, 2], -1.0, 1.0))))
 
     def outcome(self, scene: RigScene) -> Outcome:
         c = self.config
