@@ -19,6 +19,7 @@ from transdex.geometry.transforms import (
     quat_slerp,
     rotation_angle_between,
     rotvec_from_matrix,
+    tilt_from_vertical,
 )
 from transdex.robot import RobotModel
 
@@ -106,6 +107,15 @@ def test_slerp_halfway_is_half_the_angle() -> None:
     middle = quat_slerp(a, b, 0.5)
     np.testing.assert_allclose(rotvec_from_matrix(matrix_from_quat(middle)), [0.0, 0.0, 0.5], atol=1e-12)
     np.testing.assert_allclose(quat_slerp(a, b, np.array([0.0, 1.0])), [a, b], atol=1e-12)
+
+
+def test_tilt_from_vertical_ignores_yaw_and_reads_the_z_axis() -> None:
+    yawed = matrix_from_rotvec([0.0, 0.0, 2.0])
+    assert tilt_from_vertical(yawed) == pytest.approx(0.0, abs=1e-7)
+    tipped = np.eye(4)
+    tipped[:3, :3] = yawed @ matrix_from_rotvec([0.7, 0.0, 0.0])
+    assert tilt_from_vertical(tipped) == pytest.approx(0.7)
+    assert tilt_from_vertical(matrix_from_rotvec([np.pi, 0.0, 0.0])) == pytest.approx(np.pi)
 
 
 def test_combined_urdf_is_deterministic_with_absolute_meshes(model: RobotModel, tmp_path: Path) -> None:

@@ -249,3 +249,8 @@ def rotation_angle_between(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
     """Geodesic angle (...) rad between rotation matrices (..., 3, 3)."""
     relative = np.swapaxes(np.asarray(a, dtype=np.float64), -1, -2) @ np.asarray(b, dtype=np.float64)
     return np.linalg.norm(rotvec_from_matrix(relative), axis=-1)
+
+
+def tilt_from_vertical(pose: npt.ArrayLike) -> float:
+    """Angle (rad) between the z axis of a (4, 4) or (3, 3) pose and the world's +z."""
+    return float(np.arccos(np.clip(np.asarray(pose)[2, 2], -1.0, 1.0)))

@@ -19,7 +19,13 @@ import numpy as np
 import numpy.typing as npt
 import pybullet
 
-from transdex.geometry.transforms import invert_pose, matrix_from_axis_angle, quat_from_matrix, transform_points
+from transdex.geometry.transforms import (
+    invert_pose,
+    matrix_from_axis_angle,
+    quat_from_matrix,
+    tilt_from_vertical,
+    transform_points,
+)
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glass_body import add_particles, base_from_glass, create_glass_body
 from transdex.sim.glassware import GlassSpec, inner_radius_at, mouth_radius, rim_height, sample_glass
@@ -287,7 +293,7 @@ class PourExpert:
         along the glass's actual mouth direction, lands in the target's centre."""
         c = self.config
         glass = base_from_glass(scene.client, self.glass)
-        if np.arccos(np.clip(glass[2, 2], -1.0, 1.0)) < c.aim_from_rad:
+        if tilt_from_vertical(glass) < c.aim_from_rad:
             return
         rim = transform_points(glass, self.rim)
         lip = rim[int(np.argmin(rim[:, 2]))]
@@ -367,7 +373,7 @@ class PourExpert:
         self.contact_lost_s = 0.0 if scene.object_contacts(self.glass) else self.contact_lost_s + dt
         if self.contact_lost_s > self.config.max_contact_loss_s or self.max_slip_m > self.config.max_slip_m:
             self.dropped = True
-        self.max_tilt_rad = max(self.max_tilt_rad, float(np.arccos(np.clip(glass[2, 2], -1.0, 1.0))))
+        self.max_tilt_rad = max(self.max_tilt_rad, tilt_from_vertical(glass))
 
     def outcome(self, scene: RigScene) -> Outcome:
         c = self.config

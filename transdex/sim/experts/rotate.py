@@ -27,7 +27,7 @@ import numpy.typing as npt
 import pybullet
 
 from formats.errors import ConfigError
-from transdex.geometry.transforms import matrix_from_axis_angle
+from transdex.geometry.transforms import matrix_from_axis_angle, tilt_from_vertical
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glass_body import base_from_glass, create_glass_body
 from transdex.sim.glassware import GlassSpec, max_radius, rim_height, sample_glass
@@ -260,7 +260,7 @@ class RotateExpert:
         relative = self.previous_pose[:3, :3].T @ pose[:3, :3]
         self.rotation_rad += float(np.arctan2(relative[1, 0] - relative[0, 1], relative[0, 0] + relative[1, 1]))
         self.previous_pose = pose
-        tilt = float(np.degrees(np.arccos(np.clip(pose[2, 2], -1.0, 1.0))))
+        tilt = float(np.degrees(tilt_from_vertical(pose)))
         self.max_tilt_deg = max(self.max_tilt_deg, tilt)
         offset = np.abs(pose[:2, 3] - np.asarray(c.table_centre_xy_m))
         if pose[2, 3] - self.table_z > c.max_base_rise_m or np.any(offset > np.asarray(c.table_half_extents_m)):
