@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import replace
 
+import numpy as np
+import pytest
+
+from formats.errors import ConfigError
 from formats.rig import load_default_rig
 from transdex.sim.experts.base import Command
-from transdex.sim.experts.pour import PourExpert, inside_container, sample_target
+from transdex.sim.experts.pour import PourConfig, PourExpert, inside_container, sample_target
+from transdex.sim.glassware import rim_height
 from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 
-SEED = 0  # succeeds: 14 of 14 particles in the measuring cup, 18 mm of slip (tilt 100-109 deg)
+SEED = 0  # succeeds: every particle in the measuring cup
 
 
 class _OpensHandBeforeTilting:
@@ -42,6 +47,16 @@ def test_inside_container_counts_only_the_cavity() -> None:
         [0.6, 0.2, 0.5 * spec.cavity_floor_m],  # inside the floor
     ])
     assert inside_container(spec, pose, points).tolist() == [True, False, False, False]
+
+
+def test_glasses_are_tall_enough_to_grip_below_the_rim() -> None:
+    for seed in range(4):
+        expert = PourExpert()
+        with RigScene(load_default_rig()) as scene:
+            expert.setup(scene, expert_rng(seed))
+        assert rim_height(expert.spec) >= expert.config.min_rim_height_m
+    with RigScene(load_default_rig()) as scene, pytest.raises(ConfigError, match="min_rim_height_m"):
+        PourExpert(replace(PourConfig(), min_rim_height_m=1.0)).setup(scene, expert_rng(0))
 
 
 def test_pour_seed_succeeds() -> None:

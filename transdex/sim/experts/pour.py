@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet
 
+from formats.errors import ConfigError
 from transdex.geometry.transforms import (
     invert_pose,
     matrix_from_axis_angle,
@@ -44,6 +45,9 @@ class PourConfig:
 
     categories: tuple[str, ...] = ("water_cup", "beaker")
     shape_indices: int = 10000  # shape_index drawn from [0, shape_indices) of sample_glass
+    # The palm stays 8.5 cm up (min_palm_height_m), so the grip sits 57-71 mm up the glass and the thumb
+    # above it: on lower glasses it rides over the rim. Glasses under 90 mm poured 12 of 25 (seeds 0-79).
+    min_rim_height_m: float = 0.09
     glass_seed: int = 0  # sample_glass's corpus seed: the shapes of corpus 0
     glass_xy_m: tuple[float, float] = (0.6, 0.0)  # nominal glass position (docs/rig.md)
     position_jitter_m: float = 0.03
@@ -137,7 +141,7 @@ def inside_container(spec: GlassSpec, base_from_container: FloatArray, points: F
 
 # Holding a glass upside down takes a firmer grip than shaking or rotating does, and static contacts
 # (friction anchors) so that it does not creep out of the hand under its steady weight.
-POUR_SCENE = SceneConfig(hand_force_n=10.0, finger_friction=1.5, friction_anchor=True)
+POUR_SCENE = SceneConfig(hand_force_n=10.0, finger_friction=2.0, friction_anchor=True, solver_iterations=200)
 
 
 class PourExpert:
@@ -156,8 +160,7 @@ class PourExpert:
     def setup(self, scene: RigScene, rng: np.random.Generator) -> None:
         c = self.config
         client = scene.client
-        category = str(rng.choice(c.categories))
-        self.spec = sample_glass(category, int(rng.integers(c.shape_indices)), c.glass_seed)
+        self.spec = self._sample_glass(rng)
         self.rim = self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]]))  # object frame
         jitter = rng.uniform(-c.position_jitter_m, c.position_jitter_m, size=2)
         glass_xy = np.asarray(c.glass_xy_m) + jitter
@@ -174,7 +177,7 @@ class PourExpert:
         count = int(rng.integers(c.particles[0], c.particles[1] + 1))
         self.particles = add_particles(client, self.glass, self.spec, count, c.particle_radius_m, rng)
         self.objects = [
-            SceneObject(self.glass, "glass", True, {"object_id": self.spec.object_id, "category": category,
+            SceneObject(self.glass, "glass", True, {"object_id": self.spec.object_id, "category": self.spec.category,
                                                    "shape_index": self.spec.shape_index, "yaw_rad": float(yaw)}),
             SceneObject(self.target, "target", not opaque, {"object_id": self.target_spec.object_id,
                                                            "opaque": opaque, **dict(self.target_spec.parameters)}),
@@ -190,6 +193,15 @@ class PourExpert:
         self._reset_tracking(scene)
         logger.debug("pour: %s, %d particles, target %s, tilt %.0f deg", self.spec.object_id, count,
                      self.target_spec.object_id, np.degrees(self.tilt))
+
+    def _sample_glass(self, rng: np.random.Generator) -> GlassSpec:
+        """A random glass of the task's categories that is at least ``min_rim_height_m`` tall."""
+        c = self.config
+        for _ in range(100):
+            spec = sample_glass(str(rng.choice(c.categories)), int(rng.integers(c.shape_indices)), c.glass_seed)
+            if rim_height(spec) >= c.min_rim_height_m:
+                return spec
+        raise ConfigError("min_rim_height_m", f"no {'/'.join(c.categories)} of 100 drawn is {c.min_rim_height_m} m tall")
 
     def _plan_grasp(self, scene: RigScene, glass_xy: FloatArray, rng: np.random.Generator) -> None:
         """Grasp, reach and ready EE poses: palm facing the glass, fingers pitched down, glass axis past the thumb."""
