@@ -139,8 +139,10 @@ def inside_container(spec: GlassSpec, base_from_container: FloatArray, points: F
     return in_height & (np.linalg.norm(local[:, :2], axis=1) < radius)
 
 
-# Holding a glass upside down takes a firmer grip than shaking or rotating does, and static contacts
-# (friction anchors) so that it does not creep out of the hand under its steady weight.
+# Holding a glass upside down takes a firmer grip than shaking or rotating does, static contacts
+# (friction anchors) so that it does not creep out of the hand under its steady weight, and a solver
+# that keeps the fingers out of the glass: at 60 iterations the gripping pads sink 12-19 mm into it
+# and push the water through its floor (docs/sim/experts.md, eighth round).
 POUR_SCENE = SceneConfig(hand_force_n=10.0, finger_friction=2.0, friction_anchor=True, solver_iterations=200)
 
 
