@@ -37,6 +37,7 @@ logger = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 PHASES = ("wait", "approach", "reach", "close", "lift", "carry", "tilt", "pour", "return")
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+GLASS_DRAWS = 100  # glasses drawn before giving up on min_rim_height_m (about 70 % of water cups and beakers pass)
 
 
 @dataclass(frozen=True)
@@ -199,11 +200,12 @@ class PourExpert:
     def _sample_glass(self, rng: np.random.Generator) -> GlassSpec:
         """A random glass of the task's categories that is at least ``min_rim_height_m`` tall."""
         c = self.config
-        for _ in range(100):
+        for _ in range(GLASS_DRAWS):
             spec = sample_glass(str(rng.choice(c.categories)), int(rng.integers(c.shape_indices)), c.glass_seed)
             if rim_height(spec) >= c.min_rim_height_m:
                 return spec
-        raise ConfigError("min_rim_height_m", f"no {'/'.join(c.categories)} of 100 drawn is {c.min_rim_height_m} m tall")
+        raise ConfigError("min_rim_height_m",
+                          f"no {'/'.join(c.categories)} of {GLASS_DRAWS} drawn is {c.min_rim_height_m} m tall")
 
     def _plan_grasp(self, scene: RigScene, glass_xy: FloatArray, rng: np.random.Generator) -> None:
         """Grasp, reach and ready EE poses: palm facing the glass, fingers pitched down, glass axis past the thumb."""
