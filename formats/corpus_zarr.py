@@ -40,7 +40,10 @@ import numpy as np
 import numpy.typing as npt
 import zarr
 
+from formats.decoding import decoding
 from formats.errors import FormatError
+from formats.schema import check_numbers
+from formats.zarr_read import open_group, read_array
 
 logger = logging.getLogger(__name__)
 
@@ -164,13 +167,11 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_dir():
         raise FormatError(path, None, "no such corpus folder", "a corpus.zarr folder")
-    try:
-        root = zarr.open_group(path, mode="r", zarr_format=2)
-    except (FileNotFoundError, ValueError, zarr.errors.BaseZarrError, json.JSONDecodeError):
-        raise FormatError(path, None, "not a zarr v2 group", "a corpus.zarr folder") from None
+    root = open_group(path, "a corpus.zarr folder", zarr_format=2)
     meta = root.attrs.get(CORPUS_ATTR)
     if not isinstance(meta, dict):
         raise FormatError(path, f"attrs.{CORPUS_ATTR}", "missing", "the corpus metadata object")
+    check_numbers(meta, path, (f"attrs.{CORPUS_ATTR}",))
     return dict(meta)
 
 
@@ -190,7 +191,10 @@ def write_chunk(path: str | Path, layout: CorpusLayout, chunk: int, arrays: Mapp
 
 def done_chunks(path: str | Path, layout: CorpusLayout) -> npt.NDArray[np.bool_]:
     """(C,) True for the chunks whose every sample is written."""
-    done = np.asarray(zarr.open_array(Path(path) / PROGRESS / CHUNK_DONE, mode="r", zarr_format=2)[:])
+    path = Path(path)
+    with decoding(path, "a corpus.zarr folder", f"{PROGRESS}/{CHUNK_DONE}"):
+        array = zarr.open_array(path / PROGRESS / CHUNK_DONE, mode="r", zarr_format=2)
+    done = read_array(path, array, f"{PROGRESS}/{CHUNK_DONE}")
     return done[: layout.num_chunks] == 1
 
 
@@ -230,13 +234,16 @@ def open_corpus(path: str | Path) -> tuple[dict[str, Any], CorpusLayout, dict[st
     if meta["num_samples"] != layout.num_samples:
         raise FormatError(path, f"{field}.num_samples", f"{meta['num_samples']}",
                           f"{layout.num_samples} (num_grasps x variants_per_grasp)")
-    root = zarr.open_group(path, mode="r", zarr_format=2)
+    root = open_group(path, "a corpus.zarr folder", zarr_format=2)
     arrays = {}
     for name, (dtype, shape) in sample_arrays(layout.num_input_points, layout.num_object_points).items():
         key = f"{SAMPLES}/{name}"
         if key not in root:
             raise FormatError(path, key, "missing", f"a {np.dtype(dtype).name} array")
-        array = root[key]
+        with decoding(path, "zarr v2 array metadata", key):
+            array = root[key]
+        if not isinstance(array, zarr.Array):
+            raise FormatError(path, key, "not a zarr array (damaged .zarray?)", f"a {np.dtype(dtype).name} array")
         if array.dtype != dtype:
             raise FormatError(path, key, f"dtype {array.dtype}", np.dtype(dtype).name)
         if array.shape != (layout.num_samples, *shape):
@@ -270,7 +277,7 @@ def validate_corpus(path: str | Path, require_complete: bool = True,
     for chunk in np.flatnonzero(done):
         grasps = layout.chunk_grasp_range(int(chunk))
         rows = slice(grasps.start * variants, grasps.stop * variants)
-        _check_chunk(path, {name: np.asarray(array[rows]) for name, array in arrays.items()}, rows.start,
+        _check_chunk(path, {name: read_array(path, array, f"{SAMPLES}/{name}", rows) for name, array in arrays.items()}, rows.start,
                      layout, len(categories), held_out_code, counts)
         if progress is not None:
             progress(rows.stop - rows.start)

@@ -32,9 +32,12 @@ import zarr
 
 from formats.atomic import atomic_path
 from formats.dataset_staging import DATA, _remove_stale_staging, _stage_copy
+from formats.decoding import decoding
 from formats.errors import ConfigError, FormatError
 from formats.rig import Rig, rig_from_document
+from formats.schema import check_numbers
 from formats.stats import STAT_NAMES, RunningStats, stats_to_dict
+from formats.zarr_read import open_group, read_array
 from transdex.keys import EPISODE_ENDS
 
 logger = logging.getLogger(__name__)
@@ -310,10 +313,7 @@ class DatasetReader:
         path = Path(path)
         if not path.is_dir():
             raise FormatError(path, None, "not a folder", "a zarr dataset folder")
-        try:
-            group = zarr.open_group(path, mode="r")
-        except zarr.errors.GroupNotFoundError:
-            raise FormatError(path, None, "no zarr group", "a zarr dataset folder") from None
+        group = open_group(path, "a zarr dataset folder")
         document = group.attrs.get(ATTRIBUTE)
         if not isinstance(document, dict):
             raise FormatError(path, "attributes", f"no {ATTRIBUTE!r} entry", "a dataset written by DatasetWriter")
@@ -326,9 +326,11 @@ class DatasetReader:
             if not isinstance(document.get(name), kind):
                 raise FormatError(path, f"{ATTRIBUTE}.{name}", "missing or of the wrong type",
                                   f"a JSON {kind.__name__}")
+        check_numbers(document, path, (ATTRIBUTE,))
         shape_meta = {key: _parse_feature(path, key, entry) for key, entry in sorted(document["shape_meta"].items())}
-        num_frames = _check_arrays(path, group, shape_meta)
-        episode_ends = _check_episode_ends(path, group, num_frames)
+        with decoding(path, "zarr arrays as the dataset's metadata declares them"):
+            num_frames = _check_arrays(path, group, shape_meta)
+            episode_ends = _check_episode_ends(path, group, num_frames)
         episodes = _parse_episodes(path, document["episodes"], episode_ends)
         _check_stats(path, document["stats"], shape_meta, num_frames)
         return cls(path, group, document, shape_meta, episode_ends, episodes)
@@ -356,7 +358,7 @@ class DatasetReader:
         unknown = [key for key in chosen if key not in self.data]
         if unknown:
             raise KeyError(f"{self.path.name}: key {unknown[0]!r}, expected one of {', '.join(self.data)}")
-        return {key: self.data[key][frames] for key in chosen}
+        return {key: read_array(self.path, self.data[key], f"{DATA}/{key}", frames) for key in chosen}
 
     def rig(self) -> Rig:
         """The rig the dataset was converted with, validated as its own file would be; URDF references of the
@@ -455,9 +457,11 @@ def _check_episode_ends(path: Path, group: zarr.Group, num_frames: int) -> npt.N
     if EPISODE_ENDS not in group[META]:
         raise FormatError(path, where, "missing", "an int64 array of cumulative episode ends")
     array = group[META][EPISODE_ENDS]
+    if not isinstance(array, zarr.Array):
+        raise FormatError(path, where, "not a zarr array (damaged .zarray?)", "an int64 array of cumulative episode ends")
     if array.ndim != 1 or array.dtype != np.int64:
         raise FormatError(path, where, f"shape {array.shape} and dtype {array.dtype}", "a 1-D int64 array")
-    ends = np.asarray(array[:])
+    ends = read_array(path, array, where)
     for i, end in enumerate(ends):
         previous = int(ends[i - 1]) if i else 0
         if end <= previous:

@@ -9,9 +9,9 @@ Python ``rosbags`` package; opening a bag checks every image header, then images
 
 from __future__ import annotations
 
-import struct
-
+import contextlib
 import logging
+import struct
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -28,6 +28,7 @@ from rosbags.typesys.store import Typestore
 
 from formats.atomic import AtomicWriter, atomic_path
 from formats.camera import CameraIntrinsics
+from formats.decoding import decoding
 from formats.errors import FormatError
 from formats.timeseries import Locate, check_increasing
 
@@ -238,7 +239,7 @@ class RealSenseBag:
         topics = [self._connections[t] for t in streams if last[t] >= 0]
         if not topics:
             return
-        for connection, _, raw in self._reader.messages(topics):
+        for connection, _, raw in self._messages(topics):
             topic = connection.topic
             i = counts[topic]
             counts[topic] += 1
@@ -263,6 +264,15 @@ class RealSenseBag:
     ) -> None:
         self.close()
 
+    def _decoding(self, field: str | None = None) -> contextlib.AbstractContextManager[None]:
+        return decoding(self.path, "a ROS1 bag whose chunks decompress and messages parse", field, (ReaderError,))
+
+    def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
+        """The bag's messages in file order; damage inside a compressed chunk is a FormatError."""
+        with self._decoding():
+            for connection, timestamp, raw in self._reader.messages(connections):
+                yield connection, timestamp, raw
+
     def _require_topic(self, topic: str, msgtype: str) -> Connection:
         connection = self._connections.get(topic)
         if connection is None or connection.msgcount == 0:
@@ -277,8 +287,9 @@ class RealSenseBag:
         return connection
 
     def _first(self, topic: str, msgtype: str) -> object:
-        _, _, raw = next(self._reader.messages([self._connections[topic]]))
-        return self._typestore.deserialize_ros1(raw, msgtype)
+        _, _, raw = next(self._messages([self._connections[topic]]))
+        with self._decoding(f'topic "{topic}"'):
+            return self._typestore.deserialize_ros1(raw, msgtype)
 
     def _read_intrinsics(self, topic: str) -> CameraIntrinsics:
         info = self._first(topic, INFO_TYPE)
@@ -307,10 +318,11 @@ class RealSenseBag:
             step = intrinsics.width * stream.channels * np.dtype(stream.dtype).itemsize
             checks[stream.topic] = (stream, (stream.encoding, intrinsics.height, intrinsics.width, step, step * intrinsics.height, 0))
         stamps_ns: dict[str, list[int]] = {topic: [] for topic in checks}
-        for connection, _, raw in self._reader.messages([self._connections[t] for t in checks]):
+        for connection, _, raw in self._messages([self._connections[t] for t in checks]):
             stream, expected = checks[connection.topic]
             i = len(stamps_ns[connection.topic])
-            header = _image_header(raw)
+            with self._decoding(_message_locator(stream.topic)(i)):
+                header = _image_header(raw)
             found = (header.encoding, header.height, header.width, header.step, header.data_length, header.is_bigendian)
             if found[0] != expected[0]:
                 raise FormatError(self.path, _message_locator(stream.topic)(i), f'encoding "{found[0]}"', f'"{expected[0]}"')
@@ -365,7 +377,8 @@ def open_realsense_bag(path: str | Path) -> RealSenseBag:
         raise FormatError(path, None, "file is empty", "a ROS1 bag")
     reader = Reader(path)
     try:
-        reader.open()
+        with decoding(path, "an indexed ROS1 bag v2.0"):
+            reader.open()
     except ReaderError as error:
         raise FormatError(path, None, f"not a readable ROS1 bag ({error})", "an indexed ROS1 bag v2.0") from None
     try:

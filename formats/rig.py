@@ -23,6 +23,7 @@ import numpy.typing as npt
 import yaml
 
 from formats.camera import CameraIntrinsics
+from formats.decoding import read_utf8
 from formats.errors import FormatError
 from formats.schema import validate
 
@@ -240,10 +241,7 @@ def rig_camera(rig: Rig, name: str) -> CameraSpec:
 def read_rig(path: str | Path) -> Rig:
     """Read and validate a rig profile: schema first, then the checks that span fields."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise FormatError(path, None, f"cannot be read ({error.strerror})", "a readable rig YAML file") from None
+    text = read_utf8(path, "a UTF-8 rig YAML file")
     try:
         document = yaml.safe_load(text)
     except yaml.YAMLError as error:

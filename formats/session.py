@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from formats.atomic import write_text_atomic
+from formats.decoding import read_utf8
 from formats.errors import FormatError
 from formats.paths import confined_path
 from formats.schema import validate
@@ -72,7 +73,7 @@ def read_session(root: str | Path) -> Session:
         raise FormatError(root, None, "not a folder", "a session folder")
     if not manifest.is_file():
         raise FormatError(root, None, f"no {MANIFEST_NAME}", "a session folder with a manifest")
-    text = manifest.read_text(encoding="utf-8")
+    text = read_utf8(manifest, "a UTF-8 JSON session manifest")
     if not text.strip():
         raise FormatError(manifest, None, "empty file", "a JSON session manifest")
     try:

@@ -14,9 +14,11 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from formats.decoding import decode_utf8, decoding
 from formats.errors import FormatError
 
 Locate = Callable[[int], str]
+INT64_MIN, INT64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
 
 
 def csv_line_locator(first_data_line: int) -> Locate:
@@ -26,7 +28,8 @@ def csv_line_locator(first_data_line: int) -> Locate:
 
 def read_nonempty_bytes(path: Path) -> bytes:
     """Read the whole file, rejecting an empty one."""
-    data = path.read_bytes()
+    with decoding(path, "a readable file"):
+        data = path.read_bytes()
     if not data:
         raise FormatError(path, None, "file is empty", "a header and at least one row")
     return data
@@ -34,12 +37,7 @@ def read_nonempty_bytes(path: Path) -> bytes:
 
 def read_csv_rows(path: Path) -> list[list[str]]:
     """Read a UTF-8 CSV (LF or CRLF, optional BOM) as one list of cells per line; row i is line i + 1."""
-    data = read_nonempty_bytes(path)
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as error:
-        line = data[: error.start].count(b"\n") + 1
-        raise FormatError(path, f"line {line}", f"byte {error.start} is not UTF-8", "UTF-8 text") from None
+    text = decode_utf8(path, read_nonempty_bytes(path), "UTF-8 text")
     lines = text.splitlines()
     reader = csv.reader(lines)
     rows = []
@@ -104,14 +102,17 @@ def parse_ints(path: Path, cells: npt.NDArray[np.object_], name: str, locate: Lo
     """Parse an (N,) column of cell strings as int64, naming the first cell that is not an integer."""
     try:
         return cells.astype(np.int64)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, OverflowError):
         for row, text in enumerate(cells):
             try:
-                int(text)
+                value = int(text)
             except ValueError:
                 raise FormatError(
                     path, _where(locate, row, name), f'"{text}" is not an integer', "an integer"
                 ) from None
+            if not INT64_MIN <= value <= INT64_MAX:
+                raise FormatError(path, _where(locate, row, name), f"{len(str(abs(value)))}-digit integer",
+                                  "an int64 integer") from None
         raise
 
 

@@ -189,11 +189,10 @@ def _inspect_mcap(path: Path) -> InspectReport:
 
 def _inspect_zarr(path: Path) -> InspectReport:
     """A training dataset (``transdex_dataset`` metadata) or a pre-training corpus."""
-    import zarr
-
     from formats.dataset_zarr import DatasetReader
+    from formats.zarr_read import open_group
 
-    attributes = zarr.open_group(path, mode="r").attrs
+    attributes = open_group(path, "a TransDex dataset or corpus (zarr)").attrs
     if "transdex_corpus" in attributes:
         from formats.corpus_zarr import validate_corpus
 

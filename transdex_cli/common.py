@@ -15,13 +15,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from formats.errors import TransDexError
 
-stderr = Console(stderr=True)
-stdout = Console(highlight=False)
+# soft_wrap: a message stays one line at any terminal width (a wrapped error would read as two).
+stderr = Console(stderr=True, soft_wrap=True)
+stdout = Console(highlight=False, soft_wrap=True)
 
 
 def fail(error: TransDexError) -> NoReturn:
     """Print a TransDexError as its one line on stderr and exit 1."""
-    stderr.print(f"[red]error:[/red] {error}", markup=True, highlight=False, soft_wrap=True)
+    stderr.print(f"[red]error:[/red] {error}", markup=True, highlight=False)
     raise typer.Exit(code=1)
 
 
@@ -51,6 +52,7 @@ def setup_logging(verbose: bool) -> None:
         level=logging.INFO if verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
+        force=True,  # a second run in one process (tests) logs to that run's stderr, not a closed one
     )
 
 

@@ -154,7 +154,7 @@ def convert_sessions(
                 known_checksums.add(checksum)
                 results.append(result)
             except TransDexError as error:
-                logger.warning("%s: %s", directory.name, error)
+                logger.info("%s failed: %s", directory.name, error)  # the caller reports it (CLI line, JSON)
                 results.append(SessionResult(directory.name, "failed", error=str(error),
                                              wall_s=time.perf_counter() - session_started))
     finally:

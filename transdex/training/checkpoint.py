@@ -58,8 +58,9 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str | torch.devic
         raise FormatError(path, None, "no such checkpoint file")
     try:
         raw = torch.load(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as error:
-        # torch raises these for truncated files, non-zip files and pickled classes outside the allowlist.
+    except (RuntimeError, EOFError, ValueError, OSError, pickle.UnpicklingError) as error:
+        # torch raises these for truncated files, non-zip files (OSError from its zip reader) and pickled
+        # classes outside the allowlist.
         raise FormatError(path, None, f"not a TransDex checkpoint ({type(error).__name__} under weights_only=True)",
                           "tensors, numbers, strings, lists and dicts only") from None
     if not isinstance(raw, dict) or "format_version" not in raw:
