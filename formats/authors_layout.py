@@ -157,8 +157,9 @@ def _read_meta(path: Path) -> dict[str, np.ndarray]:
         if key not in raw:
             raise FormatError(path, key, "missing", f"keys {', '.join(REQUIRED_KEYS)}")
     timestamp = _numeric(path, "timestamp", raw["timestamp"])
-    if timestamp.ndim != 1 or timestamp.shape[0] < 1:
-        raise FormatError(path, "timestamp", f"shape {timestamp.shape}", "(T,) with T >= 1, seconds")
+    if sum(n > 1 for n in timestamp.shape) > 1 or timestamp.size < 1:
+        raise FormatError(path, "timestamp", f"shape {timestamp.shape}", "(T,), (T, 1) or (1, T) with T >= 1, seconds")
+    timestamp = timestamp.reshape(-1)  # the authors' loader flattens it, so (T, 1) and (1, T) mean (T,)
     count = timestamp.shape[0]
     _finite(path, "timestamp", timestamp)
     steps = np.diff(timestamp)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import sys
 from collections.abc import Callable, Iterator
 from typing import Any, NoReturn
@@ -36,8 +37,19 @@ def reported_errors() -> Iterator[None]:
 
 
 def print_json(result: Any) -> None:
-    """Write exactly one JSON object to stdout."""
-    sys.stdout.write(json.dumps(result, sort_keys=True, default=str) + "\n")
+    """Write exactly one RFC 8259 JSON object to stdout: an undefined number (NaN, inf) is ``null``, and
+    the report keeps its reason beside it (``num_empty`` for a reconstruction score, for example)."""
+    sys.stdout.write(json.dumps(_defined(result), sort_keys=True, default=str, allow_nan=False) + "\n")
+
+
+def _defined(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _defined(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_defined(item) for item in value]
+    return value
 
 
 def not_landed(command: str, issue: int) -> NoReturn:

@@ -82,3 +82,42 @@ def test_viz_recon_needs_one_input(tmp_path: Path):
     checkpoint.write_bytes(b"x")
     result = runner.invoke(app, ["viz", "recon", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "r.rrd")])
     assert result.exit_code == 1 and "give exactly one of --corpus" in result.output
+
+
+def _strict_json(text: str):
+    """Parse as RFC 8259 JSON: NaN and Infinity, which Python's json accepts by default, are errors."""
+    def reject(constant: str):
+        raise ValueError(f"{constant} is not JSON")
+    return json.loads(text, parse_constant=reject)
+
+
+def test_json_output_writes_null_for_undefined_numbers(capsys):
+    from transdex_cli.common import print_json
+
+    print_json({"overall": {"cd_l2": float("nan"), "num_empty": 3}, "rates": [1.5, float("inf")], "pair": (1, 2)})
+    assert _strict_json(capsys.readouterr().out) == {"overall": {"cd_l2": None, "num_empty": 3}, "rates": [1.5, None],
+                                                     "pair": [1, 2]}
+
+
+@pytest.mark.parametrize("args", [
+    ["inspect", "{session}", "--json"], ["inspect", "{dataset}", "--json"], ["rig", "show", "--json"],
+    ["convert", "{session}", "--zarr", "{tmp}/d.zarr", "--json"],
+])
+def test_every_json_output_parses_strictly(args: list[str], hold_session: Path, hold_dataset: Path, tmp_path: Path):
+    result = runner.invoke(app, [a.format(session=hold_session, dataset=hold_dataset, tmp=tmp_path) for a in args])
+    assert result.exit_code == 0, result.output
+    assert isinstance(_strict_json(result.stdout), dict)
+
+
+def test_eval_recon_given_the_encoder_says_to_pass_the_checkpoint(tmp_path: Path):
+    from factories import tiny_encoder, write_toy_corpus
+
+    encoder, corpus = tiny_encoder(tmp_path / "encoder.pt"), write_toy_corpus(tmp_path / "corpus.zarr")
+    for command in (["eval", "recon", "--corpus", str(corpus)], ["viz", "recon", "--corpus", str(corpus), "--out",
+                                                                 str(tmp_path / "r.rrd")]):
+        result = runner.invoke(app, [*command, "--checkpoint", str(encoder)])
+        assert result.exit_code == 1
+        assert result.stderr.strip() == ("error: encoder.pt: kind: 'reconstruction_encoder', expected 'pretrain_run' "
+                                         "(this is the exported encoder; pass the run's checkpoint.pt, which also "
+                                         "holds the decoder)")
+        assert not (tmp_path / "r.rrd").exists()

@@ -207,3 +207,17 @@ def test_rejects_a_png_of_the_wrong_size(episode_dir: Path):
 def test_rejects_mixed_png_depths(episode_dir: Path):
     _write_png(episode_dir / "tactile_image" / "0002.png", np.zeros((22, 30, 3), np.uint16))
     assert _message(episode_dir) == "ep000: tactile_image/0002.png: 16-bit, expected 8-bit as tactile_image/0000.png"
+
+
+@pytest.mark.parametrize("shape", ["column", "row"])
+def test_accepts_a_timestamp_the_authors_loader_flattens(episode_dir: Path, shape: str):
+    timestamp = _meta(episode_dir)["timestamp"]
+    _rewrite_meta(episode_dir, timestamp=timestamp[:, None] if shape == "column" else timestamp[None, :])
+    np.testing.assert_array_equal(read_authors_episode(episode_dir).timestamp_s, timestamp)
+
+
+def test_rejects_a_timestamp_of_two_long_axes(episode_dir: Path):
+    timestamp = _meta(episode_dir)["timestamp"]
+    _rewrite_meta(episode_dir, timestamp=np.stack([timestamp, timestamp], axis=1))
+    assert _message(episode_dir) == (f"meta.npz: timestamp: shape ({len(timestamp)}, 2), "
+                                     "expected (T,), (T, 1) or (1, T) with T >= 1, seconds")

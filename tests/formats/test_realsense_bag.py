@@ -251,3 +251,15 @@ def test_writer_rejects_time_going_back(tmp_path: Path) -> None:
             bag.add_frame(t, depth, color)
             bag.add_frame(t - 0.5, depth2, color2)
     assert str(error.value) == "cam.bag: frame 1, t_s: 4.5 after 5.0, expected increasing time"
+
+
+def test_rejects_bytes_damaged_inside_a_compressed_chunk(tmp_path: Path) -> None:
+    write_bag(tmp_path / "cam.bag", n=6, compression="bz2")
+    data = bytearray((tmp_path / "cam.bag").read_bytes())
+    start = data.index(b"BZh")  # the first bz2 stream: a chunk of camera_info and images
+    data[start + 64 : start + 96] = bytes(32)
+    (tmp_path / "cam.bag").write_bytes(bytes(data))
+    assert fault(tmp_path / "cam.bag") == (
+        "cam.bag: cannot be decoded (OSError: Invalid data stream), "
+        "expected a ROS1 bag whose chunks decompress and messages parse"
+    )

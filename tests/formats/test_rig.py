@@ -132,3 +132,18 @@ def test_errors_cross_process_boundaries_intact() -> None:
     assert type(copy) is FormatError and str(copy) == str(error) == "rig.yaml: cameras: missing, expected two cameras"
     config = pickle.loads(pickle.dumps(ConfigError("fps", "0, expected > 0")))
     assert str(config) == "config: fps: 0, expected > 0"
+
+
+def test_rejects_a_rig_file_that_is_not_utf8(tmp_path: Path):
+    path = tmp_path / "rig.yaml"
+    path.write_bytes(default_rig_path().read_bytes().replace(b"name:", b"n\xe4me:", 1))
+    with pytest.raises(FormatError) as error:
+        read_rig(path)
+    line = default_rig_path().read_bytes().split(b"name:")[0].count(b"\n") + 1
+    assert str(error.value).startswith(f"rig.yaml: line {line}: byte ")
+    assert str(error.value).endswith(" is not UTF-8, expected a UTF-8 rig YAML file")
+
+
+def test_rejects_a_number_past_float64(tmp_path: Path, document: dict[str, Any]):
+    document["table_top_z_m"] = 10**400
+    assert rejected(tmp_path, document) == "rig.yaml: table_top_z_m: number an integer of 401 digits, expected a finite float64 number"

@@ -23,6 +23,11 @@ from formats.errors import FormatError
 logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
+# (found, wanted) -> what to pass instead, for the mix-ups a user makes between a run's two files.
+KIND_HINTS = {
+    ("reconstruction_encoder", "pretrain_run"): "this is the exported encoder; pass the run's checkpoint.pt, "
+                                                 "which also holds the decoder",
+}
 
 
 @dataclass
@@ -68,7 +73,8 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str | torch.devic
     if raw["format_version"] != FORMAT_VERSION:
         raise FormatError(path, "format_version", f"{raw['format_version']}", f"{FORMAT_VERSION}")
     if raw.get("kind") != kind:
-        raise FormatError(path, "kind", f"{raw.get('kind')!r}", repr(kind))
+        hint = KIND_HINTS.get((raw.get("kind"), kind))
+        raise FormatError(path, "kind", f"{raw.get('kind')!r}", repr(kind) + (f" ({hint})" if hint else ""))
     return Checkpoint(kind=raw["kind"], config=raw["config"], state_dict=raw["state_dict"], step=raw["step"],
                       optimizer=raw["optimizer"], scheduler=raw["scheduler"], rng=raw["rng"], data=raw["data"],
                       format_version=raw["format_version"])
