@@ -89,6 +89,7 @@ class MotiveTake:
     rigid_body_markers: dict[str, npt.NDArray[np.float64]] = field(
         default_factory=dict
     )  # name -> (N, 3) m, where the solved rigid body puts each of its markers
+    warnings: tuple[str, ...] = ()  # what was read despite a fault (a frame count unlike the rows), one line each
 
 
 @dataclass
@@ -139,7 +140,7 @@ def read_motive_csv(path: str | Path) -> MotiveTake:
     check_increasing(path, frame, "Frame", locate, what="frame numbers")
     t_s = values[:, time_at].copy()
     check_increasing(path, t_s, axis_row[time_column], locate)
-    _check_frame_count(path, info, len(frame))
+    warnings = _frame_count_warnings(path, info, len(frame))
 
     position = {column: k for k, column in enumerate(used)}
     take = MotiveTake(
@@ -156,6 +157,7 @@ def read_motive_csv(path: str | Path) -> MotiveTake:
         rigid_bodies={},
         markers={},
         rigid_body_markers={},
+        warnings=warnings,
     )
     for asset in assets:
         xyz = _gather(values, position, asset, POSITION_AXES) * scale
@@ -345,17 +347,17 @@ def _column_name(rows: list[list[str]], column: int) -> str:
     return " ".join(part for part in (name, quantity, axis) if part)
 
 
-def _check_frame_count(path: Path, info: dict[str, str], rows: int) -> None:
-    """A file that lost whole lines at its end still has the frame count Motive wrote in line 1."""
+def _frame_count_warnings(path: Path, info: dict[str, str], rows: int) -> tuple[str, ...]:
+    """A take trimmed after export, or cut off at a whole line when the recorder died, has fewer (or more)
+    frame lines than line 1 says: the lines there are read, with a warning naming both counts. A line cut
+    mid-row is still rejected by ``cell_table``."""
     key = "Total Exported Frames" if "Total Exported Frames" in info else "Total Frames in Take"
     expected = _header_int(path, info, key)
-    if rows != expected:
-        raise FormatError(
-            path,
-            f'line 1, "{key}"',
-            f"{expected} but the file has {rows} frame lines",
-            "as many frame lines (file truncated?)",
-        )
+    if rows == expected:
+        return ()
+    warning = f'{path.name}: line 1, "{key}": {expected} but the file has {rows} frame lines; read the {rows}'
+    logger.warning(warning)
+    return (warning,)
 
 
 def _header_float(path: Path, info: dict[str, str], key: str) -> float:

@@ -41,6 +41,7 @@ class StreamReport:
     nominal_rate_hz: float
     gaps: list[tuple[float, float]]  # (start, end) of each step longer than GAP_PERIODS periods
     ranges: dict[str, tuple[float, float]]  # name -> (min, max) of finite values
+    warnings: tuple[str, ...] = ()  # what its reader read despite a fault, one line each
 
     @property
     def duration_s(self) -> float:
@@ -73,6 +74,7 @@ class InspectReport:
                     "nominal_rate_hz": s.nominal_rate_hz,
                     "gaps": s.gaps,
                     "ranges": s.ranges,
+                    "warnings": list(s.warnings),
                 }
                 for s in self.streams
             ],
@@ -116,6 +118,7 @@ def inspect_session(root: str | Path) -> InspectReport:
 def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
     entry = session.streams[name]
     ranges: dict[str, tuple[float, float]] = {}
+    warnings: tuple[str, ...] = ()
     if entry.kind == "robot_csv":
         log = read_robot_csv(entry.path, rig.joint_names, rig.hand_action_joints)
         t = log.t_s
@@ -128,7 +131,7 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
         ranges["angle_deg"] = _range(glove.values_deg)
     elif entry.kind == "motive_csv":
         take = read_motive_csv(entry.path)
-        t = take.t_s
+        t, warnings = take.t_s, take.warnings
         body = take.rigid_bodies.get(rig.mocap.rigid_body)
         if body is None:
             raise FormatError(entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body")
@@ -159,6 +162,7 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
         nominal_rate_hz=entry.rate_hz,
         gaps=_gaps(t, entry.rate_hz),
         ranges=ranges,
+        warnings=warnings,
     )
 
 

@@ -44,3 +44,6 @@ def inspect(
             ranges.add_row(s.name, quantity, f"{lo:.4g}", f"{hi:.4g}")
     stdout.print(streams)
     stdout.print(ranges)
+    for s in report.streams:
+        for warning in s.warnings:
+            stdout.print(f"warning: {s.name}: {warning}")

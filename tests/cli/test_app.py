@@ -121,3 +121,15 @@ def test_eval_recon_given_the_encoder_says_to_pass_the_checkpoint(tmp_path: Path
                                          "(this is the exported encoder; pass the run's checkpoint.pt, which also "
                                          "holds the decoder)")
         assert not (tmp_path / "r.rrd").exists()
+
+
+def test_inspect_records_a_motive_take_shorter_than_its_header(tmp_path: Path, hold_session: Path):
+    session = Path(shutil.copytree(hold_session, tmp_path / "s"))
+    lines = (session / "mocap.csv").read_bytes().split(b"\r\n")
+    (session / "mocap.csv").write_bytes(b"\r\n".join(lines[:-3]) + b"\r\n")  # the last two frame lines lost
+    result = runner.invoke(app, ["inspect", str(session), "--json"])
+    assert result.exit_code == 0, result.output
+    mocap = next(s for s in json.loads(result.stdout)["streams"] if s["name"] == "mocap")
+    frames = mocap["frames"]
+    assert mocap["warnings"] == [f'mocap.csv: line 1, "Total Exported Frames": {frames + 2} but the file has '
+                                 f"{frames} frame lines; read the {frames}"]

@@ -156,12 +156,12 @@ def test_rejects_truncated_last_line(tmp_path: Path) -> None:
     )
 
 
-def test_rejects_lost_last_lines(tmp_path: Path) -> None:
-    text = "\r\n".join(hand_text().split("\r\n")[:9])
-    assert (
-        fault(tmp_path, text)
-        == 'take.csv: line 1, "Total Exported Frames": 3 but the file has 2 frame lines, expected as many frame lines (file truncated?)'
-    )
+def test_reads_a_take_with_lost_last_lines_and_warns_with_both_counts(tmp_path: Path, caplog) -> None:
+    (tmp_path / "take.csv").write_text("\r\n".join(hand_text().split("\r\n")[:9]) + "\r\n", newline="")
+    take = read_motive_csv(tmp_path / "take.csv")
+    warning = 'take.csv: line 1, "Total Exported Frames": 3 but the file has 2 frame lines; read the 2'
+    assert len(take.t_s) == 2 and take.warnings == (warning,)
+    assert warning in caplog.text
 
 
 def test_rejects_unknown_version(tmp_path: Path) -> None:
