@@ -59,6 +59,7 @@ def policy(
     setting: Annotated[str, typer.Option(help="--sim: seen, unseen_objects or strong_depth.")] = "seen",
     rrd_episodes: Annotated[int, typer.Option(min=0, help="--sim: write a Rerun recording of the first N episodes.")] = 1,
     action_steps: Annotated[int | None, typer.Option(min=1, help="--sim: actions executed per chunk (default pred_T).")] = None,
+    time_limit: Annotated[float, typer.Option(min=1.0, help="--sim: episode length over the expert's own duration.")] = 1.5,
     out: Annotated[Path | None, typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint).")] = None,
     device: Device = "cpu", json_output: Json = False,
 ) -> None:
@@ -78,7 +79,8 @@ def policy(
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
     """
     if sim is not None:
-        _closed_loop(checkpoint, dataset, sim, episodes, seed, setting, rrd_episodes, action_steps, out, device, json_output)
+        _closed_loop(checkpoint, dataset, sim, episodes, seed, setting, rrd_episodes, action_steps, time_limit, out, device,
+                     json_output)
         return
     if dataset is None:
         stderr.print("error: --dataset is required without --sim", highlight=False)
@@ -97,12 +99,13 @@ def policy(
 
 
 def _closed_loop(checkpoint: Path, dataset: Path | None, task: str, episodes: int, seed: int, setting: str,
-                 rrd_episodes: int, action_steps: int | None, out: Path | None, device: str, json_output: bool) -> None:
+                 rrd_episodes: int, action_steps: int | None, time_limit: float, out: Path | None, device: str,
+                 json_output: bool) -> None:
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
         config = ClosedLoopConfig(task=task, episodes=episodes, seed=seed, setting=setting, rrd_episodes=rrd_episodes,
-                                  action_steps=action_steps)
+                                  action_steps=action_steps, time_limit=time_limit)
         report = evaluate_closed_loop(checkpoint, config, dataset, out, device=device,
                                       progress=lambda done, total: bars(f"{task} episodes", done, total))
     if json_output:

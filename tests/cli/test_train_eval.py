@@ -77,7 +77,7 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
     report = reports[0]
     assert report["task"] == "shake" and report["setting"] == "seen" and len(report["episodes"]) == 1
     episode = report["episodes"][0]
-    assert episode["seed"] == 7 and episode["reason"] in ("never_grasped", "dropped", "too_small", "shaken")
+    assert episode["seed"] == 7 and episode["reason"] in ("never_grasped", "dropped", "too_small", "not_shaken", "shaken")
     assert 0.0 <= report["success_ci95"][0] <= report["success_rate"] <= report["success_ci95"][1] <= 1.0
     # The same seed gives the same report bytes (but for the folder it names); the rollout is a valid recording.
     first, second = ((tmp_path / out / "report.json").read_text() for out in ("a", "b"))

@@ -4,19 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from factories import write_small_rig
+from scipy.spatial import cKDTree
+from factories import HoldExpert, write_small_rig
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, FormatError
+from formats.rig import read_rig
 from transdex import keys
-from transdex.evaluation.closed_loop import ClosedLoopConfig, _episode, dataset_conversion, wilson_interval
-from transdex.inference import ActionChunk
+from transdex.geometry.transforms import pose6_from_matrix
+from transdex.evaluation.closed_loop import ClosedLoopConfig, PolicyController, _episode, dataset_conversion, wilson_interval
+from transdex.evaluation.replay import DemonstrationReplay, replay_demonstration
 from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.convert import convert_sessions
 from transdex.robot.assembly import RobotModel
 from transdex.sim.experts.registry import make_expert
 from transdex.sim.recorder import RecordConfig, record_session
-from transdex.sim.sensors import SensorConfig
+from transdex.sim.scene import RigScene, SceneConfig
+from transdex.sim.sensors import RigSensors, SensorConfig
 
 
 def test_wilson_interval_matches_the_textbook_values():
@@ -35,60 +39,130 @@ def test_bad_settings_are_named():
         ClosedLoopConfig(task="pour", setting="foggy")
 
 
-class ReplayPolicy:
-    """Stands in for ``inference.Policy``: returns the demonstration's own actions, looked up by time."""
-
-    def __init__(self, t_s: np.ndarray, actions: np.ndarray, period_s: float, pred_T: int = 8):
-        self.t_s, self.actions, self.period_s, self.pred_T = t_s, actions, period_s, pred_T
-        self.action_steps, self.seed = pred_T, 0
-        self.frames_seen: list[dict[str, np.ndarray]] = []
-
-    def reset(self) -> None:
-        self.frame_index = -1
-
-    def step(self, frame: dict[str, np.ndarray]) -> ActionChunk | None:
-        self.frame_index += 1
-        self.frames_seen.append(frame)
-        if self.frame_index % self.action_steps:
-            return None
-        times = (self.frame_index + np.arange(self.pred_T)) * self.period_s
-        action = np.stack([np.interp(times, self.t_s, column) for column in self.actions.T], axis=1).astype(np.float32)
-        return ActionChunk(action[:, :6], action[:, 6:], action, self.frame_index)
+# Seeds each task's expert succeeds on with the small-camera rig (benchmarks/replay.py runs 20 per task).
+REPLAY_SEEDS = {"shake": (3, 4), "pour": (0, 1), "rotate": (3, 4)}
 
 
 @pytest.fixture(scope="module")
-def shake_demo(tmp_path_factory: pytest.TempPathFactory):
-    """A scripted shake demonstration (seed 3) recorded with the small-camera rig and converted."""
-    root = tmp_path_factory.mktemp("demo")
+def demos(tmp_path_factory: pytest.TempPathFactory):
+    """Scripted demonstrations recorded with the small-camera rig (cameras at 10 Hz) and converted, one
+    dataset per (task, seed), made when a test first asks for it."""
+    root = tmp_path_factory.mktemp("demos")
     rig = write_small_rig(root / "rig.yaml")
-    summary = record_session("shake", root / "shake-seed3", 3, RecordConfig(camera_rate_hz=10.0), rig)
-    assert summary.outcome.success
-    convert_sessions([root / "shake-seed3"], root / "shake.zarr", None, ConvertConfig())
-    return DatasetReader.open(root / "shake.zarr")
+    made: dict[tuple[str, int], DatasetReader] = {}
+
+    def demo(task: str, seed: int) -> DatasetReader:
+        if (task, seed) not in made:
+            summary = record_session(task, root / f"{task}-seed{seed}", seed, RecordConfig(camera_rate_hz=10.0), rig)
+            assert summary.outcome.success, summary.outcome
+            convert_sessions([root / f"{task}-seed{seed}"], root / f"{task}-seed{seed}.zarr", None, ConvertConfig())
+            made[task, seed] = DatasetReader.open(root / f"{task}-seed{seed}.zarr")
+        return made[task, seed]
+
+    return demo
 
 
-def test_the_demonstrations_own_actions_succeed_in_closed_loop(shake_demo: DatasetReader):
-    """Replaying the recorded actions through the closed loop (actions -> IK -> physics, judged by the
-    expert) repeats the demonstration's success: the action conversion and timing are right."""
-    rig, convert = shake_demo.rig(), dataset_conversion(shake_demo)
-    episode = shake_demo.get_episode(0)
-    replay = ReplayPolicy(episode[keys.TIMESTAMP], episode[keys.ACTION], 1.0 / convert.fps)
-    reads = (keys.GLOBAL_CLOUD_ZARR, keys.HAND_OBJECT_CLOUD, keys.STATE, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE)
-    result = _episode(replay, make_expert("shake"), rig, RobotModel.from_rig(rig), convert, reads, SensorConfig(), 3, None)
+READS = (keys.GLOBAL_CLOUD_ZARR, keys.HAND_OBJECT_CLOUD, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
+         keys.FORCE_IMAGE)
+
+
+@pytest.mark.parametrize("task,seed", [(t, s) for t, seeds in REPLAY_SEEDS.items() for s in seeds])
+def test_the_demonstrations_own_actions_succeed_in_closed_loop(demos, task: str, seed: int):
+    """Replaying the recorded actions through the closed loop (actions -> executor -> IK -> physics, judged
+    as a policy is) repeats the demonstration's success: the action definition and its execution carry it."""
+    reader = demos(task, seed)
+    result, replay = replay_demonstration(reader, 0, task, seed, observe=READS)
     assert result.success, result
-    assert result.reason == "shaken" and result.chunks == -(-len(replay.frames_seen) // 8)
-    # The observations are built as conversion builds them: the same keys, shapes and dtypes.
-    for key in reads:
-        assert replay.frames_seen[0][key].shape == shake_demo.shape_meta[key].shape
-        assert replay.frames_seen[0][key].dtype == shake_demo.data[key].dtype
-    # The policy sees the grasp: the pads press on the flask in the middle of the episode as in the recording.
-    pressed = np.mean([f[keys.TACTILE_POINTS_MASK].any() for f in replay.frames_seen])
-    recorded = episode[keys.TACTILE_POINTS_MASK].any(axis=1).mean()
-    assert abs(pressed - recorded) < 0.15
+    assert result.chunks == -(-len(replay.frames_seen) // replay.action_steps)
+    if seed == REPLAY_SEEDS[task][0]:
+        _assert_observations_match(reader, replay.frames_seen)
 
 
-def test_a_dataset_without_its_conversion_settings_is_refused(shake_demo: DatasetReader, monkeypatch):
-    for info in shake_demo.episodes:
+def _chamfer_m(a: np.ndarray, b: np.ndarray) -> float:
+    return 0.5 * float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+
+
+def _assert_observations_match(reader: DatasetReader, frames: list[dict[str, np.ndarray]]) -> None:
+    """The closed loop's observations of a replay equal the dataset's frames of the same seed, in value.
+
+    Tolerances (measured on the first seed of each task with the small-camera rig, with margin): the two runs follow the
+    same commands, but their depth and tactile noise are drawn at other instants (the recording samples
+    each device on its own clock), and FPS picks other points of the noisy clouds. So clouds are compared
+    by Chamfer distance against the re-sampling floor (consecutive frames of the dataset differ by
+    ~26 mm on this 80x60 rig; a cloud in a wrong frame or from a wrong camera pose is off by decimetres).
+    """
+    episode = reader.get_episode(0, READS)
+    count = len(episode[keys.STATE])
+    seen = {key: np.stack([f[key] for f in frames[:count]]) for key in READS}
+    for key in READS:
+        assert seen[key].shape == episode[key].shape and seen[key].dtype == episode[key].dtype, key
+    state = np.abs(seen[keys.STATE] - episode[keys.STATE])
+    # EE position m (up to 6.5 mm measured: the recording's frames are 4-6 ms after the closed loop's), rotation rad
+    assert state[:, :3].max() < 0.01 and state[:, 3:6].max() < 0.01
+    assert np.percentile(state[:, 6:], 95) < 0.1  # hand joints rad: force-limited fingers settle apart
+    chamfer = [_chamfer_m(seen[keys.GLOBAL_CLOUD_ZARR][k, :, :3], episode[keys.GLOBAL_CLOUD_ZARR][k, :, :3]) for k in range(count)]
+    assert np.median(chamfer) < 0.045
+    chamfer = [_chamfer_m(seen[keys.HAND_OBJECT_CLOUD][k], episode[keys.HAND_OBJECT_CLOUD][k]) for k in range(count)]
+    assert np.median(chamfer) < 0.025
+    # The same frames press the pads, at the same places (mm) and with about the same total force.
+    contact, recorded = seen[keys.TACTILE_POINTS_MASK].any(1), episode[keys.TACTILE_POINTS_MASK].any(1)
+    assert np.mean(contact == recorded) > 0.9
+    distances = [cKDTree(episode[keys.TACTILE_POINTS][k][episode[keys.TACTILE_POINTS_MASK][k]])
+                 .query(seen[keys.TACTILE_POINTS][k][seen[keys.TACTILE_POINTS_MASK][k]])[0].mean()
+                 for k in np.flatnonzero(contact & recorded)]
+    assert np.mean(distances) < 0.006
+    force, recorded_force = seen[keys.FORCE_IMAGE][..., 2].sum((1, 2)), episode[keys.FORCE_IMAGE][..., 2].sum((1, 2))
+    if recorded_force.std() > 0:
+        assert np.corrcoef(force, recorded_force)[0, 1] > 0.7
+
+
+@pytest.mark.parametrize("task", REPLAY_SEEDS)
+def test_a_slower_replay_is_judged_on_its_own_timeline(demos, task: str):
+    """Started 1 s late (the robot waits at the demonstration's first target), the replay still succeeds:
+    the judge reads the world, not the expert's schedule."""
+    seed = REPLAY_SEEDS[task][0]
+    result, _ = replay_demonstration(demos(task, seed), 0, task, seed, delay_s=1.0)
+    assert result.success, result
+
+
+@pytest.mark.parametrize("task", REPLAY_SEEDS)
+def test_a_policy_that_holds_still_never_grasps(demos, task: str):
+    seed = REPLAY_SEEDS[task][0]
+    reader = demos(task, seed)
+    rig, convert = reader.rig(), dataset_conversion(reader)
+    arrays = reader.get_episode(0, (keys.TIMESTAMP, keys.ACTION))
+    still = DemonstrationReplay(arrays[keys.TIMESTAMP], np.repeat(arrays[keys.ACTION][:1], len(arrays[keys.ACTION]), 0),
+                                1.0 / convert.fps)
+    result = _episode(still, make_expert(task), rig, RobotModel.from_rig(rig), convert, (keys.STATE,), SensorConfig(),
+                      seed, None, time_limit=1.0)
+    assert (result.success, result.reason) == (False, "never_grasped"), result
+
+
+def test_chunks_join_without_a_pause(small_rig):
+    """A demonstration moving the hand at constant speed is executed at constant speed at every control
+    tick, across chunk boundaries too (the old executor held still for the last frame of every chunk)."""
+    rig = read_rig(small_rig)
+    convert = ConvertConfig()
+    period, speed = 1.0 / convert.fps, np.array([0.02, -0.01, 0.03])  # m/s
+    with RigScene(rig, SceneConfig()) as scene:
+        judge = HoldExpert(duration_s=3.0)
+        judge.setup(scene, np.random.default_rng(0))
+        start = np.concatenate([pose6_from_matrix(scene.ee_pose(), rig.ee_reference),
+                                scene.joint_positions()[rig.hand_action_indices]])
+        frames_t = np.arange(40) * period
+        actions = np.repeat(start[None], 40, axis=0)
+        actions[:, :3] += (frames_t[:, None] + period) * speed  # action k: the target at t_k + 1/fps
+        replay = DemonstrationReplay(frames_t, actions.astype(np.float32), period)
+        sensors = RigSensors(scene, (), SensorConfig(), np.random.default_rng(1), np.random.default_rng(2))
+        controller = PolicyController(replay, judge, sensors, RobotModel.from_rig(rig), convert, (keys.STATE,))
+        ticks = np.arange(300) / rig.robot_rate_hz  # 3 s: chunk ends at 0.8, 1.6 and 2.4 s
+        positions = np.array([controller.command(t, scene).base_from_ee[:3, 3] for t in ticks])
+    np.testing.assert_allclose(positions - positions[0], ticks[:, None] * speed, atol=1e-5)
+
+
+def test_a_dataset_without_its_conversion_settings_is_refused(demos, monkeypatch):
+    reader = demos("shake", REPLAY_SEEDS["shake"][0])
+    for info in reader.episodes:
         monkeypatch.delitem(info.extra, "conversion")
     with pytest.raises(FormatError, match="conversion: missing"):
-        dataset_conversion(shake_demo)
+        dataset_conversion(reader)

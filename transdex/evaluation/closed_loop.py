@@ -10,13 +10,15 @@ rig. At every frame of the dataset clock (the ``fps`` the policy's dataset was c
 sensor models read the scene (``transdex.sim.sensors``: D435 depth with the transparent-surface
 corruption, taxel forces) and the frame's observations are built as conversion builds them
 (``ObservationBuilder``, ``states``, ``force_images``). The policy returns action chunks; one action is
-executed per frame, the command moving linearly from each action to the next between frames.
+executed per frame: over the frame the command moves linearly, at the robot's control rate, from the
+previous frame's action (the target reached now) to this frame's (docs/formats/dataset.md, "Actions").
 
-Judging: the expert that set the scene up rides along. It keeps its own clock, its commands are
-computed for its bookkeeping (grasp found, phase reached) and dropped, and it observes the scene after
-every control tick exactly as in its own episodes; its ``outcome`` gives success, score and failure
-mode by the paper's criteria (docs/sim/experts.md). So a policy is held to the demonstrations'
-schedule: a grasp that comes after the expert's lift has ended counts as ``never_grasped``.
+Judging: the expert that set the scene up judges it, from the world state alone. None of its commands
+is computed; it observes the scene after every control tick and its ``outcome`` gives success, score
+and failure mode by the paper's criteria (docs/sim/experts.md): pour by where the water ends up, shake
+by a lifted thumb-index grasp and the seconds of swinging after it, rotate by the cup's turn. Nothing
+rides on the expert's schedule, so a policy slower than the demonstrations is judged on what it did:
+an episode runs to ``time_limit`` times the expert's own duration (1.5 by default).
 
 Settings (the paper's Table 3, in simulation):
 
@@ -50,7 +52,7 @@ from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, FormatError
 from formats.rig import Rig
 from transdex import keys
-from transdex.geometry.transforms import matrix_from_pose6
+from transdex.geometry.transforms import matrix_from_pose6, pose6_from_matrix
 from transdex.inference import POLICY_KIND, ActionChunk, Policy, load_policy
 from transdex.keys import TASKS
 from transdex.pipeline.config import ConvertConfig
@@ -88,12 +90,15 @@ class ClosedLoopConfig:
     setting: str = "seen"  # one of SETTINGS
     rrd_episodes: int = 1  # the first this many episodes are also written as Rerun recordings
     action_steps: int | None = None  # actions executed per chunk; None: all pred_T
+    time_limit: float = 1.5  # an episode's length over the expert's own duration for the seed
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ConfigError("task", f"{self.task!r}, expected one of {', '.join(TASKS)}")
         if self.setting not in SETTINGS:
             raise ConfigError("setting", f"{self.setting!r}, expected one of {', '.join(SETTINGS)}")
+        if self.time_limit < 1.0:
+            raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
         if self.episodes < 1 or self.rrd_episodes < 0:
             raise ConfigError("episodes", f"{self.episodes} episodes, {self.rrd_episodes} recorded, expected >= 1 and >= 0")
 
@@ -166,7 +171,7 @@ def dataset_conversion(reader: DatasetReader) -> ConvertConfig:
 
 
 class PolicyController:
-    """Drives the rig from a policy through the recordings' sensor models; the expert judges alongside.
+    """Drives the rig from a policy through the recordings' sensor models; the expert observes, to judge.
 
     Follows the ``Controller`` protocol of ``transdex.sim.rollout``.
     """
@@ -185,13 +190,16 @@ class PolicyController:
         self.frame = -1
         self.chunk: ActionChunk | None = None
         self.chunks = 0
+        self.start = self.target = np.zeros(6 + len(self.rig.hand_action_joints), dtype=np.float32)  # set at frame 0
         self.policy.reset()
 
     def command(self, t_s: float, scene: RigScene) -> Command:
-        self.judge.command(t_s, scene)  # the judge's clock and bookkeeping; its command is not executed
         if t_s + 1e-9 >= (self.frame + 1) * self.period:
             self.frame += 1
+            # The frame's interval starts where the last one was headed (at the first frame: where the robot is).
+            self.start = self.target if self.frame > 0 else self._current(scene)
             self._step_policy(t_s, scene)
+            self.target = self._action(self.frame)
         return self._command_at(t_s)
 
     def observe(self, t_s: float, scene: RigScene) -> None:
@@ -223,14 +231,20 @@ class PolicyController:
                 self.log.setdefault(key, []).append(np.asarray(value))
 
     def _action(self, frame: int) -> npt.NDArray[np.float32]:
-        """The chunk's action (22,) for ``frame``; past the chunk's end its last action holds."""
+        """The chunk's action (22,) for ``frame``: the target reached at the next frame."""
         assert self.chunk is not None  # the policy answers on the first frame of an episode
-        index = min(frame - self.chunk.frame_index, len(self.chunk.action) - 1)
-        return self.chunk.action[index]
+        return self.chunk.action[frame - self.chunk.frame_index]
+
+    def _current(self, scene: RigScene) -> npt.NDArray[np.float32]:
+        """The robot's present EE pose and hand joints in the action's form (22,)."""
+        ee = pose6_from_matrix(scene.ee_pose(), self.rig.ee_reference)
+        return np.concatenate([ee, scene.joint_positions()[self.rig.hand_action_indices]]).astype(np.float32)
 
     def _command_at(self, t_s: float) -> Command:
+        """Between frames the command moves linearly from the last frame's target to this frame's, at the
+        control rate, as the demonstrations' commands did."""
         u = min(max(t_s / self.period - self.frame, 0.0), 1.0)
-        action = (1.0 - u) * self._action(self.frame) + u * self._action(self.frame + 1)
+        action = (1.0 - u) * self.start + u * self.target
         base_from_ee = matrix_from_pose6(action[:6].astype(np.float64), self.rig.ee_reference)
         return Command(base_from_ee, action[6:].astype(np.float64))
 
@@ -263,7 +277,7 @@ def evaluate_closed_loop(
         seed = config.seed + i
         rrd = out_dir / f"rollout_{seed}.rrd" if i < config.rrd_episodes else None
         results.append(_episode(policy, make_expert(config.task, categories), rig, robot, convert, keys_read,
-                                sensor_config, seed, rrd))
+                                sensor_config, seed, rrd, config.time_limit))
         logger.info("%s %s seed %d: %s", config.task, config.setting, seed, results[-1].reason)
         if progress is not None:
             progress(i + 1, config.episodes)
@@ -276,7 +290,7 @@ def evaluate_closed_loop(
         failure_modes=dict(sorted(Counter(r.reason for r in results if not r.success).items())),
         wall_s=time.perf_counter() - started,
         extra={"dataset": str(reader.path), "fps": convert.fps, "seed": config.seed,
-               "action_steps": policy.action_steps, "device": device},
+               "action_steps": policy.action_steps, "time_limit": config.time_limit, "device": device},
     )
     report_path, json_path = out_dir / "report.md", out_dir / "report.json"
     report = replace(report, report_path=str(report_path), json_path=str(json_path))
@@ -294,7 +308,8 @@ def _trained_on(checkpoint: Path) -> Path:
 
 
 def _episode(policy: Policy, judge: Expert, rig: Rig, robot: RobotModel, convert: ConvertConfig,
-             keys_read: tuple[str, ...], sensor_config: SensorConfig, seed: int, rrd: Path | None) -> EpisodeResult:
+             keys_read: tuple[str, ...], sensor_config: SensorConfig, seed: int, rrd: Path | None,
+             time_limit: float = 1.5) -> EpisodeResult:
     started = time.perf_counter()
     rngs = seed_streams(seed)
     policy.seed = seed  # the policy's sampling noise restarts from the episode's seed (reset below)
@@ -304,7 +319,8 @@ def _episode(policy: Policy, judge: Expert, rig: Rig, robot: RobotModel, convert
         transparent = tuple(o.body for o in judge.objects if o.transparent)
         sensors = RigSensors(scene, transparent, sensor_config, rngs["tactile"], rngs["depth"])
         controller = PolicyController(policy, judge, sensors, robot, convert, keys_read, log)
-        run(scene, controller, judge.duration_s)
+        duration_s = time_limit * judge.duration_s  # the seed's timing is drawn in setup
+        run(scene, controller, duration_s)
         outcome: Outcome = judge.outcome(scene)
     glass = next((o for o in judge.objects if o.role == "glass"), judge.objects[0])
     if rrd is not None and log:
@@ -313,7 +329,7 @@ def _episode(policy: Policy, judge: Expert, rig: Rig, robot: RobotModel, convert
         write_rollout_view({k: np.stack(v) for k, v in log.items()}, rig, rrd, f"{seed}-{outcome.reason}")
     return EpisodeResult(seed=seed, success=outcome.success, score=outcome.score, reason=outcome.reason,
                          object_id=str(glass.description.get("object_id", "")), metrics=dict(outcome.metrics),
-                         sim_s=judge.duration_s, wall_s=time.perf_counter() - started, chunks=controller.chunks,
+                         sim_s=duration_s, wall_s=time.perf_counter() - started, chunks=controller.chunks,
                          rrd=None if rrd is None else str(rrd))
 
 

@@ -52,8 +52,8 @@ class AlignedSession:
     t_s: npt.NDArray[np.float64]
     valid: npt.NDArray[np.bool_]  # (T,) all required streams present
     joint_positions: npt.NDArray[np.float64]  # (T, 23) rad, measured
-    target_ee: npt.NDArray[np.float64]  # (T, 6) commanded EE pose (m, rotation vector)
-    hand_targets: npt.NDArray[np.float64]  # (T, 16) rad, commanded
+    target_ee: npt.NDArray[np.float64]  # (T, 6) EE pose (m, rotation vector) commanded at the next frame
+    hand_targets: npt.NDArray[np.float64]  # (T, 16) rad, commanded at the next frame
     tactile_forces: npt.NDArray[np.float32]  # (T, 660, 3) N
     glove_deg: npt.NDArray[np.float64]  # (T, 20), zeros where glove_valid is False
     glove_valid: npt.NDArray[np.bool_]
@@ -111,8 +111,11 @@ def align_session(session: Session, rig: Rig, config: ConvertConfig, bags: dict[
         return config.max_gap_periods / entries[stream].rate_hz
 
     q = interpolate_linear(robot_t, robot.joint_positions, clock, max_gap("robot"), stream="robot")
-    ee = interpolate_linear(robot_t, robot.target_ee, clock, max_gap("robot"), stream="robot")
-    hand = interpolate_linear(robot_t, robot.hand_targets, clock, max_gap("robot"), stream="robot")
+    # The action of frame k is the command the robot holds at the next frame, t_k + 1/fps: the target the
+    # executor moves to over the frame (docs/formats/dataset.md, "Actions"). The last frame's is the log's last.
+    action_t = np.minimum(clock + 1.0 / config.fps, robot_t[-1])
+    ee = interpolate_linear(robot_t, robot.target_ee, action_t, max_gap("robot"), stream="robot")
+    hand = interpolate_linear(robot_t, robot.hand_targets, action_t, max_gap("robot"), stream="robot")
     tac = align_nearest(tactile_t, clock, max_gap("tactile"), stream="tactile")
     valid = q.valid & ee.valid & hand.valid & tac.valid
     gaps += q.gaps + tac.gaps

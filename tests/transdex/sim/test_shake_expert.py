@@ -1,5 +1,5 @@
 """transdex/sim/experts/shake.py: the pinch fits the neck, a scripted episode shakes its flask, and
-the same episode with the shaking fingers pressed still is judged a half success (too_small)."""
+the same episode with the shaking fingers pressed still is judged not shaken."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 
-SEED = 0  # a wide-neck flask: min window RMS 0.87 rad/s shaking, 0.04 pressed still (threshold 0.3)
+SEED = 0  # a wide-neck flask: window RMS 0.87 rad/s shaking, 0.04 pressed still (threshold 0.3)
 
 
 def pad_centre_and_normal(model: RobotModel, q: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -48,14 +48,15 @@ def test_expert_shakes_the_flask() -> None:
     outcome = evaluate_expert("shake", SEED)
     assert outcome.success, outcome
     assert outcome.score == 1.0
-    assert outcome.metrics["min_window_rms_rad_s"] > ShakeConfig().min_swing_rms_rad_s
+    assert outcome.metrics["swinging_s"] >= ShakeConfig().min_shake_s
 
 
-def test_fingers_pressed_still_is_too_small() -> None:
+def test_fingers_pressed_still_is_not_shaken() -> None:
     # The paper's failure mode: middle, ring and pinky held against the flask instead of striking it.
     expert = ShakeExpert(ShakeConfig(push_rad=0.0, retract_rad=0.0))
     with RigScene(load_default_rig()) as scene:
         expert.setup(scene, expert_rng(SEED))
         run(scene, expert, expert.duration_s)
         outcome = expert.outcome(scene)
-    assert (outcome.success, outcome.reason, outcome.score) == (False, "too_small", 0.5), outcome
+    assert (outcome.success, outcome.reason, outcome.score) == (False, "not_shaken", 0.0), outcome
+    assert outcome.metrics["swinging_s"] == 0.0 and outcome.metrics["held_s"] > ShakeConfig().min_shake_s

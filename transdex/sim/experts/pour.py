@@ -95,6 +95,7 @@ class PourConfig:
     max_slip_m: float = 0.03
     min_glass_height_m: float = 0.01  # glass bottom above the table at the end
     max_contact_loss_s: float = 0.1
+    knocked_over_rad: float = 0.8  # an ungrasped glass tilted this far (46 deg) was knocked over
 
 
 def _smooth(u: float) -> float:
@@ -245,15 +246,17 @@ class PourExpert:
     def _reset_tracking(self, scene: RigScene) -> None:
         self.stop = np.zeros(len(FINGERS))  # synergy parameter per finger, 0 open .. 1 closed
         self.touched = np.zeros(len(FINGERS), dtype=bool)
-        self.ee_from_glass: FloatArray | None = None  # the grasp, measured at the end of the lift
+        self.ee_from_glass: FloatArray | None = None  # the plan's grasp, measured at the end of the lift
+        self.gripped_at: FloatArray | None = None  # the judge's: palm-from-glass when the glass was first lifted
         self.aim_offset = np.zeros(3)  # closed-loop correction of the EE position while tilted
         self.last_t = 0.0
         self.max_slip_m = 0.0
         self.contact_lost_s = 0.0
         self.dropped = False
+        self.knocked_over = False
         self.max_tilt_rad = 0.0
-        self.grasped = False
         self.glass_z0 = float(base_from_glass(scene.client, self.glass)[2, 3])
+        self.target_xy_start = base_from_glass(scene.client, self.target)[:2, 3].copy()
         self.finger_of_link = {scene.link_indices[name]: FINGERS.index(name.split("_")[0])
                                for name in scene.link_indices
                                if name.split("_")[0] in FINGERS and name.split("_")[1] in ("proximal", "distal")}
@@ -357,7 +360,6 @@ class PourExpert:
         c = self.config
         glass = base_from_glass(scene.client, self.glass)
         self.ee_from_glass = invert_pose(scene.ee_pose()) @ glass
-        self.grasped = bool(scene.object_contacts(self.glass)) and glass[2, 3] - self.glass_z0 > 0.5 * self._lift_height()
         base_from_glass_lifted = lifted @ self.ee_from_glass
         rim_world = transform_points(base_from_glass_lifted, self.rim)
         tilted = rim_world @ matrix_from_axis_angle(self.tilt_axis, self.tilt).T
@@ -376,45 +378,53 @@ class PourExpert:
     # -- judging -----------------------------------------------------------------------------
 
     def observe(self, t_s: float, scene: RigScene) -> None:
+        """Judge from the world state alone, on whatever timeline the robot follows: the glass is grasped
+        once it is in the hand and lifted past half the lift; from then on it must not slip or leave the hand."""
+        c = self.config
         dt = t_s - self.last_t
         self.last_t = t_s
-        if self.ee_from_glass is None or not self.grasped:
+        glass = base_from_glass(scene.client, self.glass)
+        in_hand = bool(scene.object_contacts(self.glass))
+        palm_from_glass = invert_pose(scene.ee_pose()) @ glass
+        if self.gripped_at is None:
+            if in_hand and glass[2, 3] - self.glass_z0 > 0.5 * self._lift_height():
+                self.gripped_at = palm_from_glass
+            elif tilt_from_vertical(glass) > c.knocked_over_rad:
+                self.knocked_over = True
             return
         # Slip: how far the gripped section of the glass (its axis at the grasp height) moved on the palm.
         gripped = np.array([0.0, 0.0, self.grasp_height_m, 1.0])
-        glass = base_from_glass(scene.client, self.glass)
-        ee_from_glass = invert_pose(scene.ee_pose()) @ glass
-        moved = (ee_from_glass @ gripped - self.ee_from_glass @ gripped)[:3]
+        moved = (palm_from_glass @ gripped - self.gripped_at @ gripped)[:3]
         self.max_slip_m = max(self.max_slip_m, float(np.linalg.norm(moved)))
-        self.contact_lost_s = 0.0 if scene.object_contacts(self.glass) else self.contact_lost_s + dt
-        if self.contact_lost_s > self.config.max_contact_loss_s or self.max_slip_m > self.config.max_slip_m:
+        self.contact_lost_s = 0.0 if in_hand else self.contact_lost_s + dt
+        if self.contact_lost_s > c.max_contact_loss_s or self.max_slip_m > c.max_slip_m:
             self.dropped = True
         self.max_tilt_rad = max(self.max_tilt_rad, tilt_from_vertical(glass))
 
     def outcome(self, scene: RigScene) -> Outcome:
+        """Where the water is at the end: at least ``min_poured_fraction`` in the target, with the glass
+        still held; ``timeout`` when most of it is still in the glass."""
         c = self.config
         positions = np.array([pybullet.getBasePositionAndOrientation(b, physicsClientId=scene.client)[0]
                               for b in self.particles])
+        glass = base_from_glass(scene.client, self.glass)
         inside = inside_container(self.target_spec, base_from_glass(scene.client, self.target), positions)
         fraction = float(inside.mean()) if len(inside) else 0.0
-        glass_z = float(base_from_glass(scene.client, self.glass)[2, 3])
-        held = bool(scene.object_contacts(self.glass)) and glass_z > c.min_glass_height_m
-        metrics = {"poured_fraction": fraction, "particles": float(len(inside)), "max_slip_m": self.max_slip_m,
-                   "max_tilt_deg": float(np.degrees(self.max_tilt_rad)), "glass_height_m": glass_z,
-                   "fingers_touched": float(self.touched.sum()),
-                   "target_moved_m": float(np.linalg.norm(base_from_glass(scene.client, self.target)[:2, 3] - self.target_xy0))
-                   if self.ee_from_glass is not None else 0.0}
-        if self.ee_from_glass is None:
-            reason = "timeout"
-        elif not self.grasped:
-            reason = "never_grasped"
+        kept = float(inside_container(self.spec, glass, positions).mean()) if len(inside) else 0.0
+        held = bool(scene.object_contacts(self.glass)) and float(glass[2, 3]) > c.min_glass_height_m
+        metrics = {"poured_fraction": fraction, "kept_fraction": kept, "particles": float(len(inside)),
+                   "max_slip_m": self.max_slip_m, "max_tilt_deg": float(np.degrees(self.max_tilt_rad)),
+                   "glass_height_m": float(glass[2, 3]),
+                   "target_moved_m": float(np.linalg.norm(base_from_glass(scene.client, self.target)[:2, 3] - self.target_xy_start))}
+        if self.gripped_at is None:
+            reason = "knocked_over" if self.knocked_over else "never_grasped"
         elif self.dropped or not held:
             reason = "dropped"
-        elif self.last_t + 1e-6 < self.phase_end["return"]:
-            reason = "timeout"
-        elif fraction < c.min_poured_fraction:
-            reason = "spilled"
-        else:
+        elif fraction >= c.min_poured_fraction:
             reason = "poured"
+        elif kept > 1.0 - c.min_poured_fraction:
+            reason = "timeout"
+        else:
+            reason = "spilled"
         success = reason == "poured"
         return Outcome(success, reason, 1.0 if success else 0.0, metrics)

@@ -160,7 +160,9 @@ class RotateExpert:
         self.closure = 0.0
         self.grip: float | None = None  # synergy value at which the current stroke made contact
         self.stroke_index = -1
-        self.grasped_strokes = 0
+        self.grasped_strokes = 0  # the expert's own count, for its strokes' grip
+        self.grasped = False  # the judge's: thumb and index or middle touched the cup at some tick
+        self.observed_t_s = 0.0
         self.previous_pose = base_from_glass(scene.client, self.body)
         self.rotation_rad = 0.0
         self.max_tilt_deg = 0.0
@@ -256,6 +258,8 @@ class RotateExpert:
         """Accumulate the cup's turn about its own axis (unwrapped tick by tick), its tilt, and whether
         it left the table."""
         c = self.config
+        self.observed_t_s = t_s
+        self.grasped = self.grasped or self._touching(scene)
         pose = base_from_glass(scene.client, self.body)
         relative = self.previous_pose[:3, :3].T @ pose[:3, :3]
         self.rotation_rad += float(np.arctan2(relative[1, 0] - relative[0, 1], relative[0, 0] + relative[1, 1]))
@@ -269,12 +273,12 @@ class RotateExpert:
     def outcome(self, scene: RigScene) -> Outcome:
         c = self.config
         rotation_deg = float(np.degrees(abs(self.rotation_rad)))
-        finished = self.last_t_s >= self.strokes[-1].phase_end_s[-1]
+        finished = self.observed_t_s >= self.strokes[-1].phase_end_s[-1]
         metrics = {
             "rotation_deg": rotation_deg,
             "max_tilt_deg": self.max_tilt_deg,
             "left_table": float(self.left_table),
-            "grasped_strokes": float(self.grasped_strokes),
+            "grasped": float(self.grasped),
             "cup_radius_m": float(self.cup_radius_m),
             "cup_height_m": float(rim_height(self.spec)),
         }
@@ -282,7 +286,7 @@ class RotateExpert:
             reason = "knocked_over"
         elif rotation_deg > c.min_rotation_deg:
             reason = "rotated"
-        elif self.grasped_strokes == 0:
+        elif not self.grasped:
             reason = "never_grasped"
         elif finished:
             reason = "too_little_rotation"

@@ -68,11 +68,12 @@ class ShakeConfig:
     push_rad: float = 0.08  # a stroke's flexion past the touch: how far it pushes the body
     retract_rad: float = 0.3  # a stroke's flexion back from the touch; push = retract = 0: pressed still
     # Success thresholds (measured, docs/sim/experts.md): the flask's angular speed relative to the
-    # palm, RMS over each 1 s window of the shaking phase, must stay above this in every window.
+    # palm, RMS over every 1 s window of a stretch of min_shake_s after the grasp, must stay above this.
     # Seeds 0-19 shake at 0.58-3.0 rad/s (wide necks 0.58-0.9, narrow 1.9-3.0); fingers pressed
     # still give 0.04-0.05: 0.3 leaves a factor of about 2 below the weakest shake, 6 above pressed.
     min_swing_rms_rad_s: float = 0.3
     window_s: float = 1.0
+    min_shake_s: float = 4.0  # seconds of swinging the task asks for: the expert's shortest shaking phase
     # Flask bottom this close to the table: resting on it, dropped. Not higher: a held flask slides
     # down the pinch by up to 25 mm over the shaking (measured), which is slipping, not dropping.
     drop_height_m: float = 0.005
@@ -126,7 +127,7 @@ def pinch_configuration(model: RobotModel, radius_m: float) -> Pinch:
 
 @dataclass
 class _Track:
-    """What observe() records at every control tick after the lift (time s, flags, poses)."""
+    """What observe() records at every control tick from the grasp on (time s, flags, poses)."""
 
     t_s: list[float] = field(default_factory=list)
     pinched: list[bool] = field(default_factory=list)  # thumb and index both on the flask
@@ -268,47 +269,48 @@ class ShakeExpert:
     # -- judging -----------------------------------------------------------------------------
 
     def observe(self, t_s: float, scene: RigScene) -> None:
-        ends = self._ends
-        if t_s < ends[1]:
-            return
+        """Judge from the world state alone, on whatever timeline the robot follows: the flask is grasped
+        once thumb and index pinch it with its bottom lifted past half of ``lift_m``."""
         thumb, index = self._touching(scene)
-        if thumb and index:
-            self._grasped = True
-        if t_s < ends[2]:
-            return
         base_from_flask = base_from_glass(scene.client, self.body)
+        bottom = float(base_from_flask[2, 3]) - scene.rig.table_top_z_m
+        if not self._grasped:
+            if not (thumb and index and bottom > 0.5 * self.config.lift_m):
+                return
+            self._grasped = True
         track = self._track
         track.t_s.append(t_s)
         track.pinched.append(thumb and index)
         track.held.append(thumb or index)
-        track.bottom_z_m.append(float(base_from_flask[2, 3]) - scene.rig.table_top_z_m)
+        track.bottom_z_m.append(bottom)
         track.palm_from_flask.append(invert_pose(scene.ee_pose()) @ base_from_flask)
 
     def outcome(self, scene: RigScene) -> Outcome:
-        c, track, ends = self.config, self._track, self._ends
+        """After the grasp: never released nor set down, and swinging for ``min_shake_s``; ``too_small``
+        (the paper's half score) when it swung that long at half the required speed only."""
+        c, track = self.config, self._track
         if not self._grasped:
             return Outcome(False, "never_grasped", 0.0, {})
         t = np.asarray(track.t_s)
         released = _longest_run(~np.asarray(track.held), t)
         lowest = float(np.min(track.bottom_z_m))
-        shaking = (t >= ends[3]) & (t < ends[4])
         poses = np.asarray(track.palm_from_flask)
-        rates = _relative_angular_speed(poses[shaking], t[shaking])
-        windows = _window_rms(rates, t[shaking][1:], c.window_s)
-        tilt = rotation_angle_between(poses[0, :3, :3], poses[shaking, :3, :3])
+        rates = _relative_angular_speed(poses, t)
+        tilt = rotation_angle_between(poses[0, :3, :3], poses[:, :3, :3])
+        swinging = _swinging_s(rates, t[1:], c.window_s, c.min_swing_rms_rad_s)
         metrics = {
             "longest_release_s": float(released), "lowest_bottom_m": lowest,
             "pinched_fraction": float(np.mean(track.pinched)),
             "swing_rms_rad_s": float(np.sqrt(np.mean(rates**2))) if len(rates) else 0.0,
-            "min_window_rms_rad_s": float(np.min(windows)) if len(windows) else 0.0,
-            "tilt_range_deg": float(np.degrees(np.ptp(tilt))) if len(tilt) else 0.0,
-            "frequency_hz": self.frequency_hz, "shake_s": float(ends[4] - ends[3]),
+            "swinging_s": swinging, "held_s": float(t[-1] - t[0]), "tilt_range_deg": float(np.degrees(np.ptp(tilt))),
         }
         if released > c.max_release_s or lowest < c.drop_height_m:
             return Outcome(False, "dropped", 0.0, metrics)
-        if metrics["min_window_rms_rad_s"] < c.min_swing_rms_rad_s:
+        if swinging >= c.min_shake_s:
+            return Outcome(True, "shaken", 1.0, metrics)
+        if _swinging_s(rates, t[1:], c.window_s, 0.5 * c.min_swing_rms_rad_s) >= c.min_shake_s:
             return Outcome(False, "too_small", 0.5, metrics)
-        return Outcome(True, "shaken", 1.0, metrics)
+        return Outcome(False, "not_shaken", 0.0, metrics)
 
 
 def _smooth(s: float) -> float:
@@ -337,11 +339,23 @@ def _relative_angular_speed(poses: npt.NDArray[np.float64], t_s: npt.NDArray[np.
     return rotation_angle_between(poses[:-1, :3, :3], poses[1:, :3, :3]) / np.diff(t_s)
 
 
-def _window_rms(values: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64],
-                window_s: float) -> npt.NDArray[np.float64]:
-    """RMS of ``values`` over consecutive whole windows of ``window_s`` seconds."""
-    if len(t_s) == 0:
-        return np.zeros(0)
-    index = np.floor((t_s - t_s[0]) / window_s).astype(int)
-    whole = index < index.max() if index.max() > 0 else np.ones_like(index, dtype=bool)
-    return np.array([np.sqrt(np.mean(values[(index == k) & whole] ** 2)) for k in np.unique(index[whole])])
+def _swinging_s(rates: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64], window_s: float,
+                threshold: float) -> float:
+    """Longest stretch (s) over which every ``window_s`` window of the angular speed ``rates`` (at ``t_s``)
+    has an RMS of at least ``threshold``: windows start at every sample, and only whole ones count."""
+    if len(t_s) == 0 or t_s[-1] - t_s[0] < window_s:
+        return 0.0
+    squares = np.concatenate([[0.0], np.cumsum(rates**2)])
+    stops = np.searchsorted(t_s, t_s + window_s)
+    whole = t_s + window_s <= t_s[-1]
+    starts = np.arange(len(t_s))[whole]
+    rms = np.sqrt((squares[stops[whole]] - squares[starts]) / np.maximum(stops[whole] - starts, 1))
+    longest, first = 0.0, None
+    for i, ok in zip(starts, rms >= threshold):
+        if ok and first is None:
+            first = i
+        if ok:
+            longest = max(longest, float(t_s[i] - t_s[first]) + window_s)
+        else:
+            first = None
+    return longest
