@@ -97,8 +97,9 @@ def _assert_observations_match(reader: DatasetReader, frames: list[dict[str, np.
     for key in READS:
         assert seen[key].shape == episode[key].shape and seen[key].dtype == episode[key].dtype, key
     state = np.abs(seen[keys.STATE] - episode[keys.STATE])
-    # EE position m (up to 6.5 mm measured: the recording's frames are 4-6 ms after the closed loop's), rotation rad
-    assert state[:, :3].max() < 0.01 and state[:, 3:6].max() < 0.01
+    # EE position m and rotation vector: up to 6.5 mm and 0.06 measured (pour's tilt turns at ~2 rad/s, and the
+    # recording's frames are 4-6 ms after the closed loop's); a wrong frame or camera pose is off by decimetres.
+    assert state[:, :3].max() < 0.01 and state[:, 3:6].max() < 0.1
     assert np.percentile(state[:, 6:], 95) < 0.1  # hand joints rad: force-limited fingers settle apart
     chamfer = [_chamfer_m(seen[keys.GLOBAL_CLOUD_ZARR][k, :, :3], episode[keys.GLOBAL_CLOUD_ZARR][k, :, :3]) for k in range(count)]
     assert np.median(chamfer) < 0.045

@@ -31,7 +31,7 @@ from transdex.models.attention import Block
 from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
 from transdex.models.scheduler import NoiseScheduler, SchedulerConfig
-from transdex.models.unet1d import ConditionalUNet1D, UNet1DConfig
+from transdex.models.unet1d import ConditionalUNet1D, TemporalConv, UNet1DConfig
 
 logger = logging.getLogger(__name__)
 
@@ -148,9 +148,12 @@ class ActionOutput:
 
 def reset_parameters(module: nn.Module, generator: torch.Generator | None) -> None:
     """Re-initialise every parameter from ``generator``: torch's default fan-in uniform for linear and conv
-    layers, unit / zero norms, N(0, 0.02) for free parameters (tokens, embeddings)."""
+    layers, unit / zero norms, N(0, 0.02) for free parameters (tokens, embeddings). A layer of our own that
+    owns its init (``TemporalConv``) gets its ``reset_parameters(generator)``."""
     for sub in module.modules():
-        if isinstance(sub, (nn.Linear, nn.Conv1d, nn.Conv2d, nn.ConvTranspose1d)):
+        if isinstance(sub, TemporalConv):
+            sub.reset_parameters(generator)
+        elif isinstance(sub, (nn.Linear, nn.Conv1d, nn.Conv2d, nn.ConvTranspose1d)):
             nn.init.kaiming_uniform_(sub.weight, a=math.sqrt(5), generator=generator)
             if sub.bias is not None:
                 fan_in = sub.weight.shape[1] * sub.weight[0, 0].numel()  # as torch computes it, for every type

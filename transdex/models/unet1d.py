@@ -66,9 +66,13 @@ class TemporalConv(nn.Module):
         self.kernel_size = kernel_size
         self.weight = nn.Parameter(torch.empty(out_channels, kernel_size, in_channels))
         self.bias = nn.Parameter(torch.empty(out_channels))
-        bound = 1.0 / math.sqrt(kernel_size * in_channels)  # torch's default conv init
-        nn.init.uniform_(self.weight, -bound, bound)
-        nn.init.uniform_(self.bias, -bound, bound)
+        self.reset_parameters()
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """torch's default conv init, U(-1/sqrt(fan_in), 1/sqrt(fan_in)) with fan_in = K * C_in, for weight and bias."""
+        bound = 1.0 / math.sqrt(self.weight.shape[1] * self.weight.shape[2])
+        nn.init.uniform_(self.weight, -bound, bound, generator=generator)
+        nn.init.uniform_(self.bias, -bound, bound, generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         B, C, T = x.shape

@@ -1,8 +1,12 @@
+import math
+
 import pytest
 import torch
+import torch.nn.functional as F
 
 from formats.errors import ConfigError
-from transdex.models.unet1d import ConditionalUNet1D, UNet1DConfig
+from transdex.models.registry import build_policy, policy_config
+from transdex.models.unet1d import ConditionalUNet1D, TemporalConv, UNet1DConfig
 
 CONFIG = UNet1DConfig(input_dim=16, cond_dim=12, down_dims=(16, 32, 64), step_embed_dim=16, num_groups=4)
 
@@ -43,3 +47,23 @@ def test_rejects_a_horizon_that_cannot_be_halved():
 def test_rejects_groups_that_do_not_divide():
     with pytest.raises(ConfigError, match="down_dims"):
         UNet1DConfig(down_dims=(12, 32), num_groups=8)
+
+
+@pytest.mark.parametrize("T", [2, 8])
+def test_temporal_conv_is_a_same_length_conv1d(T: int):
+    conv = TemporalConv(6, 5, kernel_size=5)
+    x = torch.randn(3, 6, T, generator=torch.Generator().manual_seed(3))
+    expected = F.conv1d(x, conv.weight.permute(0, 2, 1), conv.bias, padding=2)  # weight stored (C_out, K, C_in)
+    torch.testing.assert_close(conv(x), expected, atol=1e-5, rtol=1e-5)
+
+
+def test_policy_init_gives_temporal_convs_their_fan_in_uniform():
+    """reset_parameters re-draws every TemporalConv from U(+-1/sqrt(K C_in)), not the N(0, 0.02) of free parameters."""
+    policy = build_policy("dp3", policy_config("dp3", "tiny"), torch.Generator().manual_seed(0))
+    convs = [m for m in policy.modules() if isinstance(m, TemporalConv)]
+    assert convs
+    for conv in convs:
+        weight, bias = conv.weight.detach(), conv.bias.detach()
+        bound = 1.0 / math.sqrt(conv.weight.shape[1] * conv.weight.shape[2])
+        assert weight.abs().max() <= bound and bias.abs().max() <= bound
+        assert float(weight.std()) == pytest.approx(bound / math.sqrt(3), rel=0.25)  # uniform's std, not 0.02
