@@ -26,6 +26,7 @@ from torch import nn
 
 from formats.errors import ConfigError
 from transdex import keys
+from transdex.geometry.grouping import batched_farthest_point_sample, gather_points
 from transdex.models import reconstruction
 from transdex.models.attention import Block
 from transdex.models.normalizer import Mode, Normalizer
@@ -223,6 +224,15 @@ class HandObjectEncoder(nn.Module):
         return self
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
+        # The encoder sees as many points as it was pre-trained on (FPS, as the corpus loader samples), so its
+        # patches cover as much of the object as in pre-training: a 64-point encoder fed 1024 points would
+        # see patches 16x smaller.
+        count = self.encoder.config.num_points
+        if points.shape[1] < count:
+            raise ValueError(f"hand-object cloud of {points.shape[1]} points, expected at least the pre-trained "
+                             f"encoder's num_points {count}")
+        if points.shape[1] > count:
+            points = gather_points(points, batched_farthest_point_sample(points, count))
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
             cls = self.encoder.encode(points).cls  # (B, D_enc)
         return self.adapter(cls)

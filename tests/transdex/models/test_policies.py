@@ -82,3 +82,20 @@ def test_weights_come_from_the_generator():
     a, _ = tiny_policy("dp3", seed=5)
     b, _ = tiny_policy("dp3", seed=5)
     assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_the_pretrained_encoder_sees_its_own_point_count():
+    """The tiny preset's encoder was pre-trained on 64 points; a 1024-point hand-object cloud is reduced to 64
+    by FPS inside the policy (the same features as the 64-point cloud), and a smaller cloud is refused."""
+    from transdex.geometry.grouping import batched_farthest_point_sample, gather_points
+
+    policy, _ = tiny_policy("transdex")
+    encoder = policy.hand_object_encoder.eval()
+    count = encoder.encoder.config.num_points
+    cloud = torch.randn(2, 1024, 3, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        dense = encoder(cloud)
+        reduced = encoder(gather_points(cloud, batched_farthest_point_sample(cloud, count)))
+    torch.testing.assert_close(dense, reduced)
+    with pytest.raises(ValueError, match=f"expected at least the pre-trained encoder's num_points {count}"):
+        encoder(cloud[:, : count - 1])
