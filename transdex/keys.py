@@ -8,6 +8,7 @@ DP3 / diffusion_policy loaders read our datasets unchanged.
 GLOBAL_CLOUD = "global_cloud"
 GLOBAL_CLOUD_ZARR = "point_cloud"  # DP3's name for the same array
 HAND_OBJECT_CLOUD = "hand_object_cloud"
+HAND_OBJECT_CLOUD_VISION = "hand_object_cloud_vision"  # P_ho^v: the same crop without the tactile points
 TACTILE_POINTS = "tactile_points"
 TACTILE_POINTS_MASK = "tactile_points_mask"
 TACTILE_POINT_FORCES = "tactile_point_forces"

@@ -14,6 +14,7 @@ from formats.dataset_zarr import DatasetReader
 from formats.motive_csv import read_motive_csv
 from formats.realsense_bag import open_realsense_bag
 from formats.tactile_log import read_tactile_log
+from transdex import keys
 from transdex.evaluation.policy_offline import evaluate_policy_offline
 from transdex.inspection import inspect_session
 from transdex.models.registry import POLICIES
@@ -101,6 +102,19 @@ def test_samples_convert(samples_dataset: Path):
     assert sorted(e.task for e in reader.episodes) == sorted(TASKS)
     assert all(e.success for e in reader.episodes) and reader.num_frames > 150
     assert reader.get_episode(0)["tactile_points_mask"].any(), "the experts' grasps register on the tactile pads"
+
+
+def test_the_vision_only_crop_holds_no_tactile_point(samples_dataset: Path):
+    """P_ho merges the tactile points into the palm-box crop; P_ho^v is the crop alone (docs/formats/dataset.md)."""
+    data = DatasetReader.open(samples_dataset).data
+    mask = data[keys.TACTILE_POINTS_MASK][:]
+    touched = np.flatnonzero(mask.any(axis=1))
+    assert len(touched) > 10
+    for frame in touched:
+        tactile = data[keys.TACTILE_POINTS][frame][mask[frame]]
+        merged, vision = data[keys.HAND_OBJECT_CLOUD][frame], data[keys.HAND_OBJECT_CLOUD_VISION][frame]
+        assert (merged[:, None] == tactile[None]).all(-1).any()
+        assert not (vision[:, None] == tactile[None]).all(-1).any()
 
 
 @pytest.mark.parametrize("policy", sorted(POLICIES))

@@ -215,6 +215,7 @@ class PolicyController:
         cloud = self.builder.clouds(images, link_poses[0], taxel_positions[0], forces)
         frame = {
             keys.GLOBAL_CLOUD_ZARR: cloud.global_cloud, keys.HAND_OBJECT_CLOUD: cloud.hand_object_cloud,
+            keys.HAND_OBJECT_CLOUD_VISION: cloud.hand_object_cloud_vision,
             keys.TACTILE_POINTS: cloud.tactile_points, keys.TACTILE_POINTS_MASK: cloud.tactile_points_mask,
             keys.TACTILE_POINT_FORCES: cloud.tactile_point_forces, keys.TACTILE_FORCES: forces,
             keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),

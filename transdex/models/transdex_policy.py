@@ -94,6 +94,11 @@ class TransDexConfig:
         """Index in the target window of the first executed action."""
         return 0
 
+    @property
+    def hand_object_key(self) -> str:
+        """P_ho, or without tactile P_ho^v (the crop alone): the no-tactile ablation must not see the taxels."""
+        return keys.HAND_OBJECT_CLOUD if self.use_tactile else keys.HAND_OBJECT_CLOUD_VISION
+
 
 def paper() -> TransDexConfig:
     """The authors' sizes (facts.md): 384-d tokens, 6 rounds, hand UNet [256, 512, 1024], 100 / 10 DDIM steps."""
@@ -381,7 +386,7 @@ class TransDexPolicy(nn.Module):
         B, T = state.shape[:2]
         flat = {key: value.flatten(0, 1) for key, value in obs.items()}  # (B*T, ...)
         parts = [self.global_encoder(flat[keys.GLOBAL_CLOUD_ZARR]),  # F_g (B*T, D)
-                 self.hand_object_encoder(flat[keys.HAND_OBJECT_CLOUD])]  # F_[cls]' (B*T, D)
+                 self.hand_object_encoder(flat[self.config.hand_object_key])]  # F_[cls]' (B*T, D)
         if self.config.use_tactile:
             parts.append(self.tactile_encoder(flat[keys.TACTILE_POINTS], flat[keys.TACTILE_POINTS_MASK]))  # F_pos_t
             force = self.normalizer.normalize(keys.FORCE_IMAGE, flat[keys.FORCE_IMAGE])

@@ -11,6 +11,7 @@ import logging
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial import cKDTree
 
 from formats.authors_layout import AuthorsEpisode
 from formats.errors import FormatError
@@ -45,6 +46,8 @@ def episode_arrays(episode: AuthorsEpisode, rig: Rig, config: ConvertConfig) -> 
     arrays = {
         keys.GLOBAL_CLOUD_ZARR: np.stack([_global_cloud(c, config.global_points) for c in episode.global_clouds]),
         keys.HAND_OBJECT_CLOUD: np.stack([_sampled(c, config.hand_object_points) for c in episode.hand_object_clouds]),
+        keys.HAND_OBJECT_CLOUD_VISION: np.stack([_vision_crop(c, red, rig, config.hand_object_points)
+                                                 for c, red in zip(episode.hand_object_clouds, episode.tactile_points)]),
         keys.TACTILE_POINTS: np.stack([t[0] for t in tactile]),
         keys.TACTILE_POINTS_MASK: np.stack([t[1] for t in tactile]),
         keys.TACTILE_POINT_FORCES: np.stack([t[2] for t in tactile]),
@@ -107,6 +110,16 @@ def _global_cloud(cloud: npt.NDArray[np.float32], count: int) -> npt.NDArray[np.
 def _sampled(cloud: npt.NDArray[np.float32], count: int) -> npt.NDArray[np.float32]:
     """(count, 3) by FPS (the reader guarantees at least one point)."""
     return cloud[farthest_point_sample(cloud, count)].astype(np.float32)
+
+
+def _vision_crop(cloud: npt.NDArray[np.float32], red: npt.NDArray[np.float32], rig: Rig,
+                 count: int) -> npt.NDArray[np.float32]:
+    """(count, 3): the crop's points farther than half a taxel pitch from every red (tactile) point of the frame,
+    by FPS; zeros when nothing else is left."""
+    if red.shape[0]:
+        distances, _ = cKDTree(red).query(cloud, distance_upper_bound=0.5 * min(p.pitch_m for p in rig.tactile.pads))
+        cloud = cloud[~np.isfinite(distances)]
+    return _sampled(cloud, count) if cloud.shape[0] else np.zeros((count, 3), dtype=np.float32)
 
 
 def _check_rig(rig: Rig) -> None:

@@ -363,6 +363,7 @@ def _episodes(
         episode = {key: np.ascontiguousarray(value[a:b]) for key, value in rows.items()}
         episode[keys.GLOBAL_CLOUD_ZARR] = np.stack([c.global_cloud for c in block])
         episode[keys.HAND_OBJECT_CLOUD] = np.stack([c.hand_object_cloud for c in block])
+        episode[keys.HAND_OBJECT_CLOUD_VISION] = np.stack([c.hand_object_cloud_vision for c in block])
         episode[keys.TACTILE_POINTS] = np.stack([c.tactile_points for c in block])
         episode[keys.TACTILE_POINTS_MASK] = np.stack([c.tactile_points_mask for c in block])
         episode[keys.TACTILE_POINT_FORCES] = np.stack([c.tactile_point_forces for c in block])

@@ -36,6 +36,7 @@ def shape_meta(rig: Rig, config: ConvertConfig) -> dict[str, tuple[tuple[int, ..
     return {
         keys.GLOBAL_CLOUD_ZARR: ((config.global_points, 6), "float32"),
         keys.HAND_OBJECT_CLOUD: ((config.hand_object_points, 3), "float32"),
+        keys.HAND_OBJECT_CLOUD_VISION: ((config.hand_object_points, 3), "float32"),
         keys.TACTILE_POINTS: ((config.tactile_points, 3), "float32"),
         keys.TACTILE_POINTS_MASK: ((config.tactile_points,), "bool"),
         keys.TACTILE_POINT_FORCES: ((config.tactile_points, 3), "float32"),
@@ -69,7 +70,8 @@ class CloudFrame:
     """The clouds of one frame, before they become dataset rows."""
 
     global_cloud: npt.NDArray[np.float32]  # (p, 6) xyz m + rgb in [0, 1]
-    hand_object_cloud: npt.NDArray[np.float32]  # (n, 3)
+    hand_object_cloud: npt.NDArray[np.float32]  # (n, 3) P_ho: the palm-box crop and the tactile points
+    hand_object_cloud_vision: npt.NDArray[np.float32]  # (n, 3) P_ho^v: the crop alone (the no-tactile ablation's)
     tactile_points: npt.NDArray[np.float32]  # (k, 3), zero rows past the mask
     tactile_points_mask: npt.NDArray[np.bool_]  # (k,)
     tactile_point_forces: npt.NDArray[np.float32]  # (k, 3) [Fx, Fy, Fz] N
@@ -154,7 +156,10 @@ class ObservationBuilder:
         hand_points = np.concatenate([near_hand, tactile[mask]])
         if hand_points.shape[0]:
             hand_cloud[:] = self._sample(hand_points, config.hand_object_points)
-        return CloudFrame(global_cloud, hand_cloud, tactile, mask, point_forces, poses, empty)
+        vision_cloud = np.zeros_like(hand_cloud)
+        if near_hand.shape[0]:
+            vision_cloud[:] = self._sample(near_hand, config.hand_object_points)
+        return CloudFrame(global_cloud, hand_cloud, vision_cloud, tactile, mask, point_forces, poses, empty)
 
     def _sample(self, points: npt.NDArray[np.float32], n: int) -> npt.NDArray[np.float32]:
         """``n`` points of (N, C) by FPS on xyz; fewer than ``n`` are repeated (fps.py explains why)."""

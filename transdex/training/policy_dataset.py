@@ -37,7 +37,7 @@ TACTILE_KEYS = (keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE)
 def observation_keys(config: Any) -> tuple[str, ...]:
     """The dataset keys a policy config's network reads (docs/policies.md), sorted."""
     if isinstance(config, TransDexConfig):
-        chosen = (keys.GLOBAL_CLOUD_ZARR, keys.HAND_OBJECT_CLOUD, keys.STATE) + (TACTILE_KEYS if config.use_tactile else ())
+        chosen = (keys.GLOBAL_CLOUD_ZARR, config.hand_object_key, keys.STATE) + (TACTILE_KEYS if config.use_tactile else ())
     elif isinstance(config, ViTac3DConfig):  # before DP3Config: a subclass of it
         chosen = (keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
                   keys.TACTILE_POINT_FORCES)

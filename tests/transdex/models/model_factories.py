@@ -28,6 +28,7 @@ def make_batch(batch: int, obs_T: int, horizon: int, generator: torch.Generator)
         "arm_action": normal(B, horizon, 6),
         "hand_action": normal(B, horizon, 16),
         "action": normal(B, horizon, 22),
+        "hand_object_cloud_vision": normal(B, T, NUM_POINTS, 3) * 0.1,
     }
 
 

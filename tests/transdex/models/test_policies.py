@@ -99,3 +99,19 @@ def test_the_pretrained_encoder_sees_its_own_point_count():
     torch.testing.assert_close(dense, reduced)
     with pytest.raises(ValueError, match=f"expected at least the pre-trained encoder's num_points {count}"):
         encoder(cloud[:, : count - 1])
+
+
+def test_the_no_tactile_ablation_reads_the_vision_only_crop():
+    """transdex_no_tactile's hand-object encoder reads P_ho^v (the crop alone), never P_ho, whose taxel points
+    would leak the touch it is meant to go without."""
+    from transdex import keys
+    from transdex.training.policy_dataset import observation_keys
+
+    reads = observation_keys(policy_config("transdex_no_tactile", "tiny"))
+    assert keys.HAND_OBJECT_CLOUD_VISION in reads and keys.HAND_OBJECT_CLOUD not in reads
+    assert keys.HAND_OBJECT_CLOUD in observation_keys(policy_config("transdex", "tiny"))
+    policy, batch = tiny_policy("transdex_no_tactile")
+    base = policy.encode_frames({k: batch[k] for k in reads}).tokens
+    other = torch.randn(batch[keys.HAND_OBJECT_CLOUD_VISION].shape, generator=torch.Generator().manual_seed(5))
+    moved = dict(batch, **{keys.HAND_OBJECT_CLOUD_VISION: other})  # another shape (the encoder is scale-free)
+    assert not torch.allclose(policy.encode_frames({k: moved[k] for k in reads}).tokens, base)
