@@ -19,7 +19,8 @@ from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
 from transdex import keys
 from transdex.inference import Policy
-from transdex.models.registry import POLICIES, policy_config
+from transdex.models.reconstruction import ReconstructionEncoder
+from transdex.models.registry import POLICIES, build_policy, policy_config
 from transdex.training.loop import LoopConfig, read_metrics
 from transdex.training.policy import PolicyDataConfig, policy_train_config, train_policy
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
@@ -121,3 +122,26 @@ def test_configs_are_checked(hold_dataset: Path, tmp_path: Path):
         train_policy(base, hold_dataset, tmp_path / "run", max_steps=1)
         train_policy(dataclasses.replace(base, loop=LoopConfig(total_steps=3, batch_size=4)), hold_dataset,
                      tmp_path / "run", resume=True)
+
+
+def test_the_policy_takes_the_encoders_architecture_from_its_file(hold_dataset: Path, tmp_path: Path):
+    """An encoder.pt of another pre-training preset than the policy preset's own fits: the policy builds its
+    hand-object encoder from the file's architecture (and loads its weights)."""
+    other = dataclasses.replace(policy_config("transdex", "tiny").encoder, embed_dim=48, depth=2)
+    encoder = ReconstructionEncoder(other)
+    encoder.save(tmp_path / "encoder.pt")
+    config = tiny_run_config("transdex", tmp_path / "encoder.pt", total_steps=1)
+    summary = train_policy(config, hold_dataset, tmp_path / "run")
+    policy = Policy.from_checkpoint(summary.policy_path).model
+    assert policy.config.encoder == other
+    for name, value in encoder.state_dict().items():  # frozen: still the file's weights after training
+        torch.testing.assert_close(policy.hand_object_encoder.encoder.state_dict()[name], value)
+
+
+def test_an_encoder_that_does_not_fit_names_the_differing_fields(tmp_path: Path):
+    other = dataclasses.replace(policy_config("transdex", "tiny").encoder, embed_dim=48)
+    ReconstructionEncoder(other).save(tmp_path / "encoder.pt")
+    model = build_policy("transdex", policy_config("transdex", "tiny"))
+    with pytest.raises(ConfigError) as error:
+        model.load_pretrained_encoder(str(tmp_path / "encoder.pt"))
+    assert "embed_dim 48, expected 32" in str(error.value) and "ReconstructionConfig(" not in str(error.value)

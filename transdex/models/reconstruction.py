@@ -219,6 +219,11 @@ class ReconstructionEncoder(nn.Module):
         save_checkpoint(path, Checkpoint(kind=ENCODER_KIND, config=config_to_dict(self.config),
                                          state_dict=self.state_dict()))
 
+    @staticmethod
+    def read_config(path: str | Path) -> ReconstructionConfig:
+        """The network config of an ``encoder.pt``: the architecture a policy builds its encoder with."""
+        return config_from_dict(ReconstructionConfig, load_checkpoint(path, kind=ENCODER_KIND).config)
+
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu") -> ReconstructionEncoder:
         """Rebuild an encoder from ``encoder.pt`` (loaded with weights_only=True)."""

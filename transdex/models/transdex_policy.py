@@ -33,6 +33,7 @@ from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
 from transdex.models.scheduler import NoiseScheduler, SchedulerConfig
 from transdex.models.unet1d import ConditionalUNet1D, TemporalConv, UNet1DConfig
+from transdex.training.config import config_differences
 
 logger = logging.getLogger(__name__)
 
@@ -377,7 +378,8 @@ class TransDexPolicy(nn.Module):
         """Load the pre-training's ``encoder.pt`` into the hand-object encoder; its config must match."""
         encoder = ReconstructionEncoder.load(path, device=self.normalizer.fields[keys.STATE].min.device)
         if encoder.config != self.config.encoder:
-            raise ConfigError("encoder", f"{path}: {encoder.config}, expected {self.config.encoder}")
+            raise ConfigError("encoder", f"{path}: {config_differences(encoder.config, self.config.encoder)} (build the "
+                              "policy from the file's architecture: PolicyTrainConfig.network_config)")
         self.hand_object_encoder.encoder.load_state_dict(encoder.state_dict())
 
     def encode_frames(self, obs: Batch) -> FrameFeatures:

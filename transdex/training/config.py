@@ -32,6 +32,21 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return {f.name: _to_json(getattr(config, f.name)) for f in dataclasses.fields(config)}
 
 
+def config_differences(found: Any, expected: Any) -> str:
+    """The dotted fields where two configs of one type differ, as "field found X, expected Y; ..." (for errors
+    that must not print two whole dataclass reprs)."""
+    a, b = _flatten(config_to_dict(found)), _flatten(config_to_dict(expected))
+    return "; ".join(f"{key} {a.get(key)!r}, expected {b.get(key)!r}" for key in sorted(a.keys() | b.keys())
+                     if a.get(key) != b.get(key))
+
+
+def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        out |= _flatten(value, f"{prefix}{key}.") if isinstance(value, Mapping) else {f"{prefix}{key}": value}
+    return out
+
+
 def _to_json(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return config_to_dict(value)

@@ -14,7 +14,7 @@ weights, AdamW, schedule, data order; what ``--resume`` reads) and ``policy.pt``
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,7 @@ import torch
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
 from transdex.inference import POLICY_KIND
+from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import build_policy, policy_config
 from transdex.training.checkpoint import Checkpoint, save_checkpoint
 from transdex.training.config import apply_overrides, config_to_dict, run_config, save_config
@@ -82,6 +83,14 @@ class PolicyTrainConfig:
         """The network config: the preset with ``model_overrides`` applied."""
         return apply_overrides(policy_config(self.policy, self.preset), self.model_overrides)
 
+    def network_config(self) -> Any:
+        """``model_config`` with the pre-trained encoder's architecture read from its ``encoder.pt``: an encoder
+        from any pre-training preset fits any policy preset."""
+        config = self.model_config()
+        if self.pretrained_encoder is None:
+            return config
+        return replace(config, encoder=ReconstructionEncoder.read_config(self.pretrained_encoder))
+
 
 def policy_train_config(policy: str, preset: str = "paper",
                         pretrained_encoder: str | Path | None = None) -> PolicyTrainConfig:
@@ -137,7 +146,7 @@ def train_policy(config: PolicyTrainConfig | None, dataset_path: str | Path, run
     """
     run_dir = Path(run_dir)
     config, config_path = run_config(PolicyTrainConfig, config, run_dir, resume)
-    model_config = config.model_config()
+    model_config = config.network_config()
     reader = DatasetReader.open(dataset_path)
     val_mask = train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed)
     spec = WindowSpec.for_policy(model_config)
