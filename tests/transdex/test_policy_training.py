@@ -95,6 +95,13 @@ def test_resume_continues_the_same_loss_curve(hold_dataset: Path, tmp_path: Path
         {**r, "samples_per_s": s["samples_per_s"]} for r, s in
         zip(read_metrics(straight.metrics_path), read_metrics(resumed.metrics_path))]
     assert resumed.weights_sha256 == straight.weights_sha256
+    # policy.pt holds the weights' moving average, which the checkpoint carries across the resume.
+    exported = [Policy.from_checkpoint(run.policy_path).model.state_dict() for run in (straight, resumed)]
+    for name, value in exported[0].items():
+        torch.testing.assert_close(exported[1][name], value, rtol=0, atol=0)
+    trained = torch.load(straight.checkpoint_path, weights_only=True)
+    assert trained["ema_state_dict"] and any(not torch.equal(trained["state_dict"][k], v)
+                                             for k, v in trained["ema_state_dict"].items())
 
 
 def test_tiny_overfit_lowers_the_training_loss(hold_dataset: Path, tmp_path_factory: pytest.TempPathFactory):

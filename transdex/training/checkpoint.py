@@ -42,6 +42,7 @@ class Checkpoint:
     scheduler: dict[str, Any] = field(default_factory=dict)  # e.g. {"name": "cosine_warmup", "step": 3}
     rng: dict[str, Any] = field(default_factory=dict)  # seeds / generator states needed to continue
     data: dict[str, Any] = field(default_factory=dict)  # data-order state (seed, position)
+    ema_state_dict: dict[str, torch.Tensor] = field(default_factory=dict)  # the weights' moving average, if kept
     format_version: int = FORMAT_VERSION
 
 
@@ -52,6 +53,7 @@ def save_checkpoint(path: str | Path, checkpoint: Checkpoint) -> None:
         "format_version": checkpoint.format_version, "kind": checkpoint.kind, "config": checkpoint.config,
         "state_dict": checkpoint.state_dict, "step": checkpoint.step, "optimizer": checkpoint.optimizer,
         "scheduler": checkpoint.scheduler, "rng": checkpoint.rng, "data": checkpoint.data,
+        "ema_state_dict": checkpoint.ema_state_dict,
     }, buffer)
     write_bytes_atomic(path, buffer.getvalue())
 
@@ -77,4 +79,4 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str | torch.devic
         raise FormatError(path, "kind", f"{raw.get('kind')!r}", repr(kind) + (f" ({hint})" if hint else ""))
     return Checkpoint(kind=raw["kind"], config=raw["config"], state_dict=raw["state_dict"], step=raw["step"],
                       optimizer=raw["optimizer"], scheduler=raw["scheduler"], rng=raw["rng"], data=raw["data"],
-                      format_version=raw["format_version"])
+                      ema_state_dict=raw.get("ema_state_dict", {}), format_version=raw["format_version"])

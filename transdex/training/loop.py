@@ -37,6 +37,7 @@ from torch.nn.parallel import DistributedDataParallel
 from formats.atomic import write_bytes_atomic, write_text_atomic
 from formats.errors import ConfigError, FormatError
 from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from transdex.training.ema import EMA
 
 logger = logging.getLogger(__name__)
 
@@ -179,12 +180,13 @@ class LoopSummary:
 def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: LoopConfig, run_dir: Path,
                kind: str, config: dict[str, Any], data_state: Callable[[int], dict[str, Any]], ctx: DistContext,
                resume: bool = False, max_steps: int | None = None,
-               progress: ProgressFn | None = None) -> LoopSummary:
+               progress: ProgressFn | None = None, ema: EMA | None = None) -> LoopSummary:
     """Train ``model`` from step 0 (or from ``run_dir/checkpoint.pt`` with ``resume``) to ``max_steps``.
 
     ``max_steps`` (default ``loop.total_steps``) only stops the run early: the schedule always spans
     ``loop.total_steps``, so stopping at 3 and resuming to 6 equals one run to 6. ``data_state(step)``
     is recorded in each checkpoint (the data order is recomputed from it, never stored batch by batch).
+    ``ema`` is updated after every optimiser step and kept in the checkpoint.
     """
     run_dir = Path(run_dir)
     checkpoint_path, metrics_path, plot_path = run_dir / CHECKPOINT_NAME, run_dir / METRICS_NAME, run_dir / PLOT_NAME
@@ -198,6 +200,8 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
             raise ConfigError("config", f"differs from the one in {checkpoint_path.name}, expected the same config to resume")
         model.load_state_dict(checkpoint.state_dict)
         optimizer.load_state_dict(checkpoint.optimizer)
+        if ema is not None:
+            ema.averaged.load_state_dict(checkpoint.ema_state_dict)
         start = checkpoint.step
         if ctx.is_main:
             _truncate_metrics(metrics_path, start)
@@ -220,6 +224,8 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
         grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), clip))
         optimizer.step()
         done, window_steps = step + 1, window_steps + 1
+        if ema is not None:
+            ema.update(model, done)
         if done % loop.log_every == 0 or done == stop:
             now = time.perf_counter()
             last = _mean_over_ranks({"loss": float(result.loss.detach()), **result.metrics, "grad_norm": grad_norm}, ctx)
@@ -233,7 +239,8 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
             save_checkpoint(checkpoint_path, Checkpoint(
                 kind=kind, config=config, state_dict=model.state_dict(), step=done,
                 optimizer=optimizer.state_dict(), scheduler={"name": "cosine_warmup", "step": done},
-                rng={"seed": loop.seed, "scheme": "step_generator(seed, step, rank)"}, data=data_state(done)))
+                rng={"seed": loop.seed, "scheme": "step_generator(seed, step, rank)"}, data=data_state(done),
+                ema_state_dict={} if ema is None else ema.averaged.state_dict()))
             plot_metrics(metrics_path, plot_path)
         if progress is not None:
             progress(done, stop, last)

@@ -28,6 +28,7 @@ from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import build_policy, policy_config
 from transdex.training.checkpoint import Checkpoint, save_checkpoint
 from transdex.training.config import apply_overrides, config_to_dict, run_config, save_config
+from transdex.training.ema import EMA, EMAConfig
 from transdex.training.corpus_dataset import batch_positions, rows_at
 from transdex.training.loop import (DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult, distributed,
                                     train_loop)
@@ -65,6 +66,8 @@ class PolicyTrainConfig:
     preset: str = "paper"  # the policy's network preset: paper, fast (TransDex variants), tiny
     model_overrides: tuple[str, ...] = ()  # "field=value" applied to the preset's network config
     pretrained_encoder: str | None = None  # encoder.pt of a pre-training run; required by variants that use one
+    # The weights' moving average that validation and policy.pt use (diffusion_policy, DP3); None: the raw weights.
+    ema: EMAConfig | None = field(default_factory=EMAConfig)
     data: PolicyDataConfig = field(default_factory=PolicyDataConfig)
     optim: OptimConfig = field(default_factory=lambda: OptimConfig(lr=8e-4, weight_decay=1e-6, warmup_steps=500))
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(total_steps=50_000, batch_size=32, log_every=50,
@@ -166,18 +169,19 @@ def train_policy(config: PolicyTrainConfig | None, dataset_path: str | Path, run
         model.set_normalizer(reader.stats)
         if config.pretrained_encoder is not None and not resume:
             model.load_pretrained_encoder(config.pretrained_encoder)
+        ema = None if config.ema is None else EMA(model, config.ema)
         logger.info("training %s (%.2fM trainable parameters) on %d windows of %d episodes, %d held out; rank %d/%d",
                     config.policy, sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6, len(train),
                     int((~val_mask).sum()), int(val_mask.sum()), ctx.rank, ctx.world_size)
-        step_fn = _step_fn(config, train, val, val_samples, stop, ctx)
+        step_fn = _step_fn(config, train, val, val_samples, stop, ctx, None if ema is None else ema.averaged)
         summary = train_loop(model, step_fn, optim=config.optim, loop=config.loop, run_dir=run_dir,
                              kind=POLICY_RUN_KIND, config=config_to_dict(config),
                              data_state=lambda done: {"seed": config.loop.seed, "position": done * config.loop.batch_size
                                                       * ctx.world_size, "split_seed": config.data.split_seed},
-                             ctx=ctx, resume=resume, max_steps=max_steps, progress=progress)
+                             ctx=ctx, resume=resume, max_steps=max_steps, progress=progress, ema=ema)
         policy_path = run_dir / POLICY_NAME
         if ctx.is_main:
-            save_run_policy(policy_path, config, model, summary.step, reader, val_mask)
+            save_run_policy(policy_path, config, model if ema is None else ema.averaged, summary.step, reader, val_mask)
     train_episodes, val_episodes = np.flatnonzero(~val_mask).tolist(), np.flatnonzero(val_mask).tolist()
     steps_run = summary.step - summary.start_step
     return PolicyTrainSummary(
@@ -199,7 +203,9 @@ def _device_generator(generator: torch.Generator, device: torch.device) -> torch
 
 
 def _step_fn(config: PolicyTrainConfig, train: PolicyWindows, val: PolicyWindows, val_samples: np.ndarray,
-             stop: int, ctx: DistContext):
+             stop: int, ctx: DistContext, averaged: torch.nn.Module | None):
+    """The loop's step; ``averaged``: the EMA weights, which validation scores instead of the raw ones (as of
+    the previous update: validation runs inside the step)."""
     train_samples = np.arange(len(train), dtype=np.int64)
     batch_size, log_every = config.loop.batch_size, config.loop.log_every
 
@@ -213,7 +219,8 @@ def _step_fn(config: PolicyTrainConfig, train: PolicyWindows, val: PolicyWindows
         metrics = {"arm_loss": float(out.arm_loss.detach()), "hand_loss": float(out.hand_loss.detach())}
         done = index + 1
         if len(val_samples) and (done % log_every == 0 or done == stop):  # every logged record has val_loss
-            metrics["val_loss"] = validation_loss(getattr(model, "module", model), val, val_samples, batch_size, ctx.device)
+            scored = averaged if averaged is not None else getattr(model, "module", model)
+            metrics["val_loss"] = validation_loss(scored, val, val_samples, batch_size, ctx.device)
         return StepResult(loss=out.loss, metrics=metrics)
     return step
 
@@ -222,6 +229,7 @@ def _step_fn(config: PolicyTrainConfig, train: PolicyWindows, val: PolicyWindows
 def validation_loss(model: torch.nn.Module, windows: PolicyWindows, samples: np.ndarray, batch_size: int,
                     device: torch.device) -> float:
     """Mean training loss over fixed held-out windows, with fixed diffusion noise (comparable across steps)."""
+    was_training = model.training
     model.eval()
     generator = _device_generator(torch.Generator().manual_seed(VAL_SEED), device)
     total = 0.0
@@ -229,7 +237,7 @@ def validation_loss(model: torch.nn.Module, windows: PolicyWindows, samples: np.
         chunk = samples[first: first + batch_size]
         batch = {key: value.to(device) for key, value in windows.batch(chunk).items()}
         total += float(model.compute_loss(batch, generator).loss) * len(chunk)
-    model.train()
+    model.train(was_training)
     return total / len(samples)
 
 
