@@ -295,8 +295,12 @@ class RealSenseBag:
         info = self._first(topic, INFO_TYPE)
         k = [float(v) for v in info.K]
         width, height = int(info.width), int(info.height)
-        if width < 1 or height < 1 or not (np.isfinite(k).all() and k[0] > 0 and k[4] > 0):
-            found = f"CameraIntrinsics(width={width}, height={height}, fx={k[0]}, fy={k[4]}, cx={k[2]}, cy={k[5]})"
+        checks = {"width": width >= 1, "height": height >= 1, "fx": np.isfinite(k[0]) and k[0] > 0,
+                  "fy": np.isfinite(k[4]) and k[4] > 0, "cx": np.isfinite(k[2]), "cy": np.isfinite(k[5])}
+        values = {"width": width, "height": height, "fx": k[0], "fy": k[4], "cx": k[2], "cy": k[5]}
+        wrong = [name for name, ok in checks.items() if not ok]
+        if wrong:  # only the faulty fields: a whole intrinsics repr hides which one it is
+            found = ", ".join(f"{name} {values[name]!r}" for name in wrong)
             raise FormatError(self.path, f'topic "{topic}"', found, "a positive image size and focal lengths")
         return CameraIntrinsics(width=width, height=height, fx=k[0], fy=k[4], cx=k[2], cy=k[5])
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -124,3 +125,10 @@ def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 2
         write_chunk(path, layout, chunk, {name: np.asarray(columns[name][rows.start:rows.stop], dtype=dtype)
                                           for name, (dtype, _) in sample_arrays(n, m).items()})
     return path
+
+
+def strict_json(text: str):
+    """Parse as RFC 8259 JSON: NaN and Infinity, which Python's json accepts by default, are errors."""
+    def reject(constant: str):
+        raise ValueError(f"{constant} is not JSON")
+    return json.loads(text, parse_constant=reject)

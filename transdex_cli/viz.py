@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.table import Table
 
 from transdex_cli.common import print_json, reported_errors, stdout
 
@@ -98,4 +100,13 @@ def recon(
         else:
             view = write_recon_frame_view(checkpoint, dataset, frame, out, mask_ratio)
     scores = [dataclasses.asdict(score) for score in view.scores]
-    _report(view.path, spawn, serve, json_output, {"mask_ratio": view.mask_ratio, "samples": scores})
+    if json_output:
+        _report(view.path, spawn, serve, json_output, {"mask_ratio": view.mask_ratio, "samples": scores})
+        return
+    table = Table("row", "category", "CD-L2", "F-score", "kept queries", title=f"mask ratio {view.mask_ratio:g}")
+    for score in view.scores:
+        cd = "empty" if math.isnan(score.cd_l2) else f"{score.cd_l2:.4g}"  # no query above the threshold
+        table.add_row(str(score.row), score.category, cd, f"{score.f_score:.3f}", str(score.num_kept))
+    if view.scores:
+        stdout.print(table)
+    _report(view.path, spawn, serve, json_output)

@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from factories import strict_json
 from typer.testing import CliRunner
 
 from transdex import __version__
@@ -84,18 +85,11 @@ def test_viz_recon_needs_one_input(tmp_path: Path):
     assert result.exit_code == 1 and "give exactly one of --corpus" in result.output
 
 
-def _strict_json(text: str):
-    """Parse as RFC 8259 JSON: NaN and Infinity, which Python's json accepts by default, are errors."""
-    def reject(constant: str):
-        raise ValueError(f"{constant} is not JSON")
-    return json.loads(text, parse_constant=reject)
-
-
 def test_json_output_writes_null_for_undefined_numbers(capsys):
     from transdex_cli.common import print_json
 
     print_json({"overall": {"cd_l2": float("nan"), "num_empty": 3}, "rates": [1.5, float("inf")], "pair": (1, 2)})
-    assert _strict_json(capsys.readouterr().out) == {"overall": {"cd_l2": None, "num_empty": 3}, "rates": [1.5, None],
+    assert strict_json(capsys.readouterr().out) == {"overall": {"cd_l2": None, "num_empty": 3}, "rates": [1.5, None],
                                                      "pair": [1, 2]}
 
 
@@ -106,7 +100,7 @@ def test_json_output_writes_null_for_undefined_numbers(capsys):
 def test_every_json_output_parses_strictly(args: list[str], hold_session: Path, hold_dataset: Path, tmp_path: Path):
     result = runner.invoke(app, [a.format(session=hold_session, dataset=hold_dataset, tmp=tmp_path) for a in args])
     assert result.exit_code == 0, result.output
-    assert isinstance(_strict_json(result.stdout), dict)
+    assert isinstance(strict_json(result.stdout), dict)
 
 
 def test_eval_recon_given_the_encoder_says_to_pass_the_checkpoint(tmp_path: Path):
@@ -133,3 +127,15 @@ def test_inspect_records_a_motive_take_shorter_than_its_header(tmp_path: Path, h
     frames = mocap["frames"]
     assert mocap["warnings"] == [f'mocap.csv: line 1, "Total Exported Frames": {frames + 2} but the file has '
                                  f"{frames} frame lines; read the {frames}"]
+
+
+@pytest.mark.parametrize("task,reason", [("pour", "never_grasped"), ("shake", "never_grasped"), ("rotate", "timeout")])
+def test_a_recording_shorter_than_the_experts_phases_is_judged(task: str, reason: str, tmp_path: Path, small_rig: Path):
+    """2 s is before pour's and shake's grasps and cuts rotate's strokes short: the session is written and
+    judged on what happened, never a traceback."""
+    result = runner.invoke(app, ["sim", "record", "--task", task, "--seconds", "2", "--out", str(tmp_path / "s"),
+                                 "--rig", str(small_rig), "--camera-rate", "5", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = strict_json(result.stdout)
+    assert (summary["success"], summary["reason"]) == (False, reason) and summary["sim_seconds"] == 2.0
+    assert (tmp_path / "s" / "session.json").is_file()

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from factories import write_toy_corpus
+from factories import strict_json, write_toy_corpus
 from tests.transdex.test_policy_training import one_thread  # noqa: F401 (autouse: one torch thread)
 from tests.transdex.test_training_loop import tiny_config
 from tests.transdex.viz.viz_factories import rrd_verify
@@ -103,3 +103,11 @@ def test_train_pretrain_json_and_eval_recon_bad_checkpoint(tmp_path: Path):
     result = runner.invoke(app, ["eval", "recon", "--checkpoint", str(tmp_path / "pre" / "encoder.pt"),
                                  "--corpus", str(corpus)])
     assert result.exit_code == 1 and result.output.strip().startswith("error: encoder.pt: kind:")
+    result = runner.invoke(app, ["eval", "recon", "--checkpoint", str(tmp_path / "pre" / "checkpoint.pt"),
+                                 "--corpus", str(corpus), "--max-samples", "4", "--no-sweep", "--json"])
+    assert result.exit_code == 0, result.output
+    assert "samples" in json.dumps(strict_json(result.stdout))  # RFC 8259: an empty reconstruction's CD is null
+    result = runner.invoke(app, ["viz", "recon", "--checkpoint", str(tmp_path / "pre" / "checkpoint.pt"),
+                                 "--corpus", str(corpus), "--index", "0", "--index", "1", "--out", str(tmp_path / "r.rrd")])
+    assert result.exit_code == 0, result.output
+    assert "CD-L2" in result.stdout and "{" not in result.stdout and result.stdout.strip().endswith("r.rrd")

@@ -47,7 +47,8 @@ def write_bag(path: Path, n: int = 6, compression: str | None = "lz4", depth_sca
 
 
 def raw_bag(
-    path: Path, images: list[tuple[str, int, str, int, int]], topics: tuple[str, ...] = (DEPTH_TOPIC, COLOR_TOPIC)
+    path: Path, images: list[tuple[str, int, str, int, int]], topics: tuple[str, ...] = (DEPTH_TOPIC, COLOR_TOPIC),
+    fx: float = 4.0,
 ) -> None:
     """A bag written with bare rosbags: camera_info 4x3 on both streams, then ``(topic, stamp_ns, encoding, h, w)`` images."""
     t = STORE.types
@@ -66,7 +67,7 @@ def raw_bag(
                 width=4,
                 distortion_model="",
                 D=np.zeros(0),
-                K=np.array([4.0, 0, 2, 0, 4, 1.5, 0, 0, 1]),
+                K=np.array([fx, 0, 2, 0, 4, 1.5, 0, 0, 1]),
                 R=np.eye(3).ravel(),
                 P=np.zeros(12),
                 binning_x=0,
@@ -216,6 +217,12 @@ def test_rejects_image_shape_unlike_camera_info(tmp_path: Path) -> None:
     images[2] = (COLOR_TOPIC, 10**9, "rgb8", 3, 5)
     raw_bag(tmp_path / "cam.bag", images)
     expected = f'cam.bag: "{COLOR_TOPIC}" message 0: 5x3 image, step 15, 45 bytes, big-endian 0, expected 4x3, step 12, 36 bytes, little-endian (camera_info)'
+    assert fault(tmp_path / "cam.bag") == expected
+
+
+def test_bad_intrinsics_name_only_the_faulty_field(tmp_path: Path) -> None:
+    raw_bag(tmp_path / "cam.bag", good_images(), fx=0.0)
+    expected = f'cam.bag: topic "{DEPTH_INFO_TOPIC}": fx 0.0, expected a positive image size and focal lengths'
     assert fault(tmp_path / "cam.bag") == expected
 
 
