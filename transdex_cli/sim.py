@@ -21,6 +21,9 @@ def record(
     camera_rate: Annotated[float | None, typer.Option(min=0.1, help="Camera rate (Hz); default: the rig's 30 Hz.")] = None,
     rig: Annotated[Path | None, typer.Option(exists=True, dir_okay=False, help="Rig profile; default: the shipped rig.")] = None,
     bag_compression: Annotated[str, typer.Option(help="Camera bag chunk compression: lz4, bz2 or none.")] = "lz4",
+    perturb: Annotated[float, typer.Option(min=0.0, help="DART recoveries: std (m) of a smooth offset pushed onto the "
+                                                         "executed EE position; the expert's commands are recorded. "
+                                                         "Simulation only.")] = 0.0,
     json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
 ) -> None:
     """Record one session of a scripted expert in raw session format v1.
@@ -30,12 +33,16 @@ def record(
         transdex sim record --task pour --out out/pour-seed0 --seed 0
 
         transdex sim record --task rotate --out out/rotate-seed3 --seed 3 --camera-rate 10 --json
+
+        transdex sim record --task pour --out out/pour-dart-seed5 --seed 5 --perturb 0.01
     """
+    from transdex.sim.perturbation import PerturbationConfig
     from transdex.sim.recorder import RecordConfig, record_session
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
         summary = record_session(task, out, seed, RecordConfig(
-            seconds=seconds, camera_rate_hz=camera_rate, bag_compression=None if bag_compression == "none" else bag_compression), rig,
+            seconds=seconds, camera_rate_hz=camera_rate, bag_compression=None if bag_compression == "none" else bag_compression,
+            perturbation=PerturbationConfig(position_std_m=perturb) if perturb > 0 else None), rig,
                                  progress=lambda t, total: progress(f"{task} seed {seed} (sim s)", round(t, 1), total))
     result = summary.to_dict()
     if json_output:

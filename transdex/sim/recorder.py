@@ -31,6 +31,7 @@ from transdex.geometry.transforms import pose6_from_matrix
 from transdex.sim.experts.base import Command, Expert, Outcome
 from transdex.sim.experts.registry import make_expert
 from transdex.sim.operator_model import OperatorNoiseConfig, glove_from_hand, mocap_from_ee, occlusion_mask
+from transdex.sim.perturbation import PerturbationConfig, PerturbedExpert
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 from transdex.sim.sensors import RigSensors, SensorConfig
@@ -38,7 +39,7 @@ from transdex.sim.sensors import RigSensors, SensorConfig
 logger = logging.getLogger(__name__)
 
 SESSION_START = "2026-01-01T09:00:00Z"  # fixed: the same seed gives the same bytes
-SEED_STREAMS = ("expert", "clock", "tactile", "glove", "mocap", "occlusion", "depth", "jitter")  # never reorder
+SEED_STREAMS = ("expert", "clock", "tactile", "glove", "mocap", "occlusion", "depth", "jitter", "perturbation")  # never reorder
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,9 @@ class RecordConfig:
     bag_compression: str | None = "lz4"  # "bz2" for the shipped samples (half the size, slower to write)
     operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    # DART-style recoveries (transdex.sim.perturbation): executed commands pushed off the expert's, which are
+    # recorded; None records the expert as it is.
+    perturbation: PerturbationConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -144,13 +148,16 @@ def record_session(
              for c in rig.cameras}
 
         sensors = RigSensors(scene, transparent, config.sensors, rngs["tactile"], rngs["depth"])
+        perturbed = None if config.perturbation is None else PerturbedExpert(expert, config.perturbation, rngs["perturbation"])
         bags = {c.name: RealSenseBagWriter.create(
             staging / "cameras" / f"{c.name}.bag", c.intrinsics,
             c.depth_scale_m, compression=config.bag_compression) for c in rig.cameras}
         tactile_writer = TactileLogWriter.create(
             staging / "tactile.tactile", [p.name for p in rig.tactile.pads], [p.taxel_count for p in rig.tactile.pads])
 
-        def hook(t: float, scene: RigScene, command: Command) -> None:
+        def hook(t: float, scene: RigScene, executed: Command) -> None:
+            # The robot log, glove and mocap hold what the operator commanded, not a perturbation's push.
+            command = executed if perturbed is None or perturbed.intended is None else perturbed.intended
             stamp = schedules["robot"].due(t)
             if stamp is not None:
                 ee6 = pose6_from_matrix(command.base_from_ee, rig.ee_reference)
@@ -174,7 +181,8 @@ def record_session(
                     counts[name] += 1
 
         try:
-            run(scene, expert, duration, [hook], progress=None if progress is None else (lambda t: progress(t, duration)))
+            run(scene, expert if perturbed is None else perturbed, duration, [hook],
+                progress=None if progress is None else (lambda t: progress(t, duration)))
         finally:
             for bag in bags.values():
                 bag.close()
@@ -196,6 +204,8 @@ def record_session(
                      for name, (kind, path, rate) in stream_files.items()},
             notes=f"simulated by transdex sim record; outcome: {outcome.reason}",
             source={"simulator": "pybullet", "seed": seed, "score": outcome.score, "reason": outcome.reason,
+                    **({} if config.perturbation is None else {"perturbation_std_m": config.perturbation.position_std_m,
+                                                              "perturbation_time_constant_s": config.perturbation.time_constant_s}),
                     **{f"{o.role}_{k}": v for o in expert.objects for k, v in o.description.items()}},
         )
         write_manifest(staging, manifest)

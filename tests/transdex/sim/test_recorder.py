@@ -31,3 +31,29 @@ def test_same_seed_same_bytes(tmp_path: Path, small_rig: Path, hold_session: Pat
 def test_other_seed_other_session(tmp_path: Path, small_rig: Path, hold_session: Path):
     other = record_hold_session(tmp_path / "other", small_rig, seed=1)
     assert _digest(other)["robot.csv"] != _digest(hold_session)["robot.csv"]
+
+
+def test_dart_perturbation_pushes_the_robot_and_records_the_experts_command(tmp_path: Path, small_rig: Path):
+    """With recoveries on, the arm is pushed ~1 cm off the (constant) commanded pose while the robot log keeps
+    the expert's command; without, the arm holds it."""
+    import numpy as np
+
+    from factories import HoldExpert
+    from formats.rig import read_rig
+    from formats.robot_csv import read_robot_csv
+    from transdex.robot.assembly import RobotModel
+    from transdex.sim.perturbation import PerturbationConfig
+    from transdex.sim.recorder import RecordConfig, record_session
+
+    rig = read_rig(small_rig)
+    model = RobotModel.from_rig(rig)
+    offsets = {}
+    for name, perturbation in (("still", None), ("pushed", PerturbationConfig(position_std_m=0.01, time_constant_s=0.3))):
+        record_session("pour", tmp_path / name, 0, RecordConfig(camera_rate_hz=5.0, perturbation=perturbation), small_rig,
+                       expert=HoldExpert(2.0))
+        log = read_robot_csv(tmp_path / name / "robot.csv", rig.joint_names, rig.hand_action_joints)
+        assert np.ptp(log.target_ee, axis=0).max() < 1e-9  # the expert's own constant command
+        reached = model.link_pose(log.joint_positions, rig.ee_link)[:, :3, 3]
+        offsets[name] = np.linalg.norm(reached - log.target_ee[:, :3], axis=1)[len(reached) // 4:]  # after settling
+    assert np.median(offsets["still"]) < 0.002
+    assert 0.004 < np.median(offsets["pushed"]) < 0.03
