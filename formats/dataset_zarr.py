@@ -38,13 +38,13 @@ from formats.rig import Rig, rig_from_document
 from formats.schema import check_numbers
 from formats.stats import STAT_NAMES, RunningStats, stats_to_dict
 from formats.zarr_read import open_group, read_array
-from transdex.keys import EPISODE_ENDS
 
 logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 ATTRIBUTE = "transdex_dataset"  # the one entry of the root group's attributes
 META = "meta"
+EPISODE_ENDS = "episode_ends"  # meta/episode_ends: cumulative exclusive ends, as diffusion_policy's ReplayBuffer
 EPISODE_FIELDS = ("index", "source_session", "task", "success", "source_checksum", "num_frames", "extra")
 _KEY_PATTERN = re.compile(r"[A-Za-z0-9_]+")
 _STATS_BLOCK_BYTES = 32 * 2**20  # frames read per step of the statistics pass: memory bound, not dataset-sized

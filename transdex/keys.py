@@ -25,7 +25,6 @@ GLOVE_VALID = "glove_valid"
 MOCAP = "mocap"
 MOCAP_VALID = "mocap_valid"
 TIMESTAMP = "timestamp"
-EPISODE_ENDS = "episode_ends"
 
 # Stream names inside a raw session (manifest `streams.<name>`).
 STREAM_ROBOT = "robot"

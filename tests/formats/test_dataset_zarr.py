@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import zarr
 
-from formats.dataset_zarr import ATTRIBUTE, DatasetReader, DatasetWriter, EpisodeInfo, Feature
+from formats.dataset_zarr import ATTRIBUTE, EPISODE_ENDS, DatasetReader, DatasetWriter, EpisodeInfo, Feature
 from formats.errors import FormatError
-from transdex.keys import ACTION, EPISODE_ENDS, FORCE_IMAGE, GLOBAL_CLOUD_ZARR, STATE
+from transdex.keys import ACTION, FORCE_IMAGE, GLOBAL_CLOUD_ZARR, STATE
 
 SHAPE_META = {
     GLOBAL_CLOUD_ZARR: ((16, 6), "float32"),

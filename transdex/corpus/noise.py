@@ -2,7 +2,7 @@
 
 The paper adds noise to the object points and varies its direction, percentage and magnitude. Three
 failure modes of stereo depth on glass (ClearGrasp, TransCG: nearly every transparent pixel is
-missing or wrong, facts.md) are modelled directly on the points, in this order:
+missing or wrong, docs/sources.md) are modelled directly on the points, in this order:
 
 1. Missing regions: one to three blobs of the surface read nothing. The points nearest to each blob
    centre are dropped; to keep the cloud's size n fixed, the holes are refilled with copies of the

@@ -44,7 +44,7 @@ DEFAULT_SWEEP = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 @dataclass(frozen=True)
 class ReconEvalConfig:
-    """How a reconstruction is made and scored (defaults: the authors' metric, facts.md)."""
+    """How a reconstruction is made and scored (defaults: the authors' metric, docs/sources.md)."""
 
     num_queries: int = 100_000  # authors: 100k uniform queries
     threshold: float = 0.45  # authors: keep sigmoid > 0.45

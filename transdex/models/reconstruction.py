@@ -41,7 +41,7 @@ ENCODER_KIND = "reconstruction_encoder"
 
 @dataclass(frozen=True)
 class ReconstructionConfig:
-    """Sizes and loss settings of the pre-training network (defaults: the authors' code, facts.md)."""
+    """Sizes and loss settings of the pre-training network (defaults: the authors' code, docs/sources.md)."""
 
     num_points: int = 1024  # points of the input cloud after the loader's FPS
     num_groups: int = 64  # c, FPS centres
@@ -89,7 +89,7 @@ class ReconstructionConfig:
 
 
 def paper() -> ReconstructionConfig:
-    """The authors' sizes and losses: 384-d, 12 blocks, focal BCE, MoCo (facts.md)."""
+    """The authors' sizes and losses: 384-d, 12 blocks, focal BCE, MoCo (docs/sources.md)."""
     return ReconstructionConfig(focal=True, contrastive="moco")
 
 

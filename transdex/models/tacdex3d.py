@@ -23,8 +23,6 @@ from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
 from transdex.models.transdex_policy import PointCloudEncoder, mlp
 
-TAXEL_POSITIONS = "taxel_positions"  # (B, T, 660, 3) m, robot base frame; to move into transdex/keys.py
-
 
 @dataclass(frozen=True)
 class TacDex3DConfig(DP3Config):
@@ -105,4 +103,4 @@ class TacDex3DPolicy(DP3Policy):
     def encode_points(self, flat: Mapping[str, torch.Tensor]) -> torch.Tensor:
         forces = self.normalizer.normalize(keys.TACTILE_FORCES, flat[keys.TACTILE_FORCES])  # (B*T, 660, 3)
         return torch.cat([self.point_encoder.cloud(flat[keys.GLOBAL_CLOUD_ZARR]),
-                          self.point_encoder.graph(forces, flat[TAXEL_POSITIONS])], dim=-1)  # (B*T, F)
+                          self.point_encoder.graph(forces, flat[keys.TAXEL_POSITIONS])], dim=-1)  # (B*T, F)

@@ -102,7 +102,7 @@ class TransDexConfig:
 
 
 def paper() -> TransDexConfig:
-    """The authors' sizes (facts.md): 384-d tokens, 6 rounds, hand UNet [256, 512, 1024], 100 / 10 DDIM steps."""
+    """The authors' sizes (docs/sources.md): 384-d tokens, 6 rounds, hand UNet [256, 512, 1024], 100 / 10 DDIM steps."""
     return TransDexConfig()
 
 

@@ -20,8 +20,6 @@ from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
 from transdex.models.transdex_policy import PointCloudEncoder
 
-TACTILE_POINT_FORCES = "tactile_point_forces"  # (B, T, 50, 3) N; to move into transdex/keys.py
-
 
 @dataclass(frozen=True)
 class ViTac3DConfig(DP3Config):
@@ -43,12 +41,12 @@ class ViTac3DPolicy(DP3Policy):
     """DP3Policy whose point encoder reads the visuo-tactile cloud (B*T, p + 50, 7)."""
 
     def build_point_encoder(self, fields: dict[str, tuple[int, Mode]]) -> PointCloudEncoder:
-        fields[TACTILE_POINT_FORCES] = (3, "min_max")
+        fields[keys.TACTILE_POINT_FORCES] = (3, "min_max")
         return PointCloudEncoder(self.config.point_channels, self.config.encoder_dims, self.config.point_feature_dim)
 
     def encode_points(self, flat: Mapping[str, torch.Tensor]) -> torch.Tensor:
         visual = flat[keys.GLOBAL_CLOUD_ZARR]  # (B*T, p, 6) xyz + rgb
-        force = self.normalizer.normalize(TACTILE_POINT_FORCES, flat[TACTILE_POINT_FORCES])  # (B*T, 50, 3)
+        force = self.normalizer.normalize(keys.TACTILE_POINT_FORCES, flat[keys.TACTILE_POINT_FORCES])  # (B*T, 50, 3)
         tactile_mask = flat[keys.TACTILE_POINTS_MASK]  # (B*T, 50)
         zeros, ones = visual[..., :1] * 0, torch.ones_like(force[..., :1])
         cloud = torch.cat([torch.cat([visual, zeros], dim=-1),  # [xyz, rgb, 0]

@@ -7,7 +7,7 @@ axis; this matches ``transdex.geometry.pointcloud``'s back-projection.
 
 The OpenGL matrices pybullet wants are built from the intrinsics exactly, principal point offset
 included; the depth buffer is turned into metric z-depth (along the optical axis, not along the ray).
-TinyRenderer works in DIRECT mode and takes about 19 ms for a 640x480 frame (facts.md).
+TinyRenderer works in DIRECT mode and takes about 19 ms for a 640x480 frame (docs/sources.md).
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ class TransparentCorruptionConfig:
     """
 
     # Share of glass pixels corrupted at severity s is s * corrupt_fraction: ClearGrasp / TransCG
-    # treat all transparent pixels as wrong (facts.md), so 1.0.
+    # treat all transparent pixels as wrong (docs/sources.md), so 1.0.
     corrupt_fraction: float = 1.0
     # Of the corrupted pixels, the share that read nothing; the rest read a wrong depth. Real D435
     # frames of glassware show both in similar amounts (ClearGrasp Fig. 2, TransCG Fig. 1).

@@ -3,7 +3,7 @@
 Each contact on a link that carries a pad is expressed in the pad frame; contacts near the pad's
 surface spread their force over nearby taxels with a Gaussian kernel (an elastomer skin spreads a
 point load over a few millimetres), then sensor noise and saturation are applied at the ranges of
-the PaXini arrays (facts.md: Fx, Fy in [-15, 15] N, Fz in [0, 25] N).
+the PaXini arrays (docs/sources.md: Fx, Fy in [-15, 15] N, Fz in [0, 25] N).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ class TactileNoiseConfig:
     max_surface_distance_m: float = 0.006  # contacts farther than this from the pad plane are not sensed
     noise_std_n: float = 0.02  # per-taxel Gaussian noise, the order of a PaXini's resolution
     deadband_n: float = 0.03  # readings below this are reported as zero, as a driver's threshold does
-    force_min_n: tuple[float, float, float] = (-15.0, -15.0, 0.0)  # facts.md, PaXini ranges
+    force_min_n: tuple[float, float, float] = (-15.0, -15.0, 0.0)  # docs/sources.md, PaXini ranges
     force_max_n: tuple[float, float, float] = (15.0, 15.0, 25.0)
 
 

@@ -50,7 +50,7 @@ class PretrainConfig:
 
 
 def paper() -> PretrainConfig:
-    """The authors' settings: 384-d x 12 encoder, 1000 + 7200 queries, focal + MoCo, AdamW 5e-4 (facts.md)."""
+    """The authors' settings: 384-d x 12 encoder, 1000 + 7200 queries, focal + MoCo, AdamW 5e-4 (docs/sources.md)."""
     return PretrainConfig(model=reconstruction.paper(), data=CorpusDataConfig(),
                           optim=OptimConfig(lr=5e-4, weight_decay=0.05, warmup_steps=1000),
                           loop=LoopConfig(total_steps=100_000, batch_size=32, log_every=50, checkpoint_every=1000))

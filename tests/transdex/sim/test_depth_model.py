@@ -12,7 +12,7 @@ from transdex.sim.depth_model import (
     tint_glass,
 )
 
-FOCAL_PX = 444.0  # D435 depth at 848 px over 87 degrees: the focal length behind facts.md's numbers
+FOCAL_PX = 444.0  # D435 depth at 848 px over 87 degrees: the focal length behind the numbers in docs/sources.md
 HEIGHT, WIDTH = 480, 640
 
 
