@@ -26,7 +26,6 @@ a grasp holds is known before any physics runs.
 
 from __future__ import annotations
 
-import logging
 import tempfile
 import time
 from collections import OrderedDict
@@ -51,8 +50,6 @@ from transdex.sim.glass_body import (
     glass_urdf,
 )
 from transdex.sim.glassware import GlassSpec, closed_profile, glass_mesh, rim_height
-
-logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 PALM = "palm"

@@ -21,7 +21,6 @@ Distances use scipy's cKDTree. Labels are int8: 1 object, 0 not object, -1 ignor
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from typing import Literal
 
@@ -31,8 +30,6 @@ from scipy.spatial import cKDTree
 
 from formats.errors import ConfigError
 from transdex.geometry.fps import farthest_point_sample
-
-logger = logging.getLogger(__name__)
 
 POSITIVE, NEGATIVE, IGNORED = 1, 0, -1
 

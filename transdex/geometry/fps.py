@@ -20,14 +20,11 @@ keep their own zero-padding plus ``tactile_points_mask``; that is a different ar
 
 from __future__ import annotations
 
-import logging
 import math
 
 import fpsample
 import numpy as np
 import numpy.typing as npt
-
-logger = logging.getLogger(__name__)
 
 # k-d line tree height for 2**17 points and more; fpsample's notes suggest 5-7 for medium and 9 for
 # large clouds, and on 100k points h=7 measured fastest (20 ms vs 25 ms for h=5 and h=9).

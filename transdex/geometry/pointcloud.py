@@ -8,15 +8,12 @@ the pixel at (cx, cy) back-projects onto the optical axis.
 
 from __future__ import annotations
 
-import logging
 
 import numpy as np
 import numpy.typing as npt
 
 from formats.camera import CameraIntrinsics
 from transdex.geometry.transforms import invert_pose, transform_points
-
-logger = logging.getLogger(__name__)
 
 # D435 minimum depth at 848x480 is about 0.2 m; below 0.1 m readings are noise (RealSense datasheet).
 DEFAULT_MIN_DEPTH_M = 0.1

@@ -18,7 +18,6 @@ is the part the policy keeps (``encoder.pt``).
 from __future__ import annotations
 
 import copy
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -33,8 +32,6 @@ from transdex.geometry.grouping import gather_points, group_patches
 from transdex.models.attention import Block
 from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.training.config import config_from_dict, config_to_dict
-
-logger = logging.getLogger(__name__)
 
 ENCODER_KIND = "reconstruction_encoder"
 

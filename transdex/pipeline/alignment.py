@@ -18,13 +18,10 @@ merged ``Gap`` intervals per stream; interpolated values there are NaN.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-
-logger = logging.getLogger(__name__)
 
 # 1.5 periods: timestamp jitter of half a period passes, and nearest alignment bridges one dropped
 # sample (every frame stays within one period of a sample); longer holes become gaps.

@@ -12,7 +12,6 @@ TinyRenderer works in DIRECT mode and takes about 19 ms for a 640x480 frame (doc
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -23,8 +22,6 @@ import pybullet
 from formats.camera import CameraIntrinsics
 from formats.errors import ConfigError
 from transdex.geometry.transforms import invert_pose
-
-logger = logging.getLogger(__name__)
 
 # OpenGL camera axes (x right, y up, z backward) expressed in the OpenCV optical frame.
 _OPENCV_FROM_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])

@@ -11,7 +11,6 @@ numpy and scipy.ndimage only; a 640x480 frame takes a few milliseconds.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,8 +18,6 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from formats.errors import ConfigError
-
-logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

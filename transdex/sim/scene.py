@@ -8,7 +8,6 @@ targets for the hand, both tracked by joint position controllers.
 
 from __future__ import annotations
 
-import logging
 import tempfile
 from dataclasses import dataclass
 
@@ -21,8 +20,6 @@ from transdex.geometry.transforms import matrix_from_quat, quat_from_matrix
 from transdex.robot.assembly import RobotModel
 from transdex.sim.camera import CameraRender, render_camera
 from transdex.sim.tactile_model import Contact, contacts_from_pybullet
-
-logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

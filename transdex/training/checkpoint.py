@@ -9,7 +9,6 @@ loader given the wrong file says so in one line.
 from __future__ import annotations
 
 import io
-import logging
 import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,8 +18,6 @@ import torch
 
 from formats.atomic import write_bytes_atomic
 from formats.errors import FormatError
-
-logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 # (found, wanted) -> what to pass instead, for the mix-ups a user makes between a run's two files.

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -19,8 +18,6 @@ from typing import Any, TypeVar
 
 from formats.atomic import write_text_atomic
 from formats.errors import ConfigError
-
-logger = logging.getLogger(__name__)
 
 T = TypeVar("T")
 

@@ -19,7 +19,6 @@ batches do not depend on the number of processes, and a resumed run replays them
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,8 +31,6 @@ from formats.corpus_zarr import open_corpus
 from formats.errors import ConfigError, FormatError
 from transdex.corpus.queries import QueryConfig, make_queries
 from transdex.geometry.fps import farthest_point_sample
-
-logger = logging.getLogger(__name__)
 
 SPLIT_CODES = {"train": (0,), "val": (1,), "test_unseen_shapes": (2,), "test_unseen_category": (3,), "test": (2, 3)}
 

@@ -11,14 +11,11 @@ global generator.
 
 from __future__ import annotations
 
-import logging
 
 import numpy as np
 import numpy.typing as npt
 
 from formats.errors import ConfigError
-
-logger = logging.getLogger(__name__)
 
 
 def window_offsets(obs_T: int, horizon: int, action_offset: int) -> npt.NDArray[np.int64]:

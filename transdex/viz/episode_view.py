@@ -30,7 +30,7 @@ import rerun as rr
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, TransDexError
-from formats.rig import Rig, read_rig
+from formats.rig import Rig
 from transdex import keys
 from transdex.robot.assembly import RobotModel
 from transdex.viz.blueprints import TACTILE_ROOT, episode_blueprint
