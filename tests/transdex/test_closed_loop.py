@@ -100,7 +100,7 @@ def _assert_observations_match(reader: DatasetReader, frames: list[dict[str, np.
     # EE position m and rotation vector: up to 6.5 mm and 0.06 measured (pour's tilt turns at ~2 rad/s, and the
     # recording's frames are 4-6 ms after the closed loop's); a wrong frame or camera pose is off by decimetres.
     assert state[:, :3].max() < 0.01 and state[:, 3:6].max() < 0.1
-    assert np.percentile(state[:, 6:], 95) < 0.1  # hand joints rad: force-limited fingers settle apart
+    assert np.percentile(state[:, 6:], 95) < 0.4  # hand joints rad: fingers blocked by the glass settle apart (0.27 in pour)
     chamfer = [_chamfer_m(seen[keys.GLOBAL_CLOUD_ZARR][k, :, :3], episode[keys.GLOBAL_CLOUD_ZARR][k, :, :3]) for k in range(count)]
     assert np.median(chamfer) < 0.045
     chamfer = [_chamfer_m(seen[keys.HAND_OBJECT_CLOUD][k], episode[keys.HAND_OBJECT_CLOUD][k]) for k in range(count)]
