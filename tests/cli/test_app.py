@@ -139,3 +139,10 @@ def test_a_recording_shorter_than_the_experts_phases_is_judged(task: str, reason
     summary = strict_json(result.stdout)
     assert (summary["success"], summary["reason"]) == (False, reason) and summary["sim_seconds"] == 2.0
     assert (tmp_path / "s" / "session.json").is_file()
+
+
+def test_sim_experts_json():
+    result = runner.invoke(app, ["sim", "experts", "--task", "rotate", "--seeds", "1", "--json"])
+    assert result.exit_code == 0, result.output
+    report = strict_json(result.stdout)
+    assert (report["seeds"], report["successes"], report["outcomes"][0]["reason"]) == (1, 1, "rotated")

@@ -71,11 +71,13 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
     reports = []
     for out in ("a", "b"):
         result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--sim", "shake",
-                                     "--episodes", "1", "--seed", "7", "--out", str(tmp_path / out), "--json"])
+                                     "--episodes", "1", "--seed", "7", "--time-limit", "1.0", "--out", str(tmp_path / out),
+                                     "--json"])
         assert result.exit_code == 0, result.output
         reports.append(json.loads(result.stdout))
     report = reports[0]
     assert report["task"] == "shake" and report["setting"] == "seen" and len(report["episodes"]) == 1
+    assert report["extra"]["time_limit"] == 1.0
     episode = report["episodes"][0]
     assert episode["seed"] == 7 and episode["reason"] in ("never_grasped", "dropped", "too_small", "not_shaken", "shaken")
     assert 0.0 <= report["success_ci95"][0] <= report["success_rate"] <= report["success_ci95"][1] <= 1.0

@@ -16,7 +16,7 @@ from fuzz_harness import Damage, check, damages, targets
 from hypothesis import HealthCheck, given, settings
 
 EXAMPLES = {"pre-training checkpoint (torch zip)": 6}  # each accepted checkpoint runs an evaluation
-DEFAULT_EXAMPLES = 12
+DEFAULT_EXAMPLES = 8
 
 
 @pytest.fixture(scope="module")

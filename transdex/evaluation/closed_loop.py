@@ -78,6 +78,8 @@ STRONG_DEPTH = SensorConfig(
     corruption=TransparentCorruptionConfig(severity_range=(0.9, 1.0), edge_width_px=6.0, refraction_shift_px=12.0),
 )
 Z_95 = 1.959963984540054  # two-sided 95% normal quantile
+# The observations that need the cameras: a policy reading none of them (a state-only one, a replay) skips rendering.
+CAMERA_KEYS = frozenset({keys.GLOBAL_CLOUD_ZARR, keys.HAND_OBJECT_CLOUD, keys.HAND_OBJECT_CLOUD_VISION})
 
 
 @dataclass(frozen=True)
@@ -211,14 +213,18 @@ class PolicyController:
         link_poses = robot.link_poses(q[None])
         taxel_positions, _ = robot.taxel_model.taxels(link_poses)
         forces = self.sensors.tactile_forces(link_poses[0], taxel_positions[0])
-        images = [CameraFrame(c.name, *self.sensors.camera_frame(c)) for c in rig.cameras]
-        cloud = self.builder.clouds(images, link_poses[0], taxel_positions[0], forces)
-        frame = {
-            keys.GLOBAL_CLOUD_ZARR: cloud.global_cloud, keys.HAND_OBJECT_CLOUD: cloud.hand_object_cloud,
-            keys.HAND_OBJECT_CLOUD_VISION: cloud.hand_object_cloud_vision,
-            keys.TACTILE_POINTS: cloud.tactile_points, keys.TACTILE_POINTS_MASK: cloud.tactile_points_mask,
-            keys.TACTILE_POINT_FORCES: cloud.tactile_point_forces, keys.TACTILE_FORCES: forces,
-            keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),
+        frame: dict[str, Any] = {}
+        if self.log is not None or CAMERA_KEYS & set(self.keys_read):  # render only for a reader of the clouds
+            images = [CameraFrame(c.name, *self.sensors.camera_frame(c)) for c in rig.cameras]
+            cloud = self.builder.clouds(images, link_poses[0], taxel_positions[0], forces)
+            frame |= {keys.GLOBAL_CLOUD_ZARR: cloud.global_cloud, keys.HAND_OBJECT_CLOUD: cloud.hand_object_cloud,
+                      keys.HAND_OBJECT_CLOUD_VISION: cloud.hand_object_cloud_vision}
+            tactile = cloud.tactile_points, cloud.tactile_points_mask, cloud.tactile_point_forces
+        else:
+            tactile = self.builder.tactile_points(taxel_positions[0], forces)
+        frame |= {
+            keys.TACTILE_POINTS: tactile[0], keys.TACTILE_POINTS_MASK: tactile[1], keys.TACTILE_POINT_FORCES: tactile[2],
+            keys.TACTILE_FORCES: forces, keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),
             keys.FORCE_IMAGE: force_images(rig, forces[None])[0], keys.STATE: states(rig, robot, q[None])[0],
         }
         chunk = self.policy.step({key: frame[key] for key in self.keys_read})
