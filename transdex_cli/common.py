@@ -8,7 +8,7 @@ import logging
 import math
 import sys
 from collections.abc import Callable, Iterator
-from typing import Any, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
@@ -52,10 +52,7 @@ def _defined(value: Any) -> Any:
     return value
 
 
-def not_landed(command: str, issue: int) -> NoReturn:
-    """Say in one line that a command's issue has not landed yet, and exit 2 (no fake output)."""
-    stderr.print(f"transdex {command}: not available yet (tracked in issue #{issue})", highlight=False)
-    raise typer.Exit(code=2)
+Json = Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")]
 
 
 def setup_logging(verbose: bool) -> None:

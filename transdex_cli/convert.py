@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import print_json, progress_bars, reported_errors, stderr, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stderr, stdout
 
 
 class Source(str, Enum):
@@ -28,7 +28,7 @@ def convert(
     workers: Annotated[int, typer.Option(min=1, help="Processes computing clouds.")] = 1,
     append: Annotated[bool, typer.Option("--append", help="Add sessions to an existing dataset; ones already in it are skipped.")] = False,
     zarr_format: Annotated[int, typer.Option("--zarr-format", min=2, max=3, help="zarr on-disk format (2: DP3 loaders).")] = 2,
-    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+    json_output: Json = False,
     source: Annotated[Source, typer.Option("--from", help="Folder layout: auto-detect, raw session, or the authors' "
                                            "processed episodes (docs/formats/authors-layout.md).")] = Source.auto,
     task: Annotated[str, typer.Option("--task", help="Task of the authors' episodes (their files do not name it).")] = "unknown",

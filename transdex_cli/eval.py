@@ -7,12 +7,11 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import print_json, progress_bars, reported_errors, stderr, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stderr, stdout
 
 app = typer.Typer(help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True)
 
 
-Json = Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")]
 Device = Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1.")]
 
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import print_json, progress_bars, reported_errors, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout
 
 
 def gen_pretrain(
@@ -21,7 +21,7 @@ def gen_pretrain(
     resume: Annotated[bool, typer.Option("--resume", help="Continue an interrupted run: done chunks are kept.")] = False,
     depth_view: Annotated[bool, typer.Option("--depth-view", help="Object points from a rendered depth view through "
                                              "the simulated D435 instead of surface sampling plus point noise.")] = False,
-    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+    json_output: Json = False,
 ) -> None:
     """Generate the pre-training corpus: simulated hand grasps of glassware, noisy clouds, ground truth.
 

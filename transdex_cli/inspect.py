@@ -8,12 +8,12 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from transdex_cli.common import print_json, reported_errors, stdout
+from transdex_cli.common import Json, print_json, reported_errors, stdout
 
 
 def inspect(
     path: Annotated[Path, typer.Argument(exists=True, help="A session folder, a dataset or corpus .zarr, an .mcap file or a rig .yaml.")],
-    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of tables.")] = False,
+    json_output: Json = False,
 ) -> None:
     """Validate PATH and print a summary: per stream for a session (rate, duration, gaps, ranges).
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import print_json, reported_errors, stdout
+from transdex_cli.common import Json, print_json, reported_errors, stdout
 
 app = typer.Typer(help="Rig profiles: validate, summarise, export the robot URDF.", no_args_is_help=True)
 
@@ -15,7 +15,7 @@ app = typer.Typer(help="Rig profiles: validate, summarise, export the robot URDF
 @app.command("show")
 def show(
     rig: Annotated[Path | None, typer.Argument(exists=True, dir_okay=False, help="Rig YAML; default: the shipped rig.")] = None,
-    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    json_output: Json = False,
 ) -> None:
     """Validate a rig profile and print its joints, pads and cameras.
 

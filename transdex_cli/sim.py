@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import print_json, progress_bars, reported_errors, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout
 
 app = typer.Typer(help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True)
 
@@ -24,7 +24,7 @@ def record(
     perturb: Annotated[float, typer.Option(min=0.0, help="DART recoveries: std (m) of a smooth offset pushed onto the "
                                                          "executed EE position; the expert's commands are recorded. "
                                                          "Simulation only.")] = 0.0,
-    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+    json_output: Json = False,
 ) -> None:
     """Record one session of a scripted expert in raw session format v1.
 
@@ -57,7 +57,7 @@ def record(
 def experts(
     task: Annotated[str, typer.Option(help="pour, shake or rotate.")],
     seeds: Annotated[int, typer.Option(min=1, help="Evaluate seeds 0..N-1.")] = 20,
-    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")] = False,
+    json_output: Json = False,
 ) -> None:
     """Run a scripted expert over many seeds without sensors and report its success rate.
 
@@ -65,18 +65,12 @@ def experts(
 
         transdex sim experts --task pour --seeds 20
     """
-    from transdex.sim.recorder import evaluate_expert
+    from transdex.sim.recorder import evaluate_experts
 
-    outcomes = []
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        for seed in range(seeds):
-            outcomes.append(evaluate_expert(task, seed))
-            progress(f"{task} seeds", seed + 1, seeds)
-    successes = sum(o.success for o in outcomes)
-    result = {"task": task, "seeds": seeds, "successes": successes, "success_rate": successes / seeds,
-              "outcomes": [{"seed": i, "success": o.success, "reason": o.reason, "score": o.score} for i, o in enumerate(outcomes)]}
+        report = evaluate_experts(task, seeds, lambda done, total: progress(f"{task} seeds", done, total))
     if json_output:
-        print_json(result)
+        print_json(report.to_dict())
         return
-    reasons = sorted({o.reason for o in outcomes if not o.success})
-    stdout.print(f"{task}: {successes}/{seeds} successes" + (f" (failures: {', '.join(reasons)})" if reasons else ""))
+    reasons = sorted({o.reason for o in report.outcomes if not o.success})
+    stdout.print(f"{task}: {report.successes}/{seeds} successes" + (f" (failures: {', '.join(reasons)})" if reasons else ""))

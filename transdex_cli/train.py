@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import print_json, progress_bars, reported_errors, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout
 
 app = typer.Typer(help="Train the reconstruction pre-training network or a policy.", no_args_is_help=True)
 
@@ -17,7 +17,6 @@ Overrides = Annotated[list[str] | None, typer.Option("--set", help="Override a s
 MaxSteps = Annotated[int | None, typer.Option(min=1, help="Stop after this many steps (the schedule is unchanged).")]
 Resume = Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its checkpoint.")]
 Device = Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1.")]
-Json = Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")]
 
 
 def _report(summary, json_output: bool, what: str) -> None:

@@ -10,14 +10,13 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from transdex_cli.common import print_json, reported_errors, stdout
+from transdex_cli.common import Json, print_json, reported_errors, stdout
 
 app = typer.Typer(help="Write Rerun views (.rrd) of sessions, episodes and reconstructions.", no_args_is_help=True)
 
 Out = Annotated[Path, typer.Option("--out", dir_okay=False, help="The .rrd file to write.")]
 Spawn = Annotated[bool, typer.Option("--spawn", help="Open the native Rerun viewer on the file.")]
 Serve = Annotated[bool, typer.Option("--serve", help="Host the Rerun web viewer on the file (port 9090).")]
-Json = Annotated[bool, typer.Option("--json", help="Print one JSON object with the result.")]
 
 
 def _report(path: Path, spawn: bool, serve: bool, json_output: bool, extra: dict | None = None) -> None:

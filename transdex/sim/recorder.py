@@ -273,3 +273,31 @@ def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path
         expert.setup(scene, expert_rng(seed))
         run(scene, expert, seconds if seconds is not None else expert.duration_s)
         return expert.outcome(scene)
+
+
+@dataclass(frozen=True)
+class ExpertReport:
+    """``evaluate_experts``' result: one outcome per seed 0..N-1; ``to_dict`` is ``sim experts --json``."""
+
+    task: str
+    outcomes: list[Outcome]
+
+    @property
+    def successes(self) -> int:
+        return sum(o.success for o in self.outcomes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"task": self.task, "seeds": len(self.outcomes), "successes": self.successes,
+                "success_rate": self.successes / len(self.outcomes),
+                "outcomes": [{"seed": i, "success": o.success, "reason": o.reason, "score": o.score}
+                             for i, o in enumerate(self.outcomes)]}
+
+
+def evaluate_experts(task: str, seeds: int, progress: Callable[[int, int], None] | None = None) -> ExpertReport:
+    """``evaluate_expert`` of ``task`` for seeds 0..seeds-1; ``progress(done, total)`` after each."""
+    outcomes = []
+    for seed in range(seeds):
+        outcomes.append(evaluate_expert(task, seed))
+        if progress is not None:
+            progress(seed + 1, seeds)
+    return ExpertReport(task, outcomes)
