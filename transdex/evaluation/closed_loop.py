@@ -78,6 +78,7 @@ STRONG_DEPTH = SensorConfig(
     corruption=TransparentCorruptionConfig(severity_range=(0.9, 1.0), edge_width_px=6.0, refraction_shift_px=12.0),
 )
 Z_95 = 1.959963984540054  # two-sided 95% normal quantile
+TIME_LIMIT = 1.5  # an episode's length over the expert's own duration for the seed, by default
 # The observations that need the cameras: a policy reading none of them (a state-only one, a replay) skips rendering.
 CAMERA_KEYS = frozenset({keys.GLOBAL_CLOUD_ZARR, keys.HAND_OBJECT_CLOUD, keys.HAND_OBJECT_CLOUD_VISION})
 
@@ -92,7 +93,7 @@ class ClosedLoopConfig:
     setting: str = "seen"  # one of SETTINGS
     rrd_episodes: int = 1  # the first this many episodes are also written as Rerun recordings
     action_steps: int | None = None  # actions executed per chunk; None: all pred_T
-    time_limit: float = 1.5  # an episode's length over the expert's own duration for the seed
+    time_limit: float = TIME_LIMIT
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -316,7 +317,7 @@ def _trained_on(checkpoint: Path) -> Path:
 
 def _episode(policy: Policy, judge: Expert, rig: Rig, robot: RobotModel, convert: ConvertConfig,
              keys_read: tuple[str, ...], sensor_config: SensorConfig, seed: int, rrd: Path | None,
-             time_limit: float = 1.5) -> EpisodeResult:
+             time_limit: float = TIME_LIMIT) -> EpisodeResult:
     started = time.perf_counter()
     rngs = seed_streams(seed)
     policy.seed = seed  # the policy's sampling noise restarts from the episode's seed (reset below)

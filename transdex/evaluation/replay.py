@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from formats.dataset_zarr import DatasetReader
 from transdex import keys
-from transdex.evaluation.closed_loop import EpisodeResult, _episode, dataset_conversion
+from transdex.evaluation.closed_loop import TIME_LIMIT, EpisodeResult, _episode, dataset_conversion
 from transdex.inference import ActionChunk
 from transdex.robot.assembly import RobotModel
 from transdex.sim.experts.registry import make_expert
@@ -54,7 +54,7 @@ class DemonstrationReplay:
 
 def replay_demonstration(reader: DatasetReader, episode: int, task: str, seed: int, delay_s: float = 0.0,
                          observe: tuple[str, ...] = (keys.STATE,), sensors: SensorConfig = SensorConfig(),
-                         time_limit: float = 1.5) -> tuple[EpisodeResult, DemonstrationReplay]:
+                         time_limit: float = TIME_LIMIT) -> tuple[EpisodeResult, DemonstrationReplay]:
     """Replay episode ``episode`` of ``reader`` in the closed loop of ``task`` with ``seed`` (the scene the
     demonstration was recorded in), judged as ``evaluate_closed_loop`` judges a policy; ``observe``: the
     observation keys handed to the replay each frame. After its last frame the replay holds its last action."""
