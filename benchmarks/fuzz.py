@@ -31,7 +31,7 @@ from fuzz_harness import DAMAGE_KINDS, Damage, check, targets  # noqa: E402
 
 def build_fixtures(root: Path) -> Path:
     """The undamaged originals the targets name: a session, a dataset, a corpus and a pre-training run."""
-    from tests.transdex.test_training_loop import tiny_config
+    from factories import tiny_pretrain_config
     from transdex.pipeline.config import ConvertConfig
     from transdex.pipeline.convert import convert_sessions
     from transdex.training.pretrain import train_pretrain
@@ -41,7 +41,7 @@ def build_fixtures(root: Path) -> Path:
     record_hold_session(root / "session", rig)
     convert_sessions([root / "session"], root / "dataset.zarr", None, ConvertConfig())
     write_toy_corpus(root / "corpus.zarr")
-    train_pretrain(tiny_config(total_steps=1), root / "corpus.zarr", root / "run")
+    train_pretrain(tiny_pretrain_config(total_steps=1), root / "corpus.zarr", root / "run")
     return root
 
 

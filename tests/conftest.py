@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import torch
 from factories import record_hold_session, write_small_rig
 
 
@@ -29,3 +31,12 @@ def hold_dataset(tmp_path_factory: pytest.TempPathFactory, small_rig: Path) -> P
     sessions = [record_hold_session(root / f"hold-seed{seed}", small_rig, seed=seed, seconds=1.5) for seed in (0, 1)]
     convert_sessions(sessions, root / "hold.zarr", None, ConvertConfig())
     return root / "hold.zarr"
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """One torch thread for the test: on the shared 2-core machines two contending threads run slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

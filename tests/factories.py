@@ -1,22 +1,29 @@
-"""Factories of tiny real test data (rigs, sessions) shared by the suite; fixtures in conftest.py use them."""
+"""Factories of tiny real test data (rigs, sessions, corpora, configs, runs) and checks shared by the suite;
+fixtures in conftest.py use them."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from formats.rig import default_rig_path, scale_cameras
-from transdex.models.reconstruction import ReconstructionEncoder
+from transdex.corpus.queries import QueryConfig
+from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
 from transdex.models.registry import policy_config
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glass_body import create_glass_body
 from transdex.sim.glassware import sample_glass
 from transdex.sim.scene import RigScene, SceneConfig, home_configuration
-from transdex.training.policy import PolicyTrainConfig, policy_train_config
+from transdex.training.corpus_dataset import CorpusDataConfig
+from transdex.training.loop import LoopConfig, OptimConfig
+from transdex.training.policy import PolicyDataConfig, PolicyTrainConfig, policy_train_config, train_policy
+from transdex.training.pretrain import PretrainConfig
 
 SMALL_CAMERA_SCALE = 8  # 640x480 -> 80x60: same optics, 64x fewer pixels to render and convert
 
@@ -79,6 +86,30 @@ def tiny_run_config(name: str, encoder: Path, total_steps: int = 20, **loop: int
     return dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=total_steps, **loop))
 
 
+OVERFIT_STEPS = 100
+
+
+def overfit_run(root: Path, dataset: Path) -> Path:
+    """``transdex`` tiny trained for OVERFIT_STEPS on both episodes (no validation split); done once per session."""
+    run = root / "policy-overfit"
+    if not (run / "policy.pt").exists():
+        config = dataclasses.replace(tiny_run_config("transdex", tiny_encoder(root / "encoder.pt"), OVERFIT_STEPS,
+                                                     log_every=1, checkpoint_every=OVERFIT_STEPS),
+                                     data=PolicyDataConfig(val_ratio=0.0))
+        train_policy(config, dataset, run)
+    return run
+
+
+def tiny_pretrain_config(total_steps: int = 6, contrastive: str = "ntxent") -> PretrainConfig:
+    """A network of a few thousand parameters: 8 patches of 16 points, 32-d, 1 block."""
+    return PretrainConfig(
+        model=ReconstructionConfig(num_points=128, num_groups=8, group_size=16, embed_dim=32, depth=1, num_heads=2,
+                                   pre_encoder_width=32, contrastive=contrastive, moco_queue=8),
+        data=CorpusDataConfig(num_input_points=128, queries=QueryConfig(num_positive=32, num_negative=96)),
+        optim=OptimConfig(lr=1e-3, warmup_steps=2),
+        loop=LoopConfig(total_steps=total_steps, batch_size=4, log_every=1, checkpoint_every=100, seed=3))
+
+
 TOY_CATEGORIES = ("sphere", "cylinder")  # cylinders are the held-out category
 
 
@@ -125,6 +156,12 @@ def write_toy_corpus(path: Path, num_samples: int = 16, n: int = 256, m: int = 2
         write_chunk(path, layout, chunk, {name: np.asarray(columns[name][rows.start:rows.stop], dtype=dtype)
                                           for name, (dtype, _) in sample_arrays(n, m).items()})
     return path
+
+
+def rrd_verify(path: Path) -> subprocess.CompletedProcess[str]:
+    """``rerun rrd verify FILE`` in a subprocess (the Rerun checker, independent of the SDK that wrote it)."""
+    return subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True, text=True,
+                          timeout=120)
 
 
 def strict_json(text: str):

@@ -8,14 +8,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from factories import strict_json, write_toy_corpus
-from tests.transdex.test_policy_training import one_thread  # noqa: F401 (autouse: one torch thread)
-from tests.transdex.test_training_loop import tiny_config
-from tests.transdex.viz.viz_factories import rrd_verify
+from factories import rrd_verify, strict_json, tiny_pretrain_config, write_toy_corpus
 from transdex.training.config import save_config
 from transdex_cli.app import app
 
 runner = CliRunner()
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.mark.parametrize("command", [["train", "pretrain"], ["train", "policy"], ["eval", "recon"], ["eval", "policy"]])
@@ -96,7 +94,7 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
 
 def test_train_pretrain_json_and_eval_recon_bad_checkpoint(tmp_path: Path):
     corpus = write_toy_corpus(tmp_path / "corpus.zarr")
-    save_config(tiny_config(total_steps=4), tmp_path / "tiny.json")
+    save_config(tiny_pretrain_config(total_steps=4), tmp_path / "tiny.json")
     result = runner.invoke(app, ["train", "pretrain", "--corpus", str(corpus), "--out", str(tmp_path / "pre"),
                                  "--config", str(tmp_path / "tiny.json"), "--max-steps", "2", "--json"])
     assert result.exit_code == 0, result.output

@@ -22,14 +22,14 @@ DEFAULT_EXAMPLES = 8
 @pytest.fixture(scope="module")
 def fixtures(tmp_path_factory: pytest.TempPathFactory, hold_session: Path, hold_dataset: Path) -> Path:
     """Undamaged originals: a session, a dataset, a corpus and a pre-training run, as the targets name them."""
-    from tests.transdex.test_training_loop import tiny_config
+    from factories import tiny_pretrain_config
     from transdex.training.pretrain import train_pretrain
 
     root = tmp_path_factory.mktemp("fuzz")
     shutil.copytree(hold_session, root / "session")
     shutil.copytree(hold_dataset, root / "dataset.zarr")
     write_toy_corpus(root / "corpus.zarr")
-    train_pretrain(tiny_config(total_steps=1), root / "corpus.zarr", root / "run")
+    train_pretrain(tiny_pretrain_config(total_steps=1), root / "corpus.zarr", root / "run")
     return root
 
 

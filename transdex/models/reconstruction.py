@@ -8,7 +8,7 @@ Loss = classification of the queries (BCE, or focal) + lambda * contrastive loss
 
 No leak of masked patches: the visible patches are gathered out of the grouped cloud *before* the
 pre-encoder, so no point, centre or embedding of a masked patch enters any layer
-(``tests/transdex/test_reconstruction_model.py`` moves masked points and checks nothing changes).
+(``tests/transdex/models/test_reconstruction_model.py`` moves masked points and checks nothing changes).
 The grouping itself runs on the whole input, as the mask is defined on its patches.
 
 Inputs are clouds normalised to the unit sphere (``unit_sphere_normalize``); ``ReconstructionEncoder``

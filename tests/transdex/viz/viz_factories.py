@@ -7,8 +7,6 @@ Everything is written with the project's own writers under ``tmp_path``; nothing
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +25,6 @@ from transdex import keys
 IMAGE_WIDTH, IMAGE_HEIGHT = 32, 24
 CLOCK_OFFSET_S = {"robot": 0.0, "glove": 0.01, "mocap": -0.02, "tactile": 0.005, "camera/wrist": 0.0, "camera/table": 0.003}
 OCCLUDED_MOCAP_FRAMES = slice(4, 7)
-
-
-def rrd_verify(path: Path) -> subprocess.CompletedProcess[str]:
-    """``rerun rrd verify FILE`` in a subprocess (the Rerun checker, independent of the SDK that wrote it)."""
-    return subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(path)], capture_output=True, text=True,
-                          timeout=120)
 
 
 def entity_paths(path: Path) -> set[str]:

@@ -26,7 +26,7 @@ from transdex.sim.scene import SceneConfig, RigScene, home_configuration
 
 logger = logging.getLogger(__name__)
 
-# The thumb-index tip pinch of the generated hand (tests/transdex/test_tactile_layout.py): thumb
+# The thumb-index tip pinch of the generated hand (tests/transdex/geometry/test_tactile_layout.py): thumb
 # spread, cmc, mcp, ip flexion, then index spread, mcp, pip flexion (rad). The pinch of a neck is
 # solved from it (``pinch_configuration``).
 TIP_PINCH = (1.15, -0.108, -0.126, -0.161, -0.3, 1.128, -0.049)

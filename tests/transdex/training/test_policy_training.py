@@ -1,8 +1,4 @@
-"""Tests of transdex/training/{policy_dataset,policy}.py on the converted two-episode ``hold_dataset``.
-
-``tiny_encoder`` and ``overfit_run`` are fixture factories that test_policy_offline.py and
-tests/cli/test_train_eval.py use too.
-"""
+"""Tests of transdex/training/{policy_dataset,policy}.py on the converted two-episode ``hold_dataset``."""
 
 from __future__ import annotations
 
@@ -13,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import tiny_encoder, tiny_run_config
+from factories import OVERFIT_STEPS, overfit_run, tiny_encoder, tiny_run_config
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
@@ -22,30 +18,10 @@ from transdex.inference import Policy
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import POLICIES, build_policy, policy_config
 from transdex.training.loop import LoopConfig, read_metrics
-from transdex.training.policy import PolicyDataConfig, policy_train_config, train_policy
+from transdex.training.policy import policy_train_config, train_policy
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
 
-OVERFIT_STEPS = 100
-
-
-def overfit_run(root: Path, dataset: Path) -> Path:
-    """``transdex`` tiny trained for OVERFIT_STEPS on both episodes (no validation split); done once per session."""
-    run = root / "policy-overfit"
-    if not (run / "policy.pt").exists():
-        config = dataclasses.replace(tiny_run_config("transdex", tiny_encoder(root / "encoder.pt"), OVERFIT_STEPS,
-                                                     log_every=1, checkpoint_every=OVERFIT_STEPS),
-                                     data=PolicyDataConfig(val_ratio=0.0))
-        train_policy(config, dataset, run)
-    return run
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One thread per test: the shared 2-core machines run two contending threads slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_windows_follow_the_policy_contract(hold_dataset: Path):

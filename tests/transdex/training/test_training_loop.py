@@ -18,25 +18,14 @@ import torch
 import torch.multiprocessing as mp
 import zarr
 
-from factories import write_toy_corpus
+from factories import tiny_pretrain_config, write_toy_corpus
 from formats.errors import ConfigError, FormatError
-from transdex.corpus.queries import QueryConfig
-from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
+from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.training.config import apply_overrides, config_from_dict, config_to_dict, load_config, save_config
-from transdex.training.corpus_dataset import Corpus, CorpusDataConfig, PretrainBatches, batch_positions, rows_at
-from transdex.training.loop import LoopConfig, OptimConfig, cosine_lr, read_metrics
+from transdex.training.corpus_dataset import Corpus, PretrainBatches, batch_positions, rows_at
+from transdex.training.loop import OptimConfig, cosine_lr, read_metrics
 from transdex.training.pretrain import PretrainConfig, export_encoder, train_pretrain
-
-def tiny_config(total_steps: int = 6, contrastive: str = "ntxent") -> PretrainConfig:
-    """A network of a few thousand parameters: 8 patches of 16 points, 32-d, 1 block."""
-    return PretrainConfig(
-        model=ReconstructionConfig(num_points=128, num_groups=8, group_size=16, embed_dim=32, depth=1, num_heads=2,
-                                   pre_encoder_width=32, contrastive=contrastive, moco_queue=8),
-        data=CorpusDataConfig(num_input_points=128, queries=QueryConfig(num_positive=32, num_negative=96)),
-        optim=OptimConfig(lr=1e-3, warmup_steps=2),
-        loop=LoopConfig(total_steps=total_steps, batch_size=4, log_every=1, checkpoint_every=100, seed=3))
-
 
 @pytest.fixture
 def corpus(tmp_path: Path) -> Path:
@@ -46,7 +35,7 @@ def corpus(tmp_path: Path) -> Path:
 # ---------------------------------------------------------------- config machinery
 
 def test_config_round_trips_through_json_and_rejects_unknown_keys(tmp_path):
-    config = tiny_config()
+    config = tiny_pretrain_config()
     save_config(config, tmp_path / "config.json")
     assert load_config(PretrainConfig, tmp_path / "config.json") == config
     data = config_to_dict(config)
@@ -60,7 +49,7 @@ def test_config_round_trips_through_json_and_rejects_unknown_keys(tmp_path):
 
 
 def test_overrides_are_typed_and_name_the_field():
-    config = apply_overrides(tiny_config(), ["optim.lr=1e-4", "model.contrastive=moco",
+    config = apply_overrides(tiny_pretrain_config(), ["optim.lr=1e-4", "model.contrastive=moco",
                                              "model.mask_ratio_range=[0.1, 0.5]", "model.mask_ratio=null"])
     assert config.optim.lr == 1e-4 and config.model.contrastive == "moco"
     assert config.model.mask_ratio_range == (0.1, 0.5) and config.model.mask_ratio is None
@@ -117,7 +106,7 @@ def test_corpus_reader_rejects_a_wrong_version_and_a_wrong_dtype(tmp_path):
 
 
 def test_batches_are_normalised_and_pure_functions_of_the_step(corpus):
-    config = tiny_config()
+    config = tiny_pretrain_config()
     batches = PretrainBatches(Corpus.open(corpus), config.data, batch_size=4, seed=3)
     a, b = batches.batch(2), batches.batch(2)
     assert torch.equal(a.points, b.points) and torch.equal(a.queries, b.queries) and torch.equal(a.labels, b.labels)
@@ -131,20 +120,20 @@ def test_batches_are_normalised_and_pure_functions_of_the_step(corpus):
 # ---------------------------------------------------------------- the loop
 
 def test_resume_continues_the_same_loss_curve_bit_for_bit(corpus, tmp_path):
-    straight = train_pretrain(tiny_config(), corpus, tmp_path / "straight")
-    train_pretrain(tiny_config(), corpus, tmp_path / "split", max_steps=3)
+    straight = train_pretrain(tiny_pretrain_config(), corpus, tmp_path / "straight")
+    train_pretrain(tiny_pretrain_config(), corpus, tmp_path / "split", max_steps=3)
     resumed = train_pretrain(None, corpus, tmp_path / "split", resume=True)
     assert resumed.start_step == 3 and resumed.step == 6
     losses = [[r["loss"] for r in read_metrics(run / "metrics.jsonl")] for run in (tmp_path / "straight", tmp_path / "split")]
     assert len(losses[0]) == 6 and losses[0] == losses[1]
     assert straight.weights_sha256 == resumed.weights_sha256
     assert (tmp_path / "split" / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert json.loads((tmp_path / "split" / "config.json").read_text()) == config_to_dict(tiny_config())
+    assert json.loads((tmp_path / "split" / "config.json").read_text()) == config_to_dict(tiny_pretrain_config())
     # The exported encoder loads alone and encodes a raw (unnormalised) cloud.
     encoder = ReconstructionEncoder.load(export_encoder(tmp_path / "split"))
     assert encoder.encode(torch.rand(2, 128, 3)).cls.shape == (2, 32)
     with pytest.raises(ConfigError, match="differs"):
-        train_pretrain(dataclasses.replace(tiny_config(), optim=OptimConfig(lr=0.5)), corpus, tmp_path / "split",
+        train_pretrain(dataclasses.replace(tiny_pretrain_config(), optim=OptimConfig(lr=0.5)), corpus, tmp_path / "split",
                        resume=True)
 
 
@@ -159,7 +148,7 @@ def _ddp_worker(rank: int, port: int, corpus: str, out: str) -> None:
     torch.set_num_threads(1)
     os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2", MASTER_ADDR="127.0.0.1",
                       MASTER_PORT=str(port))
-    summary = train_pretrain(tiny_config(total_steps=2), corpus, Path(out) / "run")
+    summary = train_pretrain(tiny_pretrain_config(total_steps=2), corpus, Path(out) / "run")
     (Path(out) / f"rank{rank}.txt").write_text(summary.weights_sha256)
 
 
@@ -170,11 +159,11 @@ def test_two_gloo_processes_end_with_identical_weights(corpus, tmp_path):
     records = read_metrics(tmp_path / "run" / "metrics.jsonl")
     assert [r["step"] for r in records] == [1, 2] and records[-1]["samples_per_s"] > 0
     # Two ranks of 4 samples took a different path from one process of 4: the weights differ from a solo run.
-    solo = train_pretrain(tiny_config(total_steps=2), corpus, tmp_path / "solo")
+    solo = train_pretrain(tiny_pretrain_config(total_steps=2), corpus, tmp_path / "solo")
     assert solo.weights_sha256 != digests[0]
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 def test_training_runs_on_cuda(corpus, tmp_path):
-    summary = train_pretrain(tiny_config(total_steps=2), corpus, tmp_path / "gpu", device="cuda")
+    summary = train_pretrain(tiny_pretrain_config(total_steps=2), corpus, tmp_path / "gpu", device="cuda")
     assert summary.step == 2 and np.isfinite(summary.last_metrics["loss"])

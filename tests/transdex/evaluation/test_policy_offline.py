@@ -11,12 +11,13 @@ import torch
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
-from factories import tiny_encoder
-from test_policy_training import one_thread, overfit_run  # noqa: F401 (fixture factory, fixture)
+from factories import overfit_run, tiny_encoder
 from transdex.evaluation.policy_offline import METRICS, action_errors, evaluate_policy_offline
 from transdex.geometry.transforms import matrix_from_quat, matrix_from_rotvec, rotvec_from_matrix
 from transdex.inference import save_policy
 from transdex.models.registry import build_policy, policy_config
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_action_errors_measure_mm_geodesic_degrees_and_joint_degrees():

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from formats.errors import ConfigError
-from factories import write_toy_corpus
-from test_training_loop import tiny_config
+from factories import tiny_pretrain_config, write_toy_corpus
 from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 from transdex.training.pretrain import train_pretrain
 
@@ -19,7 +18,7 @@ FAST = ReconEvalConfig(num_queries=1500, num_points=100, sweep_ratios=(0.0, 0.5,
 def trained(tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("recon")
     corpus = write_toy_corpus(root / "corpus.zarr")
-    config = tiny_config(total_steps=15)
+    config = tiny_pretrain_config(total_steps=15)
     summary = train_pretrain(config, corpus, root / "run")
     return summary.checkpoint_path, corpus
 
