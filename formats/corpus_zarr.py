@@ -51,6 +51,8 @@ CORPUS_ATTR = "transdex_corpus"
 FORMAT_VERSION = 1
 SAMPLES, PROGRESS, CHUNK_DONE = "samples", "progress", "chunk_done"
 SPLITS = ("train", "val", "test_unseen_shapes", "test_unseen_category")  # codes 0..3
+# The names that select samples by split, and their codes: each split, and "test" for both unseen ones.
+SPLIT_SELECTIONS = {**{name: (code,) for code, name in enumerate(SPLITS)}, "test": (2, 3)}
 META_KEYS = ("format_version", "categories", "held_out_category", "num_samples", "num_grasps",
              "variants_per_grasp", "chunk_grasps", "num_input_points", "num_object_points", "seed", "config", "splits")
 _CODEC = numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE)  # DP3's setting

@@ -35,3 +35,4 @@ CAMERA_STREAM_PREFIX = "camera/"  # followed by the camera name from the rig, e.
 
 # Tasks of the paper.
 TASKS = ("pour", "shake", "rotate")
+UNKNOWN_TASK = "unknown"  # the task of an episode whose source does not name it (the authors' files)

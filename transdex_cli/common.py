@@ -1,4 +1,12 @@
-"""What every command shares: the stderr console, error reporting, JSON output, progress bars."""
+"""What every command shares: the stderr console, error reporting, the registries' choices, JSON output,
+progress bars.
+
+Errors follow one convention. A wrong command line (a value not among the choices, a missing or conflicting
+option, a path that does not exist) is a usage error, exit 2: Typer reports its own checks, and a command's own
+check raises ``usage_error`` so that it reads the same, naming the option. A wrong input (a file's content, a
+config value from a file, a preset or ``--set``) is a ``TransDexError``, exit 1, printed as its one line naming
+the file or field.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +15,8 @@ import json
 import logging
 import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from enum import StrEnum
 from typing import Annotated, Any, NoReturn
 
 import typer
@@ -15,10 +24,31 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from formats.errors import TransDexError
+from formats.corpus_zarr import SPLIT_SELECTIONS
+from transdex.keys import TASKS, UNKNOWN_TASK
+from transdex.training.sampler import EPISODE_SPLITS
 
 # soft_wrap: a message stays one line at any terminal width (a wrapped error would read as two).
 stderr = Console(stderr=True, soft_wrap=True)
 stdout = Console(highlight=False, soft_wrap=True)
+
+
+def _choices(name: str, values: Iterable[str]) -> type[StrEnum]:
+    """A Typer choice of a registry's names: ``--help`` lists them and any other value is a usage error.
+    A StrEnum, so that messages print the bare name; the library is given ``.value``."""
+    return StrEnum(name, {value: value for value in values})
+
+
+# Only registries that import no torch or pybullet: every command builds these choices at start-up.
+Task = _choices("Task", TASKS)
+DatasetTask = _choices("DatasetTask", (*TASKS, UNKNOWN_TASK))
+CorpusSplit = _choices("CorpusSplit", SPLIT_SELECTIONS)
+EpisodeSplit = _choices("EpisodeSplit", EPISODE_SPLITS)
+
+
+def usage_error(option: str, message: str) -> typer.BadParameter:
+    """A command's own check of its command line, reported like Typer's (exit 2, naming ``option``)."""
+    return typer.BadParameter(message, param_hint=option)
 
 
 def fail(error: TransDexError) -> NoReturn:

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stderr, stdout
+from transdex_cli.common import DatasetTask, Json, print_json, progress_bars, reported_errors, stderr, stdout
 
 
 class Source(str, Enum):
@@ -31,7 +31,8 @@ def convert(
     json_output: Json = False,
     source: Annotated[Source, typer.Option("--from", help="Folder layout: auto-detect, raw session, or the authors' "
                                            "processed episodes (docs/formats/authors-layout.md).")] = Source.auto,
-    task: Annotated[str, typer.Option("--task", help="Task of the authors' episodes (their files do not name it).")] = "unknown",
+    task: Annotated[DatasetTask, typer.Option("--task", help="Task of the authors' episodes (their files do not name it).")]
+        = DatasetTask("unknown"),
 ) -> None:
     """Convert recorded sessions into one training dataset and inspectable MCAP files.
 
@@ -51,7 +52,7 @@ def convert(
         with progress_bars(enabled=not json_output) as progress:
             summary = convert_sessions(sessions, zarr, mcap_dir, config, workers=workers, append=append,
                                        zarr_format=zarr_format, progress=progress,
-                                       source=source.value, task=task)
+                                       source=source.value, task=task.value)
     result = summary.to_dict()
     if json_output:
         print_json(result)

@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stderr, stdout
+from transdex_cli.common import (CorpusSplit, EpisodeSplit, Json, Task, print_json, progress_bars, reported_errors,
+                                 stdout, usage_error)
 
 app = typer.Typer(help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True)
 
@@ -19,7 +20,7 @@ Device = Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1.")]
 def recon(
     checkpoint: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="checkpoint.pt of a pre-training run.")],
     corpus: Annotated[Path, typer.Option(exists=True, file_okay=False, help="corpus.zarr from gen-pretrain.")],
-    split: Annotated[str, typer.Option(help="train, val, test_unseen_shapes, test_unseen_category or test.")] = "test",
+    split: Annotated[CorpusSplit, typer.Option(help="Corpus split (test: both unseen splits).")] = CorpusSplit("test"),
     mask_ratio: Annotated[float | None, typer.Option(min=0.0, max=0.99,
                                                      help="Patches masked; default: the model's 0.7.")] = None,
     max_samples: Annotated[int | None, typer.Option(min=1, help="Score only the split's first N samples.")] = None,
@@ -37,7 +38,7 @@ def recon(
     from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        report = evaluate_recon(checkpoint, corpus, split, mask_ratio, config=ReconEvalConfig(max_samples=max_samples),
+        report = evaluate_recon(checkpoint, corpus, split.value, mask_ratio, config=ReconEvalConfig(max_samples=max_samples),
                                 sweep=sweep, device=device, progress=lambda done, total: bars(f"{split} samples", done, total))
     if json_output:
         print_json(report.to_dict())
@@ -51,8 +52,8 @@ def policy(
     checkpoint: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="policy.pt of a policy run.")],
     dataset: Annotated[Path | None, typer.Option(exists=True, file_okay=False,
                                                  help="Dataset zarr from convert; with --sim, default: the one trained on.")] = None,
-    split: Annotated[str, typer.Option(help="Offline: val or train (the run's episodes), or all.")] = "val",
-    sim: Annotated[str | None, typer.Option("--sim", help="Closed loop in the simulated rig on this task: pour, shake, rotate.")] = None,
+    split: Annotated[EpisodeSplit, typer.Option(help="Offline: val or train (the run's episodes), or all.")] = EpisodeSplit("val"),
+    sim: Annotated[Task | None, typer.Option("--sim", help="Closed loop in the simulated rig on this task.")] = None,
     episodes: Annotated[int, typer.Option(min=1, help="--sim: episodes to run.")] = 10,
     seed: Annotated[int, typer.Option(help="--sim: seed of the first episode (episode i: seed + i).")] = 1000,
     setting: Annotated[str, typer.Option(help="--sim: seen, unseen_objects or strong_depth.")] = "seen",
@@ -78,16 +79,15 @@ def policy(
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
     """
     if sim is not None:
-        _closed_loop(checkpoint, dataset, sim, episodes, seed, setting, rrd_episodes, action_steps, time_limit, out, device,
-                     json_output)
+        _closed_loop(checkpoint, dataset, sim.value, episodes, seed, setting, rrd_episodes, action_steps, time_limit,
+                     out, device, json_output)
         return
     if dataset is None:
-        stderr.print("error: --dataset is required without --sim", highlight=False)
-        raise typer.Exit(code=2)
+        raise usage_error("--dataset", "required without --sim")
     from transdex.evaluation.policy_offline import evaluate_policy_offline
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        report = evaluate_policy_offline(checkpoint, dataset, split, device=device,
+        report = evaluate_policy_offline(checkpoint, dataset, split.value, device=device,
                                          progress=lambda done, total: bars(f"{split} windows", done, total))
     if json_output:
         print_json(report.to_dict())

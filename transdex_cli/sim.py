@@ -7,14 +7,14 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout
+from transdex_cli.common import Json, Task, print_json, progress_bars, reported_errors, stdout
 
 app = typer.Typer(help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True)
 
 
 @app.command("record")
 def record(
-    task: Annotated[str, typer.Option(help="pour, shake or rotate.")],
+    task: Annotated[Task, typer.Option(help="The scripted expert's task.")],
     out: Annotated[Path, typer.Option(file_okay=False, help="Session folder to write (replaced if it exists).")],
     seed: Annotated[int, typer.Option(help="Seed of the object, pose, timing and every sensor's noise.")] = 0,
     seconds: Annotated[float | None, typer.Option(min=0.1, help="Sim time to record; default: the expert's duration.")] = None,
@@ -40,7 +40,7 @@ def record(
     from transdex.sim.recorder import RecordConfig, record_session
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        summary = record_session(task, out, seed, RecordConfig(
+        summary = record_session(task.value, out, seed, RecordConfig(
             seconds=seconds, camera_rate_hz=camera_rate, bag_compression=None if bag_compression == "none" else bag_compression,
             perturbation=PerturbationConfig(position_std_m=perturb) if perturb > 0 else None), rig,
                                  progress=lambda t, total: progress(f"{task} seed {seed} (sim s)", round(t, 1), total))
@@ -55,7 +55,7 @@ def record(
 
 @app.command("experts")
 def experts(
-    task: Annotated[str, typer.Option(help="pour, shake or rotate.")],
+    task: Annotated[Task, typer.Option(help="The scripted expert's task.")],
     seeds: Annotated[int, typer.Option(min=1, help="Evaluate seeds 0..N-1.")] = 20,
     json_output: Json = False,
 ) -> None:
@@ -68,7 +68,7 @@ def experts(
     from transdex.sim.recorder import evaluate_experts
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        report = evaluate_experts(task, seeds, lambda done, total: progress(f"{task} seeds", done, total))
+        report = evaluate_experts(task.value, seeds, lambda done, total: progress(f"{task} seeds", done, total))
     if json_output:
         print_json(report.to_dict())
         return

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout, usage_error
 
 app = typer.Typer(help="Train the reconstruction pre-training network or a policy.", no_args_is_help=True)
 
@@ -87,7 +87,7 @@ def policy(
         if not (resume and policy_name is None and preset is None and config_file is None and pretrained is None
                 and not overrides):
             if config_file is None and policy_name is None:
-                raise typer.BadParameter("--policy is needed (or --config FILE, or --resume)", param_hint="--policy")
+                raise usage_error("--policy", "needed (or --config FILE, or --resume)")
             named = [f"policy={policy_name}"] if policy_name else []
             named += [f"pretrained_encoder={pretrained}"] if pretrained else []
             base = load_config(PolicyTrainConfig, config_file) if config_file else \

@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from transdex_cli.common import Json, print_json, reported_errors, stdout
+from transdex_cli.common import Json, print_json, reported_errors, stdout, usage_error
 
 app = typer.Typer(help="Write Rerun views (.rrd) of sessions, episodes and reconstructions.", no_args_is_help=True)
 
@@ -88,12 +88,11 @@ def recon(
 
         transdex viz recon --checkpoint runs/pre/checkpoint.pt --dataset out/samples.zarr --frame 5 --out out/recon-real.rrd
     """
-    from formats.errors import ConfigError
     from transdex.viz.recon_view import write_recon_frame_view, write_recon_view
 
+    if (corpus is None) == (dataset is None):
+        raise usage_error("--corpus", "give exactly one of --corpus (with --index) or --dataset (with --frame)")
     with reported_errors():
-        if (corpus is None) == (dataset is None):
-            raise ConfigError("corpus", "give exactly one of --corpus (with --index) or --dataset (with --frame)")
         if corpus is not None:
             view = write_recon_view(checkpoint, corpus, index or [0], out, mask_ratio)
         else:

@@ -82,7 +82,20 @@ def test_viz_recon_needs_one_input(tmp_path: Path):
     checkpoint = tmp_path / "checkpoint.pt"
     checkpoint.write_bytes(b"x")
     result = runner.invoke(app, ["viz", "recon", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "r.rrd")])
-    assert result.exit_code == 1 and "give exactly one of --corpus" in result.output
+    assert result.exit_code == 2 and "Invalid value for --corpus: give exactly one of --corpus" in result.output
+
+
+@pytest.mark.parametrize("args,option,choices", [
+    (["sim", "experts", "--task", "stir"], "--task", "'pour', 'shake', 'rotate'"),
+    (["convert", ".", "--zarr", "d.zarr", "--task", "stir"], "--task", "'pour', 'shake', 'rotate', 'unknown'"),
+    (["eval", "recon", "--checkpoint", "pyproject.toml", "--corpus", ".", "--split", "unseen"], "--split",
+     "'train', 'val', 'test_unseen_shapes', 'test_unseen_category', 'test'"),
+    (["eval", "policy", "--checkpoint", "pyproject.toml", "--split", "test"], "--split", "'val', 'train', 'all'"),
+])
+def test_a_value_outside_the_registry_is_a_usage_error(args: list[str], option: str, choices: str):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and f"Invalid value for '{option}'" in result.output
+    assert choices in " ".join(line.strip("│ ") for line in result.output.splitlines())  # the panel may wrap it
 
 
 def test_json_output_writes_null_for_undefined_numbers(capsys):

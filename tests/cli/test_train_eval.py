@@ -86,10 +86,9 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
     assert (tmp_path / "a" / "report.md").read_text().startswith("# Closed-loop evaluation: dp3 on shake (seen)")
 
     result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--sim", "stir"])
-    lines = result.output.strip().splitlines()
-    assert result.exit_code == 1 and lines == ["error: config: task: 'stir', expected one of pour, shake, rotate"]
+    assert result.exit_code == 2 and "Invalid value for '--sim': Value error, 'stir' is not one of" in result.output
     result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt")])
-    assert result.exit_code == 2 and "--dataset is required without --sim" in result.output
+    assert result.exit_code == 2 and "Invalid value for --dataset: required without --sim" in result.output
 
 
 def test_train_pretrain_json_and_eval_recon_bad_checkpoint(tmp_path: Path):

@@ -41,10 +41,10 @@ from transdex.geometry.transforms import matrix_from_pose6, matrix_from_quat, ro
 from transdex.inference import POLICY_KIND, load_policy
 from transdex.training.checkpoint import load_checkpoint
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
+from transdex.training.sampler import EPISODE_SPLITS
 
 logger = logging.getLogger(__name__)
 
-SPLITS = ("val", "train", "all")
 METRICS = ("arm_position_mm", "arm_rotation_deg", "hand_joint_deg")
 
 
@@ -114,8 +114,8 @@ def _summary(errors: dict[str, np.ndarray], where: np.ndarray) -> ErrorSummary:
 
 def _episode_mask(split: str, training: dict[str, Any] | None, reader: DatasetReader,
                   checkpoint: Path) -> npt.NDArray[np.bool_]:
-    if split not in SPLITS:
-        raise ConfigError("split", f"{split!r}, expected one of {', '.join(SPLITS)}")
+    if split not in EPISODE_SPLITS:
+        raise ConfigError("split", f"{split!r}, expected one of {', '.join(EPISODE_SPLITS)}")
     mask = np.zeros(reader.num_episodes, dtype=bool)
     if split == "all":
         return ~mask

@@ -116,7 +116,7 @@ def convert_sessions(
     zarr_format: int = 2,
     progress: Progress | None = None,
     source: str = "auto",
-    task: str = "unknown",
+    task: str = keys.UNKNOWN_TASK,
 ) -> ConvertSummary:
     """Convert ``session_dirs`` (sorted) into the dataset at ``zarr_path`` and MCAPs in ``mcap_dir``.
 

@@ -27,12 +27,11 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from formats.corpus_zarr import open_corpus
+from formats.corpus_zarr import SPLIT_SELECTIONS, open_corpus
 from formats.errors import ConfigError, FormatError
 from transdex.corpus.queries import QueryConfig, make_queries
 from transdex.geometry.fps import farthest_point_sample
 
-SPLIT_CODES = {"train": (0,), "val": (1,), "test_unseen_shapes": (2,), "test_unseen_category": (3,), "test": (2, 3)}
 
 
 @dataclass(frozen=True)
@@ -46,8 +45,8 @@ class CorpusDataConfig:
     def __post_init__(self) -> None:
         if self.num_input_points < 1:
             raise ConfigError("data.num_input_points", f"{self.num_input_points}, expected >= 1")
-        if self.train_split not in SPLIT_CODES:
-            raise ConfigError("data.train_split", f"{self.train_split!r}, expected one of {', '.join(SPLIT_CODES)}")
+        if self.train_split not in SPLIT_SELECTIONS:
+            raise ConfigError("data.train_split", f"{self.train_split!r}, expected one of {', '.join(SPLIT_SELECTIONS)}")
 
 
 @dataclass(frozen=True)
@@ -73,9 +72,9 @@ class Corpus:
 
     def indices(self, split: str) -> npt.NDArray[np.int64]:
         """Sorted row indices of ``split`` (``train``, ``val``, ``test_unseen_shapes``, ``test_unseen_category``, ``test``)."""
-        if split not in SPLIT_CODES:
-            raise ConfigError("split", f"{split!r}, expected one of {', '.join(SPLIT_CODES)}")
-        return np.flatnonzero(np.isin(self.split, SPLIT_CODES[split])).astype(np.int64)
+        if split not in SPLIT_SELECTIONS:
+            raise ConfigError("split", f"{split!r}, expected one of {', '.join(SPLIT_SELECTIONS)}")
+        return np.flatnonzero(np.isin(self.split, SPLIT_SELECTIONS[split])).astype(np.int64)
 
     def read(self, rows: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         """(input_points (R, n, 3), object_points (R, m, 3)) of ``rows``, in the given order."""

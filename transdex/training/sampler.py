@@ -61,6 +61,10 @@ def episode_of(episode_ends: npt.ArrayLike, frames: npt.ArrayLike) -> npt.NDArra
     return np.searchsorted(np.asarray(episode_ends, dtype=np.int64), np.asarray(frames), side="right").astype(np.int64)
 
 
+# Which of a run's episodes an evaluation reads: those train_val_split held out, those it trained on, or every one.
+EPISODE_SPLITS = ("val", "train", "all")
+
+
 def train_val_split(num_episodes: int, val_ratio: float, seed: int) -> npt.NDArray[np.bool_]:
     """Validation mask (num_episodes,) bool: round(n x val_ratio) episodes, at least 1 and at most n - 1.
 
