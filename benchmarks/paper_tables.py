@@ -69,6 +69,11 @@ BUDGETS = {
     # About an hour on 2 shared CPU cores (docs/results.md has the measured split).
     "laptop": Budget(preset="tiny", demos=8, steps=800, batch=16, episodes=5, camera_scale=4, corpus_grasps=64,
                      pretrain_steps=200),
+    # One policy on one task in under 45 minutes of one core (docs/training.md), 20 episodes per cell as the
+    # paper's goal runs; the cpu encoder pre-trained for 600 steps on a 1000-grasp corpus (docs/pretraining.md:
+    # the first 500 steps give most of the CD-L2).
+    "cpu": Budget(preset="cpu", demos=30, steps=None, batch=None, episodes=20, camera_scale=4, corpus_grasps=1000,
+                  pretrain_steps=600),
     # The paper's scale: 10+ trials per task, the authors' network sizes and schedules; a GPU machine.
     "paper": Budget(preset="paper", demos=50, steps=None, batch=None, episodes=20, camera_scale=1, corpus_grasps=25_000,
                     pretrain_steps=None),
@@ -76,6 +81,7 @@ BUDGETS = {
 
 
 POLICIES = sorted({name for _, name in TABLE1 + TABLE2})
+TABLE3_SETTINGS = tuple(setting for _, setting in TABLE3)
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -238,7 +244,7 @@ def render_tables(results: dict[str, dict[str, dict[str, Any]]], expert: dict[st
         _table("Table 1: success rate of TransDex and baseline policies", "Method", table1, tasks, baseline),
         _table("Table 2: success rate of the ablations", "Method", table2, tasks, baseline),
         _table("Table 3: TransDex under perturbations and on unseen objects", "Settings", table3, tasks,
-               baseline + [("Scripted expert, unseen objects", expert["unseen_objects"])])])
+               baseline + [("Scripted expert, unseen objects", expert[s]) for s in expert if s == "unseen_objects"])])
 
 
 # ------------------------------------------------------------------------------------------ main
@@ -252,6 +258,8 @@ def main() -> None:
         parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
     parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated subset of pour,shake,rotate")
     parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated subset of the tables' policies")
+    parser.add_argument("--table3", default=",".join(TABLE3_SETTINGS),
+                        help="comma-separated Table 3 settings TransDex is also evaluated in ('' for none)")
     parser.add_argument("--encoder", type=Path, default=None, help="encoder.pt to use instead of pre-training one")
     parser.add_argument("--workers", type=int, default=2, help="processes for recording, training and evaluation")
     parser.add_argument("--device", default="cpu")
@@ -265,6 +273,10 @@ def main() -> None:
     policies = [p for p in args.policies.split(",") if p]
     if unknown := sorted(set(policies) - set(POLICIES)):
         parser.error(f"--policies: unknown policy {unknown[0]!r}, expected some of {', '.join(POLICIES)}")
+    table3 = [s for s in args.table3.split(",") if s]
+    if unknown := sorted(set(table3) - set(TABLE3_SETTINGS)):
+        parser.error(f"--table3: unknown setting {unknown[0]!r}, expected some of {', '.join(TABLE3_SETTINGS)}")
+    expert_settings = ["seen"] + [s for s in table3 if s == "unseen_objects"]  # sensing does not change the expert
     out: Path = args.out
     (out / "demos").mkdir(parents=True, exist_ok=True)
     (out / "budget.json").write_text(json.dumps(dataclasses.asdict(budget), indent=2) + "\n")
@@ -290,14 +302,14 @@ def main() -> None:
                                       for t in tasks for p in policies})
         jobs = {("seen", t, p): (trained[(t, p)], t, "seen") for t in tasks for p in policies}
         if "transdex" in policies:
-            jobs |= {(s, t, "transdex"): (trained[(t, "transdex")], t, s) for _, s in TABLE3 for t in tasks}
+            jobs |= {(s, t, "transdex"): (trained[(t, "transdex")], t, s) for s in table3 for t in tasks}
         evaluated = timed("evaluation", {key: pool.submit(evaluate_one, c, t, s, budget.episodes, out, args.device)
                                          for key, (c, t, s) in jobs.items()}
                           | {("expert", t, s): pool.submit(expert_one, t, budget.episodes, s)
-                             for t in tasks for s in ("seen", "unseen_objects")})
+                             for t in tasks for s in expert_settings})
     walls["total"] = time.perf_counter() - started
 
-    expert = {s: {t: evaluated[("expert", t, s)] for t in tasks} for s in ("seen", "unseen_objects")}
+    expert = {s: {t: evaluated[("expert", t, s)] for t in tasks} for s in expert_settings}
     results: dict[str, dict[str, Any]] = {s: {} for s in ["seen", *(s for _, s in TABLE3)]}
     for (setting, task, policy), report in evaluated.items():
         if setting != "expert":

@@ -50,8 +50,10 @@ class HoldExpert:
         q = home_configuration(scene.rig)
         scene.reset_joints(q)
         spec = sample_glass("water_cup", int(rng.integers(0, 10)), 0)
-        body = create_glass_body(scene.client, spec, [0.62, float(rng.uniform(-0.05, 0.05)), 0.0])
-        self.objects = [SceneObject(body, "glass", True, {"object_id": spec.object_id})]
+        y = float(rng.uniform(-0.05, 0.05))
+        body = create_glass_body(scene.client, spec, [0.62, y, 0.0])
+        self.objects = [SceneObject(body, "glass", True, {"object_id": spec.object_id, "x_m": 0.62, "y_m": y,
+                                                          "yaw_rad": 0.0})]
         self.target = scene.ee_pose()
         self.hand = np.full(16, 0.3)
 

@@ -25,6 +25,11 @@ GLOVE_VALID = "glove_valid"
 MOCAP = "mocap"
 MOCAP_VALID = "mocap_valid"
 TIMESTAMP = "timestamp"
+# Simulation only: the task object's pose at the episode's start (transdex/sim/privileged.py), derived from
+# the episode's session source; the input of the privileged-state policy, never a dataset array.
+OBJECT_POSE = "object_pose"
+# Training batches only: F_[cls] of the frozen pre-trained encoder, computed once per frame of a dataset.
+HAND_OBJECT_CLS = "hand_object_cls"
 
 # Stream names inside a raw session (manifest `streams.<name>`).
 STREAM_ROBOT = "robot"

@@ -63,7 +63,7 @@ def policy(
     out: Annotated[Path, typer.Option(file_okay=False, help="Run folder (config, metrics, checkpoint, policy.pt).")],
     policy_name: Annotated[str | None, typer.Option("--policy", help=(
         "transdex, transdex_no_pretrain, transdex_no_tactile, transdex_no_diff_pred, dp3, vitac3d or tacdex3d_p."))] = None,
-    preset: Annotated[str | None, typer.Option(help="paper (default), fast (TransDex variants) or tiny; ignored with --config.")] = None,
+    preset: Annotated[str | None, typer.Option(help="paper (default), fast (TransDex variants), cpu (trains on 2 cores within the hour) or tiny; ignored with --config.")] = None,
     pretrained: Annotated[Path | None, typer.Option(exists=True, dir_okay=False,
                                                     help="encoder.pt of a pre-training run (TransDex variants).")] = None,
     config_file: ConfigFile = None, overrides: Overrides = None, max_steps: MaxSteps = None, resume: Resume = False,

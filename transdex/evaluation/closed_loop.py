@@ -59,8 +59,9 @@ from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.observations import CameraFrame, ObservationBuilder, force_images, states
 from transdex.robot.assembly import RobotModel
 from transdex.sim.depth_model import D435NoiseConfig, TransparentCorruptionConfig
-from transdex.sim.experts.base import Command, Expert, Outcome
+from transdex.sim.experts.base import Command, Expert, Outcome, objects_source
 from transdex.sim.experts.registry import UNSEEN_CATEGORIES, make_expert
+from transdex.sim.privileged import object_pose
 from transdex.sim.recorder import seed_streams
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
@@ -194,6 +195,12 @@ class PolicyController:
         self.chunk: ActionChunk | None = None
         self.chunks = 0
         self.start = self.target = np.zeros(6 + len(self.rig.hand_action_joints), dtype=np.float32)  # set at frame 0
+        self.privileged = {}  # the privileged-state policy's object pose, from what the recorder writes of the scene
+        if keys.OBJECT_POSE in keys_read:
+            pose = object_pose(objects_source(judge.objects))
+            if pose is None:
+                raise ConfigError("policy", f"reads {keys.OBJECT_POSE}, which the {judge.task} scene does not record")
+            self.privileged[keys.OBJECT_POSE] = pose
         self.policy.reset()
 
     def command(self, t_s: float, scene: RigScene) -> Command:
@@ -227,7 +234,7 @@ class PolicyController:
             keys.TACTILE_POINTS: tactile[0], keys.TACTILE_POINTS_MASK: tactile[1], keys.TACTILE_POINT_FORCES: tactile[2],
             keys.TACTILE_FORCES: forces, keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),
             keys.FORCE_IMAGE: force_images(rig, forces[None])[0], keys.STATE: states(rig, robot, q[None])[0],
-        }
+        } | self.privileged
         chunk = self.policy.step({key: frame[key] for key in self.keys_read})
         if chunk is not None:
             self.chunk = chunk

@@ -63,6 +63,12 @@ def paper() -> DP3Config:
     return DP3Config()
 
 
+def cpu() -> DP3Config:
+    """DP3's encoder, windows and schedule with a [64, 128, 256] UNet (4.6 M parameters, not 255 M): it trains
+    on one task in well under an hour on 2 CPU cores, as TransDex's ``cpu`` preset does."""
+    return DP3Config(down_dims=(64, 128, 256))
+
+
 def tiny() -> DP3Config:
     return DP3Config(obs_T=2, horizon=8, pred_T=4, encoder_dims=(16, 32), point_feature_dim=16, state_mlp_dims=(16, 16),
                      down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
@@ -102,6 +108,10 @@ class DP3Policy(nn.Module):
 
     def set_normalizer(self, stats: Mapping[str, Mapping[str, object]]) -> None:
         self.normalizer.fit(stats)
+
+    def frozen_features(self) -> dict[str, str]:
+        """No input has a frozen encoder (TransDexPolicy.frozen_features)."""
+        return {}
 
     def encode_frames(self, obs: Batch) -> FrameFeatures:
         """Observations (B, T, ...) -> per-frame features (B, T, 1, F) and normalised state (B, T, 22)."""

@@ -1,7 +1,8 @@
 """The one place a policy name becomes a network: name -> (config presets, constructor).
 
 Ablations and baselines are explicit entries, never strings resolved to code. ``paper`` is each policy's
-configuration as published, ``fast`` a faster one where there is one, ``tiny`` the test size.
+configuration as published, ``fast`` a faster one where there is one, ``cpu`` one that trains on 2 CPU cores
+within the hour, ``tiny`` the test size.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import torch
 from torch import nn
 
 from formats.errors import ConfigError
-from transdex.models import dp3, tacdex3d, transdex_policy, vitac3d
+from transdex.models import dp3, privileged, tacdex3d, transdex_policy, vitac3d
 from transdex.models.transdex_policy import TransDexConfig, TransDexPolicy
 
 
@@ -31,7 +32,8 @@ def _variant(preset: Callable[[], TransDexConfig], **changes: Any) -> Callable[[
 
 def _transdex_presets(**changes: Any) -> dict[str, Callable[[], TransDexConfig]]:
     return {name: _variant(preset, **changes) for name, preset in
-            (("paper", transdex_policy.paper), ("fast", transdex_policy.fast), ("tiny", transdex_policy.tiny))}
+            (("paper", transdex_policy.paper), ("fast", transdex_policy.fast), ("cpu", transdex_policy.cpu),
+             ("tiny", transdex_policy.tiny))}
 
 
 POLICIES: dict[str, PolicyEntry] = {
@@ -40,10 +42,14 @@ POLICIES: dict[str, PolicyEntry] = {
                                         _transdex_presets(pretrained_encoder=False, freeze_encoder=False)),
     "transdex_no_tactile": PolicyEntry(TransDexConfig, TransDexPolicy, _transdex_presets(use_tactile=False)),
     "transdex_no_diff_pred": PolicyEntry(TransDexConfig, TransDexPolicy, _transdex_presets(differentiated=False)),
-    "dp3": PolicyEntry(dp3.DP3Config, dp3.DP3Policy, {"paper": dp3.paper, "tiny": dp3.tiny}),
-    "vitac3d": PolicyEntry(vitac3d.ViTac3DConfig, vitac3d.ViTac3DPolicy, {"paper": vitac3d.paper, "tiny": vitac3d.tiny}),
+    "dp3": PolicyEntry(dp3.DP3Config, dp3.DP3Policy, {"paper": dp3.paper, "cpu": dp3.cpu, "tiny": dp3.tiny}),
+    "vitac3d": PolicyEntry(vitac3d.ViTac3DConfig, vitac3d.ViTac3DPolicy,
+                           {"paper": vitac3d.paper, "cpu": vitac3d.cpu, "tiny": vitac3d.tiny}),
     "tacdex3d_p": PolicyEntry(tacdex3d.TacDex3DConfig, tacdex3d.TacDex3DPolicy,
-                              {"paper": tacdex3d.paper, "tiny": tacdex3d.tiny}),
+                              {"paper": tacdex3d.paper, "cpu": tacdex3d.cpu, "tiny": tacdex3d.tiny}),
+    # The diagnostic ladder's privileged-state policy (simulated data only), not one of the paper's methods.
+    "privileged": PolicyEntry(privileged.PrivilegedConfig, privileged.PrivilegedPolicy,
+                              {"cpu": privileged.cpu, "tiny": privileged.tiny}),
 }
 
 
@@ -54,7 +60,7 @@ def policy_entry(name: str) -> PolicyEntry:
 
 
 def policy_config(name: str, preset: str = "paper") -> Any:
-    """The config of policy ``name`` at ``preset`` (paper, fast, tiny)."""
+    """The config of policy ``name`` at ``preset`` (paper, fast, cpu, tiny)."""
     entry = policy_entry(name)
     if preset not in entry.presets:
         raise ConfigError("preset", f"{preset!r} for {name}, expected one of {', '.join(entry.presets)}")

@@ -42,6 +42,11 @@ def paper() -> TacDex3DConfig:
     return TacDex3DConfig()
 
 
+def cpu() -> TacDex3DConfig:
+    """DP3's ``cpu`` sizes with the tactile graph encoder."""
+    return TacDex3DConfig(down_dims=(64, 128, 256))
+
+
 def tiny() -> TacDex3DConfig:
     return TacDex3DConfig(obs_T=2, horizon=8, pred_T=4, encoder_dims=(16, 32), point_feature_dim=16,
                           state_mlp_dims=(16, 16), down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,

@@ -118,6 +118,18 @@ def fast() -> TransDexConfig:
                           scheduler=SchedulerConfig(num_inference_steps=5))
 
 
+def cpu() -> TransDexConfig:
+    """Trains on one task in well under an hour on 2 CPU cores (``transdex train policy --preset cpu``).
+
+    ``fast``'s pre-trained encoder (192-d, 4 blocks) with a smaller fusion (128-d tokens, 2 rounds), DP3's
+    two observed frames instead of the authors' three (encoding is most of a training step), and the
+    full 10-step DDIM sampling: a training step of 32 windows costs about 1 s on one core (docs/training.md).
+    """
+    return TransDexConfig(obs_T=2, encoder=reconstruction.cpu(), embed_dim=128, num_heads=4, cls_mlp_dims=(128,),
+                          fusion_rounds=2, ffn_dim=256, arm_hidden_dims=(256, 256), hand_down_dims=(128, 256),
+                          step_embed_dim=64)
+
+
 def tiny() -> TransDexConfig:
     """A few-hundred-thousand-parameter model for tests."""
     encoder = ReconstructionConfig(num_points=64, num_groups=8, group_size=8, embed_dim=32, depth=1, num_heads=2,
@@ -230,6 +242,10 @@ class HandObjectEncoder(nn.Module):
         return self
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
+        return self.adapter(self.cls(points))
+
+    def cls(self, points: torch.Tensor) -> torch.Tensor:
+        """P_ho (B, n, 3) -> F_[cls] (B, D_enc), the encoder's output before the learnable MLP."""
         # The encoder sees as many points as it was pre-trained on (FPS, as the corpus loader samples), so its
         # patches cover as much of the object as in pre-training: a 64-point encoder fed 1024 points would
         # see patches 16x smaller.
@@ -240,8 +256,7 @@ class HandObjectEncoder(nn.Module):
         if points.shape[1] > count:
             points = gather_points(points, batched_farthest_point_sample(points, count))
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
-            cls = self.encoder.encode(points).cls  # (B, D_enc)
-        return self.adapter(cls)
+            return self.encoder.encode(points).cls
 
 
 class ForceImageEncoder(nn.Module):
@@ -382,13 +397,28 @@ class TransDexPolicy(nn.Module):
                               "policy from the file's architecture: PolicyTrainConfig.network_config)")
         self.hand_object_encoder.encoder.load_state_dict(encoder.state_dict())
 
+    def frozen_features(self) -> dict[str, str]:
+        """{observation key: feature key} for inputs whose encoder is frozen: a trainer computes their feature
+        once per dataset frame (``encode_frozen``) and passes it under the feature key instead."""
+        return {self.config.hand_object_key: keys.HAND_OBJECT_CLS} if self.config.freeze_encoder else {}
+
+    @torch.no_grad()
+    def encode_frozen(self, key: str, values: torch.Tensor) -> torch.Tensor:
+        """Frames (N, ...) of a ``frozen_features`` key -> their features (N, F)."""
+        if key not in self.frozen_features():
+            raise KeyError(f"{key} has no frozen encoder")
+        return self.hand_object_encoder.cls(values)
+
     def encode_frames(self, obs: Batch) -> FrameFeatures:
-        """Observations with a time axis (B, T, ...) -> per-frame tokens (B, T, K, D); frames are independent."""
+        """Observations with a time axis (B, T, ...) -> per-frame tokens (B, T, K, D); frames are independent.
+        F_[cls] is read from ``hand_object_cls`` when the batch holds it (``frozen_features``)."""
         state = obs[keys.STATE]
         B, T = state.shape[:2]
         flat = {key: value.flatten(0, 1) for key, value in obs.items()}  # (B*T, ...)
-        parts = [self.global_encoder(flat[keys.GLOBAL_CLOUD_ZARR]),  # F_g (B*T, D)
-                 self.hand_object_encoder(flat[self.config.hand_object_key])]  # F_[cls]' (B*T, D)
+        encoder = self.hand_object_encoder
+        hand_object = (encoder.adapter(flat[keys.HAND_OBJECT_CLS]) if keys.HAND_OBJECT_CLS in flat
+                       else encoder(flat[self.config.hand_object_key]))  # F_[cls]' (B*T, D)
+        parts = [self.global_encoder(flat[keys.GLOBAL_CLOUD_ZARR]), hand_object]  # F_g, F_[cls]' (B*T, D)
         if self.config.use_tactile:
             parts.append(self.tactile_encoder(flat[keys.TACTILE_POINTS], flat[keys.TACTILE_POINTS_MASK]))  # F_pos_t
             force = self.normalizer.normalize(keys.FORCE_IMAGE, flat[keys.FORCE_IMAGE])

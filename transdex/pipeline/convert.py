@@ -218,7 +218,7 @@ def _convert_open(
 
     episodes = _episodes(rows, clouds, taxel_positions, frames, segments)
     _commit(zarr_path, rig, config, zarr_format, episodes, checksum, source_session=session.root.name,
-            task=session.task, success=session.success, extra={"operator": session.operator})
+            task=session.task, success=session.success, extra=_session_extra(session))
     recording = float(sum((aligned.t_s[b - 1] - aligned.t_s[a]) for a, b in segments)) + len(segments) / config.fps
     return SessionResult(
         session=session.root.name,
@@ -371,6 +371,13 @@ def _episodes(
         episodes.append(episode)
         offset += count
     return episodes
+
+
+def _session_extra(session: Session) -> dict[str, Any]:
+    """Each episode's ``extra``: the operator, and the manifest's ``source`` when it has one (a simulator's
+    seed and objects: the privileged object pose, transdex/sim/privileged.py)."""
+    source = session.document.get("source")
+    return {"operator": session.operator} | ({"session_source": source} if isinstance(source, dict) else {})
 
 
 def _commit(

@@ -28,7 +28,7 @@ from formats.robot_csv import RobotLog, write_robot_csv
 from formats.session import manifest_document, write_manifest
 from formats.tactile_log import TactileLogWriter
 from transdex.geometry.transforms import pose6_from_matrix
-from transdex.sim.experts.base import Command, Expert, Outcome
+from transdex.sim.experts.base import Command, Expert, Outcome, objects_source
 from transdex.sim.experts.registry import make_expert
 from transdex.sim.operator_model import OperatorNoiseConfig, glove_from_hand, mocap_from_ee, occlusion_mask
 from transdex.sim.perturbation import PerturbationConfig, PerturbedExpert
@@ -206,7 +206,7 @@ def record_session(
             source={"simulator": "pybullet", "seed": seed, "score": outcome.score, "reason": outcome.reason,
                     **({} if config.perturbation is None else {"perturbation_std_m": config.perturbation.position_std_m,
                                                               "perturbation_time_constant_s": config.perturbation.time_constant_s}),
-                    **{f"{o.role}_{k}": v for o in expert.objects for k, v in o.description.items()}},
+                    **objects_source(expert.objects)},
         )
         write_manifest(staging, manifest)
     logger.info("recorded %s seed %d: %s", task, seed, outcome.reason)

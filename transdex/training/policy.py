@@ -29,10 +29,12 @@ from transdex.models.registry import build_policy, policy_config
 from transdex.training.checkpoint import Checkpoint, save_checkpoint
 from transdex.training.config import apply_overrides, config_to_dict, run_config, save_config
 from transdex.training.ema import EMA, EMAConfig
+from transdex.training.feature_cache import cache_frozen_features
 from transdex.training.corpus_dataset import batch_positions, rows_at
 from transdex.training.loop import (DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult, distributed,
                                     train_loop)
-from transdex.training.policy_dataset import Load, PolicyWindows, WindowSpec, observation_keys, open_arrays
+from transdex.training.policy_dataset import (Load, PolicyWindows, WindowSpec, dataset_stats, observation_keys,
+                                              open_arrays)
 from transdex.training.sampler import train_val_split
 
 logger = logging.getLogger(__name__)
@@ -63,7 +65,7 @@ class PolicyTrainConfig:
     """Everything a policy run depends on, saved as ``config.json`` and inside checkpoints."""
 
     policy: str = "transdex"  # a name of transdex.models.registry.POLICIES
-    preset: str = "paper"  # the policy's network preset: paper, fast (TransDex variants), tiny
+    preset: str = "paper"  # the policy's network preset: paper, fast (TransDex variants), cpu, tiny
     model_overrides: tuple[str, ...] = ()  # "field=value" applied to the preset's network config
     pretrained_encoder: str | None = None  # encoder.pt of a pre-training run; required by variants that use one
     # The weights' moving average that validation and policy.pt use (diffusion_policy, DP3); None: the raw weights.
@@ -97,13 +99,18 @@ class PolicyTrainConfig:
 
 def policy_train_config(policy: str, preset: str = "paper",
                         pretrained_encoder: str | Path | None = None) -> PolicyTrainConfig:
-    """The run preset: the authors' AdamW 8e-4 and batch 32 for ``paper`` and ``fast``; a few steps of 4 for ``tiny``."""
+    """The run preset: the authors' AdamW 8e-4 and batch 32 for ``paper`` and ``fast``, 2000 of those steps for
+    ``cpu`` (about 50 minutes on one core, docs/training.md); a few steps of 4 for ``tiny``."""
     encoder = None if pretrained_encoder is None else str(pretrained_encoder)
     if preset == "tiny":
         return PolicyTrainConfig(policy=policy, preset=preset, pretrained_encoder=encoder,
                                  data=PolicyDataConfig(max_val_samples=8),
                                  optim=OptimConfig(lr=1e-3, weight_decay=1e-6, warmup_steps=2),
                                  loop=LoopConfig(total_steps=20, batch_size=4, log_every=5, checkpoint_every=50))
+    if preset == "cpu":
+        return PolicyTrainConfig(policy=policy, preset=preset, pretrained_encoder=encoder,
+                                 optim=OptimConfig(lr=8e-4, weight_decay=1e-6, warmup_steps=100),
+                                 loop=LoopConfig(total_steps=2000, batch_size=32, log_every=100, checkpoint_every=250))
     if preset == "fast":
         return PolicyTrainConfig(policy=policy, preset=preset, pretrained_encoder=encoder,
                                  optim=OptimConfig(lr=8e-4, weight_decay=1e-6, warmup_steps=200),
@@ -154,21 +161,22 @@ def train_policy(config: PolicyTrainConfig | None, dataset_path: str | Path, run
     val_mask = train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed)
     spec = WindowSpec.for_policy(model_config)
     arrays = open_arrays(reader, observation_keys(model_config), config.data.load)
-    train = PolicyWindows.build(reader, arrays, spec, ~val_mask, model_config.arm_dim)
-    val = PolicyWindows.build(reader, arrays, spec, val_mask, model_config.arm_dim)
-    if len(train) == 0:
-        raise ConfigError("dataset", f"{reader.path.name} gives no training windows, expected episodes of >= 1 frame")
-    val_samples = val.evenly_spaced(config.data.max_val_samples)
     stop = config.loop.total_steps if max_steps is None else min(max_steps, config.loop.total_steps)
     with distributed(device) as ctx:
+        model = build_policy(config.policy, model_config, torch.Generator().manual_seed(config.loop.seed))
+        model.set_normalizer(dataset_stats(reader, arrays))
+        if config.pretrained_encoder is not None:  # also on resume: the frozen features are computed from it
+            model.load_pretrained_encoder(config.pretrained_encoder)
+        arrays = cache_frozen_features(model.to(ctx.device), arrays, config.loop.batch_size, ctx.device)
+        train = PolicyWindows.build(reader, arrays, spec, ~val_mask, model_config.arm_dim)
+        val = PolicyWindows.build(reader, arrays, spec, val_mask, model_config.arm_dim)
+        if len(train) == 0:
+            raise ConfigError("dataset", f"{reader.path.name} gives no training windows, expected episodes of >= 1 frame")
+        val_samples = val.evenly_spaced(config.data.max_val_samples)
         if ctx.is_main:
             run_dir.mkdir(parents=True, exist_ok=True)
             if not resume:
                 save_config(config, config_path)
-        model = build_policy(config.policy, model_config, torch.Generator().manual_seed(config.loop.seed))
-        model.set_normalizer(reader.stats)
-        if config.pretrained_encoder is not None and not resume:
-            model.load_pretrained_encoder(config.pretrained_encoder)
         ema = None if config.ema is None else EMA(model, config.ema)
         logger.info("training %s (%.2fM trainable parameters) on %d windows of %d episodes, %d held out; rank %d/%d",
                     config.policy, sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6, len(train),

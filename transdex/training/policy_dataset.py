@@ -22,9 +22,11 @@ from formats.dataset_zarr import DatasetReader
 from formats.errors import FormatError
 from transdex import keys
 from transdex.models.dp3 import DP3Config
+from transdex.models.privileged import PrivilegedConfig
 from transdex.models.tacdex3d import TacDex3DConfig
 from transdex.models.transdex_policy import TransDexConfig
 from transdex.models.vitac3d import ViTac3DConfig
+from transdex.sim.privileged import episode_object_poses
 from transdex.training.sampler import episode_of, sequence_indices
 
 logger = logging.getLogger(__name__)
@@ -32,13 +34,16 @@ logger = logging.getLogger(__name__)
 Load = Literal["auto", "memory", "lazy"]
 AUTO_MEMORY_BYTES = 4 * 2**30  # "auto" loads the arrays when they take less than this (uncompressed)
 TACTILE_KEYS = (keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE)
+DERIVED = {keys.OBJECT_POSE: episode_object_poses}  # observation key -> (reader) -> (T_total, ...) array
 
 
 def observation_keys(config: Any) -> tuple[str, ...]:
     """The dataset keys a policy config's network reads (docs/policies.md), sorted."""
     if isinstance(config, TransDexConfig):
         chosen = (keys.GLOBAL_CLOUD_ZARR, config.hand_object_key, keys.STATE) + (TACTILE_KEYS if config.use_tactile else ())
-    elif isinstance(config, ViTac3DConfig):  # before DP3Config: a subclass of it
+    elif isinstance(config, PrivilegedConfig):  # before DP3Config: a subclass of it
+        chosen = (keys.OBJECT_POSE, keys.STATE)
+    elif isinstance(config, ViTac3DConfig):
         chosen = (keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
                   keys.TACTILE_POINT_FORCES)
     elif isinstance(config, TacDex3DConfig):
@@ -67,8 +72,10 @@ class WindowSpec:
 
 
 def open_arrays(reader: DatasetReader, obs_keys: tuple[str, ...], load: Load = "auto") -> dict[str, Any]:
-    """The arrays (T_total, ...) of ``obs_keys`` and ``action``: numpy in memory, or the zarr arrays (lazy)."""
-    wanted = (*obs_keys, keys.ACTION)
+    """The arrays (T_total, ...) of ``obs_keys`` and ``action``: numpy in memory, or the zarr arrays (lazy).
+    A key derived from the episodes' metadata (``DERIVED``) is computed, in memory."""
+    derived = {key: DERIVED[key](reader) for key in obs_keys if key in DERIVED}
+    wanted = tuple(key for key in (*obs_keys, keys.ACTION) if key not in derived)
     for key in wanted:
         if key not in reader.data:
             raise FormatError(reader.path, f"data/{key}", "missing", f"the keys this policy reads: {', '.join(wanted)}")
@@ -76,7 +83,15 @@ def open_arrays(reader: DatasetReader, obs_keys: tuple[str, ...], load: Load = "
     in_memory = load == "memory" or (load == "auto" and nbytes < AUTO_MEMORY_BYTES)
     logger.info("%s %d arrays of %s (%.1f MB)", "loading" if in_memory else "lazily reading", len(wanted),
                 reader.path.name, nbytes / 1e6)
-    return {key: np.asarray(reader.data[key][:]) if in_memory else reader.data[key] for key in wanted}
+    return derived | {key: np.asarray(reader.data[key][:]) if in_memory else reader.data[key] for key in wanted}
+
+
+def dataset_stats(reader: DatasetReader, arrays: Mapping[str, Any]) -> dict[str, Any]:
+    """The dataset's statistics, plus min / max / mean / std of the derived arrays (for the normalizers)."""
+    derived = {key: np.asarray(arrays[key], dtype=np.float64).reshape(-1, arrays[key].shape[-1])
+               for key in arrays if key in DERIVED}
+    return dict(reader.stats) | {key: {"min": v.min(0).tolist(), "max": v.max(0).tolist(), "mean": v.mean(0).tolist(),
+                                       "std": v.std(0).tolist()} for key, v in derived.items() if len(v)}
 
 
 def _gather(array: Any, frames: npt.NDArray[np.int64]) -> np.ndarray:

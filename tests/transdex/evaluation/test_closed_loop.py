@@ -18,6 +18,7 @@ from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.convert import convert_sessions
 from transdex.robot.assembly import RobotModel
 from transdex.sim.experts.registry import make_expert
+from transdex.sim.privileged import episode_object_poses
 from transdex.sim.recorder import RecordConfig, record_session
 from transdex.sim.scene import RigScene, SceneConfig
 from transdex.sim.sensors import RigSensors, SensorConfig
@@ -171,3 +172,16 @@ def test_a_dataset_without_its_conversion_settings_is_refused(demos, monkeypatch
         monkeypatch.delitem(info.extra, "conversion")
     with pytest.raises(FormatError, match="conversion: missing"):
         dataset_conversion(reader)
+
+
+def test_the_privileged_pose_is_the_datasets(demos):
+    """The closed loop hands the privileged-state policy the object pose its dataset derives for the same seed
+    (both from the objects' description the recorder writes); pour records none and is refused."""
+    seed = REPLAY_SEEDS["shake"][0]
+    reader = demos("shake", seed)
+    _, replay = replay_demonstration(reader, 0, "shake", seed, observe=(keys.OBJECT_POSE,), time_limit=0.05)
+    expected = episode_object_poses(reader)[0]
+    assert replay.frames_seen and all(np.array_equal(f[keys.OBJECT_POSE], expected) for f in replay.frames_seen)
+    with pytest.raises(ConfigError, match="object_pose"):
+        replay_demonstration(demos("pour", REPLAY_SEEDS["pour"][0]), 0, "pour", 0, observe=(keys.OBJECT_POSE,),
+                             time_limit=0.05)

@@ -29,6 +29,7 @@ def make_batch(batch: int, obs_T: int, horizon: int, generator: torch.Generator)
         "hand_action": normal(B, horizon, 16),
         "action": normal(B, horizon, 22),
         "hand_object_cloud_vision": normal(B, T, NUM_POINTS, 3) * 0.1,
+        "object_pose": normal(B, T, 4),
     }
 
 

@@ -42,6 +42,11 @@ class SceneObject:
     description: dict[str, Any]
 
 
+def objects_source(objects: list[SceneObject]) -> dict[str, Any]:
+    """What a session manifest's ``source`` records of the objects: ``<role>_<key>`` per description entry."""
+    return {f"{o.role}_{k}": v for o in objects for k, v in o.description.items()}
+
+
 class Expert(Protocol):
     """A scripted teleoperator. ``setup`` draws the randomised object, pose and timing from ``rng``."""
 

@@ -1,0 +1,52 @@
+"""The privileged-state policy: robot state + the task object's pose -> DP3's diffusion head, no camera, no touch.
+
+A rung of the diagnostic ladder (docs/results.md), not a method of the paper: it sees what the scripted experts
+plan from (the object's pose at the start, ``transdex/sim/privileged.py``; simulated data only) and is trained by
+the same loop with the same windows and head as DP3. If it succeeds where the point-cloud policies fail, control
+learning works and perception is what breaks; if it fails too, the data, the schedule or the action interface do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from transdex import keys
+from transdex.models.dp3 import DP3Config, DP3Policy
+from transdex.models.normalizer import Mode
+from transdex.models.scheduler import SchedulerConfig
+from transdex.models.transdex_policy import mlp
+from transdex.sim.privileged import OBJECT_POSE_DIM
+
+
+@dataclass(frozen=True)
+class PrivilegedConfig(DP3Config):
+    object_dims: tuple[int, ...] = (64, 64)  # MLP widths of the object pose's feature (as DP3's state MLP)
+
+
+def cpu() -> PrivilegedConfig:
+    """DP3's ``cpu`` sizes."""
+    return PrivilegedConfig(down_dims=(64, 128, 256))
+
+
+def tiny() -> PrivilegedConfig:
+    return PrivilegedConfig(obs_T=2, horizon=8, pred_T=4, object_dims=(16, 16), state_mlp_dims=(16, 16),
+                            down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
+                            scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
+
+
+class PrivilegedPolicy(DP3Policy):
+    """DP3Policy whose per-frame encoder reads the normalised object pose (B*T, 4) instead of a cloud."""
+
+    def build_point_encoder(self, fields: dict[str, tuple[int, Mode]]) -> nn.Module:
+        fields[keys.OBJECT_POSE] = (OBJECT_POSE_DIM, "min_max")
+        return nn.Sequential(mlp((OBJECT_POSE_DIM, *self.config.object_dims)), nn.ReLU())
+
+    def frame_feature_dim(self) -> int:
+        return self.config.object_dims[-1]
+
+    def encode_points(self, flat: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        return self.point_encoder(self.normalizer.normalize(keys.OBJECT_POSE, flat[keys.OBJECT_POSE]))
