@@ -32,8 +32,8 @@ from torch import nn
 
 from transdex.models.registry import build_policy, policy_entry
 from transdex.models.transdex_policy import FrameFeatures
-from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from transdex.training.config import config_from_dict, config_to_dict
+from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from transdex.config import config_from_dict, config_to_dict
 
 logger = logging.getLogger(__name__)
 

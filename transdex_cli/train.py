@@ -44,7 +44,7 @@ def pretrain(
 
         transdex train pretrain --corpus out/corpus.zarr --out runs/pre --resume
     """
-    from transdex.training.config import apply_overrides, load_config
+    from transdex.config import apply_overrides, load_config
     from transdex.training.pretrain import PretrainConfig, preset as pretrain_preset, train_pretrain
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
@@ -79,7 +79,7 @@ def policy(
 
         transdex train policy --dataset out/samples.zarr --out runs/dp3 --resume
     """
-    from transdex.training.config import apply_overrides, load_config
+    from transdex.config import apply_overrides, load_config
     from transdex.training.policy import PolicyTrainConfig, policy_train_config, train_policy
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from factories import rrd_verify, strict_json, tiny_pretrain_config, write_toy_corpus
-from transdex.training.config import save_config
+from transdex.config import save_config
 from transdex_cli.app import app
 
 runner = CliRunner()

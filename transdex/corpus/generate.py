@@ -22,7 +22,7 @@ import multiprocessing
 import queue
 import time
 from collections.abc import Callable
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ import numpy.typing as npt
 from formats.corpus_zarr import SPLITS, CorpusLayout, create_corpus, done_chunks, write_chunk
 from formats.errors import ConfigError
 from formats.rig import load_default_rig
+from transdex.config import config_from_dict, config_to_dict
 from transdex.corpus.depth_view import DepthViewConfig, DepthViewer
 from transdex.corpus.grasps import REJECTIONS, AttemptStats, ClearanceSpheres, GraspConfig, GraspSimulator, HandModel, synthesize_grasp
 from transdex.corpus.noise import NoiseConfig, apply_noise, draw_noise
@@ -101,28 +102,12 @@ class CorpusConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``from_dict`` inverts it."""
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CorpusConfig:
-        """Rebuild from ``to_dict`` output; unknown keys raise ``ConfigError``."""
-        return _build(cls, data, "")
-
-
-def _build(kind: type, values: dict[str, Any], prefix: str) -> Any:
-    """The dataclass ``kind`` from a JSON dict, nested configs included (their defaults tell their type)."""
-    known = {f.name: f for f in fields(kind)}
-    unknown = sorted(set(values) - set(known))
-    if unknown:
-        raise ConfigError(f"{prefix}{unknown[0]}", "unknown key")
-    built = {}
-    for name, value in values.items():
-        f = known[name]
-        default = f.default_factory() if f.default_factory is not MISSING else f.default
-        if is_dataclass(default) and isinstance(value, dict):
-            value = _build(type(default), value, f"{prefix}{name}.")
-        built[name] = tuple(value) if isinstance(value, list) else value
-    return kind(**built)
+        """Rebuild from ``to_dict`` output; unknown keys and wrong types raise ``ConfigError``."""
+        return config_from_dict(cls, data)
 
 
 @dataclass(frozen=True)

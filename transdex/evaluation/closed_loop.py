@@ -66,7 +66,7 @@ from transdex.sim.recorder import seed_streams
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 from transdex.sim.sensors import RigSensors, SensorConfig
-from transdex.training.checkpoint import load_checkpoint
+from transdex.checkpoint import load_checkpoint
 from transdex.training.policy_dataset import observation_keys
 
 logger = logging.getLogger(__name__)

@@ -39,7 +39,7 @@ from formats.errors import ConfigError, FormatError
 from transdex import keys
 from transdex.geometry.transforms import matrix_from_pose6, matrix_from_quat, rotation_angle_between
 from transdex.inference import POLICY_KIND, load_policy
-from transdex.training.checkpoint import load_checkpoint
+from transdex.checkpoint import load_checkpoint
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
 from transdex.training.sampler import EPISODE_SPLITS
 

@@ -30,8 +30,8 @@ import torch.nn.functional as F
 from formats.errors import ConfigError
 from transdex.geometry.grouping import gather_points, group_patches
 from transdex.models.attention import Block
-from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from transdex.training.config import config_from_dict, config_to_dict
+from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from transdex.config import config_from_dict, config_to_dict
 
 ENCODER_KIND = "reconstruction_encoder"
 

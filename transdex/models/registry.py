@@ -21,7 +21,7 @@ from transdex.models.transdex_policy import TransDexConfig, TransDexPolicy
 
 @dataclass(frozen=True)
 class PolicyEntry:
-    config_type: type  # the config dataclass (for JSON round trips: training.config.config_from_dict)
+    config_type: type  # the config dataclass (for JSON round trips: transdex.config.config_from_dict)
     build: Callable[[Any, torch.Generator | None], nn.Module]  # (config, generator) -> policy
     presets: dict[str, Callable[[], Any]]  # preset name -> config
 

@@ -33,7 +33,7 @@ from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
 from transdex.models.scheduler import NoiseScheduler, SchedulerConfig
 from transdex.models.unet1d import ConditionalUNet1D, TemporalConv, UNet1DConfig
-from transdex.training.config import config_differences
+from transdex.config import config_differences
 
 logger = logging.getLogger(__name__)
 

@@ -1,11 +1,12 @@
-"""Settings of `transdex convert`, one frozen dataclass (JSON round trip, unknown keys rejected)."""
+"""Settings of `transdex convert`, one frozen dataclass (JSON round trip through ``transdex.config``)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 from formats.errors import ConfigError
+from transdex.config import config_from_dict, config_to_dict
 
 
 @dataclass(frozen=True)
@@ -48,13 +49,8 @@ class ConvertConfig:
                 raise ConfigError(lo, f"{getattr(self, lo)} not below {hi} {getattr(self, hi)}")
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> ConvertConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(document) - known)
-        if unknown:
-            raise ConfigError(unknown[0], "unknown setting")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in document.items()}
-        return cls(**values)
+        return config_from_dict(cls, document)

@@ -16,6 +16,7 @@ The pybullet body of a glass (compound collision shape, URDF, particles) is in `
 from __future__ import annotations
 
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
@@ -25,6 +26,7 @@ import trimesh
 from scipy.interpolate import PchipInterpolator
 
 from formats.errors import ConfigError
+from transdex.config import config_from_dict
 
 GlassCategory = Literal[
     "water_cup",
@@ -96,25 +98,11 @@ class GlassSpec:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GlassSpec:
-        """Rebuild a spec from ``to_dict`` output; unknown or missing keys raise ``ConfigError``."""
-        expected = {"object_id", "category", "shape_index", "seed", "outer_profile", "wall_thickness_m",
-                    "cavity_floor_m", "parameters"}
-        unknown = sorted(set(data) - expected)
-        if unknown:
-            raise ConfigError(unknown[0], "unknown key in glass spec")
-        missing = sorted(expected - set(data))
-        if missing:
-            raise ConfigError(missing[0], "missing from glass spec")
-        return cls(
-            object_id=str(data["object_id"]),
-            category=data["category"],
-            shape_index=int(data["shape_index"]),
-            seed=int(data["seed"]),
-            outer_profile=tuple((float(r), float(z)) for r, z in data["outer_profile"]),
-            wall_thickness_m=float(data["wall_thickness_m"]),
-            cavity_floor_m=float(data["cavity_floor_m"]),
-            parameters=tuple(sorted((str(k), float(v)) for k, v in data["parameters"].items())),
-        )
+        """Rebuild a spec from ``to_dict`` output; unknown, missing or wrongly typed keys raise ``ConfigError``."""
+        parameters = data.get("parameters")
+        if isinstance(parameters, Mapping):  # to_dict writes the pairs as an object
+            data = {**data, "parameters": sorted(parameters.items())}
+        return config_from_dict(cls, data, require_all=True)
 
 
 # ----------------------------------------------------------------------------------------------

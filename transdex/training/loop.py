@@ -36,7 +36,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from formats.atomic import write_bytes_atomic, write_text_atomic
 from formats.errors import ConfigError, FormatError
-from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.training.ema import EMA
 
 logger = logging.getLogger(__name__)

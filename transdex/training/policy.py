@@ -26,8 +26,8 @@ from formats.errors import ConfigError
 from transdex.inference import POLICY_KIND
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import build_policy, policy_config
-from transdex.training.checkpoint import Checkpoint, save_checkpoint
-from transdex.training.config import apply_overrides, config_to_dict, run_config, save_config
+from transdex.checkpoint import Checkpoint, save_checkpoint
+from transdex.config import apply_overrides, config_to_dict, run_config, save_config
 from transdex.training.ema import EMA, EMAConfig
 from transdex.training.feature_cache import cache_frozen_features
 from transdex.training.corpus_dataset import batch_positions, rows_at

@@ -22,8 +22,8 @@ from formats.errors import ConfigError
 from transdex.corpus.queries import QueryConfig
 from transdex.models import reconstruction
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionNetwork
-from transdex.training.checkpoint import load_checkpoint
-from transdex.training.config import config_from_dict, config_to_dict, run_config, save_config
+from transdex.checkpoint import load_checkpoint
+from transdex.config import config_from_dict, config_to_dict, run_config, save_config
 from transdex.training.corpus_dataset import Corpus, CorpusDataConfig, PretrainBatches
 from transdex.training.loop import (CHECKPOINT_NAME, DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult,
                                     distributed, train_loop)

@@ -100,9 +100,9 @@ def test_config_round_trips_and_rejects_unknown_keys():
     assert CorpusConfig.from_dict(CONFIG.to_dict()) == CONFIG
     depth = replace(CONFIG, depth_view=DepthViewConfig(enabled=True, window_px=128))
     assert CorpusConfig.from_dict(json.loads(json.dumps(depth.to_dict()))) == depth
-    with pytest.raises(ConfigError, match=r"^config: depth_view.corruption.bogus: unknown key$"):
+    with pytest.raises(ConfigError, match=r"^config: depth_view\.corruption\.bogus: unknown key, expected one of "):
         CorpusConfig.from_dict({**CONFIG.to_dict(), "depth_view": {"corruption": {"bogus": 1}}})
-    with pytest.raises(ConfigError, match=r"^config: grasp.bogus: unknown key$"):
+    with pytest.raises(ConfigError, match=r"^config: grasp\.bogus: unknown key, expected one of "):
         CorpusConfig.from_dict({**CONFIG.to_dict(), "grasp": {"bogus": 1}})
     with pytest.raises(ConfigError, match="held_out_category"):
         CorpusConfig(held_out_category="teapot")

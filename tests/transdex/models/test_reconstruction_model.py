@@ -90,7 +90,7 @@ def test_encoder_exports_and_loads_alone(tmp_path):
     # encode normalises to the unit sphere first: a moved and scaled cloud encodes the same.
     torch.testing.assert_close(loaded.encode(points).cls, loaded.encode(points * 0.05 - 1).cls, atol=2e-5, rtol=1e-4)
     with pytest.raises(FormatError, match="kind"):
-        from transdex.training.checkpoint import load_checkpoint
+        from transdex.checkpoint import load_checkpoint
         load_checkpoint(path, kind="pretrain_run")
 
 

@@ -69,8 +69,12 @@ def test_spec_round_trips_through_json():
 
 def test_spec_rejects_unknown_key_and_bad_wall():
     data = sample_glass("beaker", 0, seed=0).to_dict()
-    with pytest.raises(ConfigError, match="config: colour: unknown key in glass spec"):
+    with pytest.raises(ConfigError, match="^config: colour: unknown key, expected one of object_id, "):
         GlassSpec.from_dict({**data, "colour": "red"})
+    with pytest.raises(ConfigError, match="^config: seed: missing, expected every field to be given$"):
+        GlassSpec.from_dict({k: v for k, v in data.items() if k != "seed"})
+    with pytest.raises(ConfigError, match=r"^config: parameters\[0\]\[1\]: got 'wide', expected a number$"):
+        GlassSpec.from_dict({**data, "parameters": {"a": "wide"}})
     with pytest.raises(ConfigError, match="config: wall_thickness_m"):
         GlassSpec.from_dict({**data, "wall_thickness_m": 0.5})
     with pytest.raises(ConfigError, match="config: category"):

@@ -1,4 +1,4 @@
-"""Tests of transdex/training/{config,checkpoint,loop,corpus_dataset,pretrain}.py.
+"""Tests of transdex/training/{loop,corpus_dataset,pretrain}.py.
 
 The corpus comes from ``factories.write_toy_corpus`` (spheres and cylinders held by a few "hand"
 points, written by the corpus format's own writer).
@@ -7,7 +7,6 @@ points, written by the corpus format's own writer).
 from __future__ import annotations
 
 import dataclasses
-import fractions
 import json
 import socket
 from pathlib import Path
@@ -20,9 +19,8 @@ import zarr
 
 from factories import tiny_pretrain_config, write_toy_corpus
 from formats.errors import ConfigError, FormatError
+from transdex.config import config_to_dict
 from transdex.models.reconstruction import ReconstructionEncoder
-from transdex.training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from transdex.training.config import apply_overrides, config_from_dict, config_to_dict, load_config, save_config
 from transdex.training.corpus_dataset import Corpus, PretrainBatches, batch_positions, rows_at
 from transdex.training.loop import OptimConfig, cosine_lr, read_metrics
 from transdex.training.pretrain import PretrainConfig, export_encoder, train_pretrain
@@ -32,50 +30,7 @@ def corpus(tmp_path: Path) -> Path:
     return write_toy_corpus(tmp_path / "corpus.zarr")
 
 
-# ---------------------------------------------------------------- config machinery
-
-def test_config_round_trips_through_json_and_rejects_unknown_keys(tmp_path):
-    config = tiny_pretrain_config()
-    save_config(config, tmp_path / "config.json")
-    assert load_config(PretrainConfig, tmp_path / "config.json") == config
-    data = config_to_dict(config)
-    data["optim"]["learning_rate"] = 1.0
-    with pytest.raises(ConfigError, match=r"^config: optim\.learning_rate: unknown key"):
-        config_from_dict(PretrainConfig, data)
-    data = config_to_dict(config)
-    data["loop"]["batch_size"] = "8"
-    with pytest.raises(ConfigError, match=r"^config: loop\.batch_size: got '8', expected an integer"):
-        config_from_dict(PretrainConfig, data)
-
-
-def test_overrides_are_typed_and_name_the_field():
-    config = apply_overrides(tiny_pretrain_config(), ["optim.lr=1e-4", "model.contrastive=moco",
-                                             "model.mask_ratio_range=[0.1, 0.5]", "model.mask_ratio=null"])
-    assert config.optim.lr == 1e-4 and config.model.contrastive == "moco"
-    assert config.model.mask_ratio_range == (0.1, 0.5) and config.model.mask_ratio is None
-    with pytest.raises(ConfigError, match=r"^config: optim\.lrr: unknown key"):
-        apply_overrides(config, ["optim.lrr=1"])
-    with pytest.raises(ConfigError, match=r"model\.contrastive: 'simclr' is not allowed"):
-        apply_overrides(config, ["model.contrastive=simclr"])
-    with pytest.raises(ConfigError, match=r"model\.num_points: 128 != data\.num_input_points=64"):
-        apply_overrides(config, ["data.num_input_points=64"])
-
-
-# ---------------------------------------------------------------- checkpoints, schedule, data order
-
-def test_checkpoint_loads_with_weights_only_and_rejects_other_files(tmp_path):
-    path = tmp_path / "c.pt"
-    save_checkpoint(path, Checkpoint(kind="k", config={"a": 1}, state_dict={"w": torch.ones(2)}, step=5,
-                                     optimizer={"state": {}}, rng={"seed": 3}, data={"steps_done": 5}))
-    loaded = load_checkpoint(path, kind="k")
-    assert loaded.step == 5 and torch.equal(loaded.state_dict["w"], torch.ones(2)) and loaded.format_version == 1
-    torch.save({"format_version": 99, "kind": "k"}, tmp_path / "v.pt")
-    with pytest.raises(FormatError, match=r"^v\.pt: format_version: 99, expected 1$"):
-        load_checkpoint(tmp_path / "v.pt", kind="k")
-    torch.save({"format_version": 1, "kind": "k", "bad": fractions.Fraction(1, 3)}, tmp_path / "p.pt")  # pickled class
-    with pytest.raises(FormatError, match=r"^p\.pt: not a TransDex checkpoint"):
-        load_checkpoint(tmp_path / "p.pt", kind="k")
-
+# ---------------------------------------------------------------- schedule, data order
 
 def test_cosine_schedule_warms_up_then_decays_to_the_floor():
     optim = OptimConfig(lr=1.0, warmup_steps=4, min_lr_ratio=0.1)

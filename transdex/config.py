@@ -1,6 +1,7 @@
 """Frozen config dataclasses <-> JSON, with unknown keys rejected and ``a.b=value`` overrides.
 
-Every config of TransDex is a frozen dataclass (nested by component). This module is the one way
+Every config of TransDex is a frozen dataclass (nested by component), and so are the records stored with
+data (a dataset's conversion settings, a corpus's generation config, a glass spec). This module is the one way
 they cross a boundary: ``config_to_dict`` / ``config_from_dict`` for JSON files and checkpoints,
 ``apply_overrides`` for the CLI's ``--set optim.lr=1e-4``. Types are checked field by field against
 the annotations and the first fault raises ``ConfigError`` naming the dotted field.
@@ -52,10 +53,11 @@ def _to_json(value: Any) -> Any:
     return value
 
 
-def config_from_dict(cls: type[T], data: Mapping[str, Any], *, prefix: str = "") -> T:
+def config_from_dict(cls: type[T], data: Mapping[str, Any], *, prefix: str = "", require_all: bool = False) -> T:
     """Build ``cls`` from a dict; unknown keys and wrongly typed values raise ``ConfigError``.
 
-    Missing keys take the dataclass defaults, so a config file may name only what it changes.
+    Missing keys take the dataclass defaults, so a config file may name only what it changes; with
+    ``require_all`` (a record that is not a settings file, e.g. a glass spec) a missing key is an error too.
     """
     if not isinstance(data, Mapping):
         raise ConfigError(prefix.rstrip(".") or "<root>", f"got {type(data).__name__}, expected an object")
@@ -64,16 +66,20 @@ def config_from_dict(cls: type[T], data: Mapping[str, Any], *, prefix: str = "")
     for key in data:
         if key not in names:
             raise ConfigError(f"{prefix}{key}", f"unknown key, expected one of {', '.join(names)}")
-    kwargs = {key: _coerce(value, hints[key], f"{prefix}{key}") for key, value in data.items()}
+    if require_all:
+        for name in names:
+            if name not in data:
+                raise ConfigError(f"{prefix}{name}", "missing, expected every field to be given")
+    kwargs = {key: _coerce(value, hints[key], f"{prefix}{key}", require_all) for key, value in data.items()}
     return cls(**kwargs)
 
 
-def _coerce(value: Any, tp: Any, field: str) -> Any:
+def _coerce(value: Any, tp: Any, field: str, require_all: bool = False) -> Any:
     """``value`` checked against the annotation ``tp`` (and converted: list -> tuple, int -> float)."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if dataclasses.is_dataclass(tp):
-        return config_from_dict(tp, value, prefix=f"{field}.")
+        return config_from_dict(tp, value, prefix=f"{field}.", require_all=require_all)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
@@ -82,7 +88,7 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
             if arg is type(None):
                 continue
             try:
-                return _coerce(value, arg, field)
+                return _coerce(value, arg, field, require_all)
             except ConfigError as error:
                 last = error
         assert last is not None
@@ -95,10 +101,10 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(field, f"got {value!r}, expected a list")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{field}[{i}]") for i, v in enumerate(value))
+            return tuple(_coerce(v, args[0], f"{field}[{i}]", require_all) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(field, f"got {len(value)} items, expected {len(args)}")
-        return tuple(_coerce(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(_coerce(v, a, f"{field}[{i}]", require_all) for i, (v, a) in enumerate(zip(value, args)))
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(field, f"got {value!r}, expected true or false")
