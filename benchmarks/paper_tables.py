@@ -4,6 +4,8 @@ Examples:
     .venv/bin/python benchmarks/paper_tables.py --out /tmp/tables              # the laptop budget (docs/results.md)
     .venv/bin/python benchmarks/paper_tables.py --out /tmp/tables --json
     .venv/bin/python benchmarks/paper_tables.py --out runs/tables --budget paper --device cuda --workers 1
+    .venv/bin/python benchmarks/paper_tables.py --out /tmp/cpu --budget cpu --tasks shake \
+        --policies privileged,dp3,transdex --table3 '' --max-steps 1000      # the diagnostic ladder's runs
 
 Stages, each through the library calls the CLI commands make, and each reused when its output is already in
 ``--out`` (an interrupted run resumes):
@@ -82,6 +84,7 @@ BUDGETS = {
 
 POLICIES = sorted({name for _, name in TABLE1 + TABLE2})
 TABLE3_SETTINGS = tuple(setting for _, setting in TABLE3)
+PRIVILEGED = "privileged"  # the diagnostic ladder's privileged-state policy (docs/results.md), shown under Table 1
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -151,7 +154,8 @@ def pretrain_encoder(out: Path, budget: Budget, device: str, workers: int) -> Pa
     return encoder
 
 
-def train_one(name: str, task: str, dataset: Path, out: Path, budget: Budget, encoder: Path, device: str) -> Path:
+def train_one(name: str, task: str, dataset: Path, out: Path, budget: Budget, encoder: Path, device: str,
+              max_steps: int | None = None) -> Path:
     import torch
 
     from transdex.models.registry import policy_config
@@ -167,7 +171,7 @@ def train_one(name: str, task: str, dataset: Path, out: Path, budget: Budget, en
     loop = dataclasses.replace(loop, total_steps=budget.steps or loop.total_steps, batch_size=budget.batch or loop.batch_size,
                                log_every=max(1, min(loop.log_every, (budget.steps or loop.total_steps) // 10)))
     config = dataclasses.replace(config, loop=loop)
-    train_policy(config, dataset, run, resume=(run / "checkpoint.pt").exists(), device=device)
+    train_policy(config, dataset, run, max_steps=max_steps, resume=(run / "checkpoint.pt").exists(), device=device)
     return run / "policy.pt"
 
 
@@ -236,7 +240,8 @@ def render_tables(results: dict[str, dict[str, dict[str, Any]]], expert: dict[st
     """The three tables (Markdown). ``results[setting][f"{task}-{policy}"]`` is a closed-loop report,
     ``expert[setting][task]`` the scripted expert's record on the same seeds."""
     seen = results["seen"]
-    table1 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE1]
+    rung = [("Privileged state (diagnostic)", PRIVILEGED)] if any(k.endswith(f"-{PRIVILEGED}") for k in seen) else []
+    table1 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in (*TABLE1, *rung)]
     table2 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE2]
     table3 = [(label, [results[setting].get(f"{t}-transdex") for t in tasks]) for label, setting in TABLE3]
     baseline = [("Scripted expert (baseline)", expert["seen"])]
@@ -256,6 +261,8 @@ def main() -> None:
     for name, kind in (("demos", int), ("steps", int), ("batch", int), ("episodes", int), ("camera-scale", int),
                        ("corpus-grasps", int), ("pretrain-steps", int), ("preset", str)):
         parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="stop each policy run at this step of its schedule (policy.pt from there; resumable)")
     parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated subset of pour,shake,rotate")
     parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated subset of the tables' policies")
     parser.add_argument("--table3", default=",".join(TABLE3_SETTINGS),
@@ -271,8 +278,9 @@ def main() -> None:
     if unknown := sorted(set(tasks) - set(TASKS)):
         parser.error(f"--tasks: unknown task {unknown[0]!r}, expected some of {', '.join(TASKS)}")
     policies = [p for p in args.policies.split(",") if p]
-    if unknown := sorted(set(policies) - set(POLICIES)):
-        parser.error(f"--policies: unknown policy {unknown[0]!r}, expected some of {', '.join(POLICIES)}")
+    if unknown := sorted(set(policies) - set(POLICIES) - {PRIVILEGED}):
+        parser.error(f"--policies: unknown policy {unknown[0]!r}, expected some of {', '.join(POLICIES)} "
+                     f"(or the diagnostic {PRIVILEGED})")
     table3 = [s for s in args.table3.split(",") if s]
     if unknown := sorted(set(table3) - set(TABLE3_SETTINGS)):
         parser.error(f"--table3: unknown setting {unknown[0]!r}, expected some of {', '.join(TABLE3_SETTINGS)}")
@@ -298,7 +306,8 @@ def main() -> None:
         encoder = args.encoder or pretrain_encoder(out, budget, args.device, args.workers)
         walls["pre-training"] = time.perf_counter() - began
         print(f"pre-training: {walls['pre-training']:.0f} s", file=sys.stderr, flush=True)
-        trained = timed("training", {(t, p): pool.submit(train_one, p, t, datasets[t], out, budget, encoder, args.device)
+        trained = timed("training", {(t, p): pool.submit(train_one, p, t, datasets[t], out, budget, encoder, args.device,
+                                                                  args.max_steps)
                                       for t in tasks for p in policies})
         jobs = {("seen", t, p): (trained[(t, p)], t, "seen") for t in tasks for p in policies}
         if "transdex" in policies:

@@ -56,8 +56,8 @@ def test_every_policy_trains_and_writes_its_run(name: str, hold_dataset: Path, t
         assert path.is_file(), path
     assert json.loads(summary.config_path.read_text())["policy"] == name
     policy = Policy.from_checkpoint(summary.policy_path)  # the robot loop's reader of policy.pt
-    frame = DatasetReader.open(hold_dataset).get_episode(0, observation_keys(policy.model.config))
-    chunk = policy.step({key: value[0] for key, value in frame.items()})
+    arrays = open_arrays(DatasetReader.open(hold_dataset), observation_keys(policy.model.config))  # derived keys too
+    chunk = policy.step({key: value[0] for key, value in arrays.items() if key != keys.ACTION})
     assert chunk.action.shape == (policy.model.config.pred_T, 22) and np.isfinite(chunk.action).all()
 
 
