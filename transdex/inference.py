@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import torch
-from torch import nn
 
 from transdex.models.registry import build_policy, policy_entry
-from transdex.models.transdex_policy import FrameFeatures
+from transdex.models.blocks import FrameFeatures
+from transdex.models.interface import PolicyModel
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.config import config_from_dict, config_to_dict
 
@@ -50,13 +50,13 @@ class ActionChunk:
     frame_index: int  # frames seen in this episode when it was computed, minus one
 
 
-def save_policy(path: str | Path, name: str, model: nn.Module, step: int = 0) -> None:
+def save_policy(path: str | Path, name: str, model: PolicyModel, step: int = 0) -> None:
     """Write a policy checkpoint: state_dict (normalizer statistics included) + registry name + config."""
     config = {"name": name, "policy": config_to_dict(model.config)}
     save_checkpoint(path, Checkpoint(kind=POLICY_KIND, config=config, state_dict=model.state_dict(), step=step))
 
 
-def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[str, nn.Module]:
+def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[str, PolicyModel]:
     """(registry name, model in eval mode) from a checkpoint written by ``save_policy`` (weights_only load)."""
     checkpoint = load_checkpoint(path, kind=POLICY_KIND, map_location=device)
     name = checkpoint.config["name"]
@@ -69,7 +69,7 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[s
 class Policy:
     """A trained policy stepped one frame at a time; keeps the obs_T window and its encoded features."""
 
-    def __init__(self, model: nn.Module, device: str | torch.device = "cpu", seed: int = 0,
+    def __init__(self, model: PolicyModel, device: str | torch.device = "cpu", seed: int = 0,
                  action_steps: int | None = None, cache: bool = True):
         self.model = model.to(device).eval()
         self.device = torch.device(device)

@@ -18,10 +18,10 @@ from torch import nn
 
 from formats.errors import ConfigError
 from transdex import keys
+from transdex.models.blocks import (ActionOutput, Batch, DiffusionHead, FrameFeatures, LossOutput, PointCloudEncoder,
+                                    mlp, reset_parameters)
 from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.transdex_policy import (ActionOutput, Batch, DiffusionHead, FrameFeatures, LossOutput,
-                                             PointCloudEncoder, mlp, reset_parameters)
 from transdex.models.unet1d import UNet1DConfig
 
 logger = logging.getLogger(__name__)
@@ -56,6 +56,11 @@ class DP3Config:
     def action_offset(self) -> int:
         """Index in the target window of the first executed action (the current frame)."""
         return self.obs_T - 1
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The global cloud (its xyz) and s."""
+        return tuple(sorted((keys.GLOBAL_CLOUD_ZARR, keys.STATE)))
 
 
 def paper() -> DP3Config:
@@ -112,6 +117,9 @@ class DP3Policy(nn.Module):
     def frozen_features(self) -> dict[str, str]:
         """No input has a frozen encoder (TransDexPolicy.frozen_features)."""
         return {}
+
+    def encode_frozen(self, key: str, values: torch.Tensor) -> torch.Tensor:
+        raise KeyError(f"{key} has no frozen encoder")
 
     def encode_frames(self, obs: Batch) -> FrameFeatures:
         """Observations (B, T, ...) -> per-frame features (B, T, 1, F) and normalised state (B, T, 22)."""

@@ -18,13 +18,18 @@ from transdex import keys
 from transdex.models.dp3 import DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.transdex_policy import mlp
+from transdex.models.blocks import mlp
 from transdex.sim.privileged import OBJECT_POSE_DIM
 
 
 @dataclass(frozen=True)
 class PrivilegedConfig(DP3Config):
     object_dims: tuple[int, ...] = (64, 64)  # MLP widths of the object pose's feature (as DP3's state MLP)
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """s and the object pose (derived from the episode's metadata: ``policy_dataset.DERIVED``)."""
+        return tuple(sorted((keys.OBJECT_POSE, keys.STATE)))
 
 
 def cpu() -> PrivilegedConfig:

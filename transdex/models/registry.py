@@ -12,18 +12,18 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
-from torch import nn
 
 from formats.errors import ConfigError
 from transdex.models import dp3, privileged, tacdex3d, transdex_policy, vitac3d
+from transdex.models.interface import PolicyConfig, PolicyModel
 from transdex.models.transdex_policy import TransDexConfig, TransDexPolicy
 
 
 @dataclass(frozen=True)
 class PolicyEntry:
-    config_type: type  # the config dataclass (for JSON round trips: transdex.config.config_from_dict)
-    build: Callable[[Any, torch.Generator | None], nn.Module]  # (config, generator) -> policy
-    presets: dict[str, Callable[[], Any]]  # preset name -> config
+    config_type: type[PolicyConfig]  # the config dataclass (for JSON round trips: transdex.config.config_from_dict)
+    build: Callable[[Any, torch.Generator | None], PolicyModel]  # (config of config_type, generator) -> policy
+    presets: dict[str, Callable[[], PolicyConfig]]  # preset name -> config
 
 
 def _variant(preset: Callable[[], TransDexConfig], **changes: Any) -> Callable[[], TransDexConfig]:
@@ -59,7 +59,7 @@ def policy_entry(name: str) -> PolicyEntry:
     return POLICIES[name]
 
 
-def policy_config(name: str, preset: str = "paper") -> Any:
+def policy_config(name: str, preset: str = "paper") -> PolicyConfig:
     """The config of policy ``name`` at ``preset`` (paper, fast, cpu, tiny)."""
     entry = policy_entry(name)
     if preset not in entry.presets:
@@ -67,7 +67,7 @@ def policy_config(name: str, preset: str = "paper") -> Any:
     return entry.presets[preset]()
 
 
-def build_policy(name: str, config: Any, generator: torch.Generator | None = None) -> nn.Module:
+def build_policy(name: str, config: PolicyConfig, generator: torch.Generator | None = None) -> PolicyModel:
     """Policy ``name`` built from ``config`` (its entry's config type), weights drawn from ``generator``."""
     entry = policy_entry(name)
     if not isinstance(config, entry.config_type):

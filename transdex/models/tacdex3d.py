@@ -21,7 +21,7 @@ from transdex import keys
 from transdex.models.dp3 import DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.transdex_policy import PointCloudEncoder, mlp
+from transdex.models.blocks import PointCloudEncoder, mlp
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,11 @@ class TacDex3DConfig(DP3Config):
         super().__post_init__()
         if self.graph_k < 1:
             raise ConfigError("graph_k", f"{self.graph_k}, expected >= 1")
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The global cloud, s, and every taxel's force and position (the graph's nodes)."""
+        return tuple(sorted((keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_FORCES, keys.TAXEL_POSITIONS)))
 
 
 def paper() -> TacDex3DConfig:

@@ -9,14 +9,13 @@ Loss L_t = l1 MSE(arm) + l2 diffusion MSE.
 
 Encoding is per frame and independent of the frame's place in the window (time embeddings are added in
 the fusion), so a robot loop encodes each new frame once and re-runs only fusion and heads
-(``transdex.inference.Policy``). Parts shared with the baselines (point-cloud encoder, diffusion head,
-outputs) live here and are imported by them.
+(``transdex.inference.Policy``). The parts shared with the baselines (point-cloud encoder, diffusion head,
+outputs) are in ``blocks``.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
@@ -28,22 +27,22 @@ from formats.errors import ConfigError
 from transdex import keys
 from transdex.geometry.grouping import batched_farthest_point_sample, gather_points
 from transdex.models import reconstruction
+from transdex.config import config_differences
 from transdex.models.attention import Block
+from transdex.models.blocks import (ActionOutput, Batch, DiffusionHead, FrameFeatures, LossOutput, PointCloudEncoder,
+                                    mlp, reset_parameters)
 from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
-from transdex.models.scheduler import NoiseScheduler, SchedulerConfig
-from transdex.models.unet1d import ConditionalUNet1D, TemporalConv, UNet1DConfig
-from transdex.config import config_differences
+from transdex.models.scheduler import SchedulerConfig
+from transdex.models.unet1d import UNet1DConfig
 
 logger = logging.getLogger(__name__)
-
-Batch = Mapping[str, torch.Tensor]
 
 
 @dataclass(frozen=True)
 class TransDexConfig:
     obs_T: int = 3  # authors' setting: observed frames per sample
-    pred_T: int = 8  # authors' setting: predicted (and executed) actions, from the current frame on
+    pred_T: int = 8  # authors' setting: executed actions per chunk, from the current frame on (= horizon)
     state_dim: int = 22  # s: 6-D end-effector pose + 16 hand joints
     arm_dim: int = 6
     hand_dim: int = 16
@@ -87,7 +86,7 @@ class TransDexConfig:
 
     @property
     def horizon(self) -> int:
-        """Frames of action targets per sample (the sampler's window after the observations)."""
+        """Frames of action targets per sample: TransDex predicts exactly the pred_T actions it executes."""
         return self.pred_T
 
     @property
@@ -99,6 +98,12 @@ class TransDexConfig:
     def hand_object_key(self) -> str:
         """P_ho, or without tactile P_ho^v (the crop alone): the no-tactile ablation must not see the taxels."""
         return keys.HAND_OBJECT_CLOUD if self.use_tactile else keys.HAND_OBJECT_CLOUD_VISION
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """P_g, P_ho (or P_ho^v) and s, with touch also the tactile points, their mask and I_f."""
+        tactile = (keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE) if self.use_tactile else ()
+        return tuple(sorted((keys.GLOBAL_CLOUD_ZARR, self.hand_object_key, keys.STATE, *tactile)))
 
 
 def paper() -> TransDexConfig:
@@ -141,89 +146,7 @@ def tiny() -> TransDexConfig:
                           scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
 
 
-# ------------------------------------------------------------------------------------------ outputs
-
-@dataclass
-class FrameFeatures:
-    """What one encoding pass yields per frame; every field has the time axis at dim 1 (cacheable)."""
-
-    tokens: torch.Tensor  # (B, T, K, D) per-frame tokens (TransDex: F_s^(0) then F_c^(0) parts)
-    state: torch.Tensor  # (B, T, 22) normalised s
-
-
-@dataclass
-class LossOutput:
-    loss: torch.Tensor  # () the weighted total L_t that is optimised
-    arm_loss: torch.Tensor  # () L_a, normalised units (0 where there is no arm head)
-    hand_loss: torch.Tensor  # () L_h, the diffusion MSE (over all 22 dims without a separate arm head)
-
-
-@dataclass
-class ActionOutput:
-    arm_action: torch.Tensor  # (B, pred_T, 6) end-effector pose, dataset units
-    hand_action: torch.Tensor  # (B, pred_T, 16) hand joints, rad
-    action: torch.Tensor  # (B, pred_T, 22) the concatenation
-
-
-def reset_parameters(module: nn.Module, generator: torch.Generator | None) -> None:
-    """Re-initialise every parameter from ``generator``: torch's default fan-in uniform for linear and conv
-    layers, unit / zero norms, N(0, 0.02) for free parameters (tokens, embeddings). A layer of our own that
-    owns its init (``TemporalConv``) gets its ``reset_parameters(generator)``."""
-    for sub in module.modules():
-        if isinstance(sub, TemporalConv):
-            sub.reset_parameters(generator)
-        elif isinstance(sub, (nn.Linear, nn.Conv1d, nn.Conv2d, nn.ConvTranspose1d)):
-            nn.init.kaiming_uniform_(sub.weight, a=math.sqrt(5), generator=generator)
-            if sub.bias is not None:
-                fan_in = sub.weight.shape[1] * sub.weight[0, 0].numel()  # as torch computes it, for every type
-                bound = 1.0 / math.sqrt(fan_in)
-                nn.init.uniform_(sub.bias, -bound, bound, generator=generator)
-        elif isinstance(sub, (nn.LayerNorm, nn.GroupNorm)):
-            nn.init.ones_(sub.weight)
-            nn.init.zeros_(sub.bias)
-        else:
-            for param in sub._parameters.values():
-                if param is not None:
-                    nn.init.normal_(param, std=0.02, generator=generator)
-
-
 # ------------------------------------------------------------------------------------------ encoders
-
-def mlp(dims: list[int] | tuple[int, ...], layer_norm: bool = False) -> nn.Sequential:
-    """Linear layers of widths dims[0] -> ... -> dims[-1], [LayerNorm +] ReLU between them."""
-    layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
-        layers.append(nn.Linear(a, b))
-        if i < len(dims) - 2:
-            layers.extend([nn.LayerNorm(b), nn.ReLU()] if layer_norm else [nn.ReLU()])
-    return nn.Sequential(*layers)
-
-
-class PointCloudEncoder(nn.Module):
-    """Per-point MLP with LayerNorm, max-pool over points, projection: (B, N, C) -> (B, out_dim).
-
-    TransDex's global cloud encoder ("MLP layers, LayerNorm layers and a maximum pooling layer") and DP3's
-    compact encoder (3 -> 64 -> 128 -> 256, max-pool, linear + LayerNorm to 64). With ``mask`` (B, N) bool,
-    padded points are left out of the max (an all-padding cloud pools to zeros).
-    """
-
-    def __init__(self, in_channels: int, dims: tuple[int, ...], out_dim: int):
-        super().__init__()
-        layers: list[nn.Module] = []
-        for a, b in zip((in_channels, *dims[:-1]), dims):
-            layers.extend([nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()])
-        self.point_mlp = nn.Sequential(*layers)
-        self.projection = nn.Sequential(nn.Linear(dims[-1], out_dim), nn.LayerNorm(out_dim))
-
-    def forward(self, points: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        h = self.point_mlp(points)  # (B, N, C_last)
-        if mask is None:
-            pooled = h.amax(dim=1)
-        else:
-            h = h.masked_fill(~mask[..., None], float("-inf"))
-            pooled = torch.where(mask.any(dim=1, keepdim=True), h.amax(dim=1), torch.zeros_like(h[:, 0]))
-        return self.projection(pooled)  # (B, out_dim)
-
 
 class HandObjectEncoder(nn.Module):
     """P_ho (B, n, 3) -> pre-trained encoder's F_[cls] (B, D_enc) -> learnable MLP -> F_[cls]' (B, D)."""
@@ -308,43 +231,15 @@ class Fusion(nn.Module):
 # ------------------------------------------------------------------------------------------ heads
 
 class ArmHead(nn.Module):
-    """P_a: MLP on [pooled F_s^(M), flattened state] -> a_a (B, pred_T, 6)."""
+    """P_a: MLP on [pooled F_s^(M), flattened state] -> a_a (B, horizon, 6)."""
 
-    def __init__(self, cond_dim: int, hidden: tuple[int, ...], pred_T: int, arm_dim: int):
+    def __init__(self, cond_dim: int, hidden: tuple[int, ...], horizon: int, arm_dim: int):
         super().__init__()
-        self.shape = (pred_T, arm_dim)
-        self.net = mlp((cond_dim, *hidden, pred_T * arm_dim))
+        self.shape = (horizon, arm_dim)
+        self.net = mlp((cond_dim, *hidden, horizon * arm_dim))
 
     def forward(self, cond: torch.Tensor) -> torch.Tensor:
-        return self.net(cond).reshape(-1, *self.shape)  # (B, pred_T, 6)
-
-
-class DiffusionHead(nn.Module):
-    """A conditional denoising diffusion head: DDPM-noised training, DDIM sampling of (B, pred_T, A)."""
-
-    def __init__(self, unet: UNet1DConfig, scheduler: SchedulerConfig, pred_T: int):
-        super().__init__()
-        self.pred_T = pred_T
-        self.unet = ConditionalUNet1D(unet)
-        self.scheduler = NoiseScheduler(scheduler)
-
-    def loss(self, x0: torch.Tensor, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """MSE of the network output against eps^k (or a^0) at a random k, for clean x0 (B, pred_T, A)."""
-        noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
-        k = self.scheduler.sample_timesteps(x0.shape[0], generator)
-        predicted = self.unet(self.scheduler.add_noise(x0, noise, k), k, self.unet.condition(cond))
-        return F.mse_loss(predicted, self.scheduler.training_target(x0, noise))
-
-    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """a^K ~ N(0, I) denoised by DDIM to a^0 (B, pred_T, A), normalised units."""
-        B = cond.shape[0]
-        x = torch.randn((B, self.pred_T, self.unet.config.input_dim), generator=generator, device=cond.device,
-                        dtype=cond.dtype)
-        condition = self.unet.condition(cond)  # step-independent FiLM terms, once per chunk
-        for k in self.scheduler.inference_timesteps():
-            output = self.unet(x, torch.full((B,), k, device=cond.device, dtype=torch.long), condition)
-            x = self.scheduler.ddim_step(output, k, x)
-        return x
+        return self.net(cond).reshape(-1, *self.shape)  # (B, horizon, 6)
 
 
 # ------------------------------------------------------------------------------------------ policy
@@ -372,13 +267,13 @@ class TransDexPolicy(nn.Module):
                             step_embed_dim=config.step_embed_dim, kernel_size=config.unet_kernel_size,
                             num_groups=config.unet_num_groups)
         if config.differentiated:
-            self.arm_head = ArmHead(D + state_cond, config.arm_hidden_dims, config.pred_T, config.arm_dim)
-            self.hand_head = DiffusionHead(unet, config.scheduler, config.pred_T)
+            self.arm_head = ArmHead(D + state_cond, config.arm_hidden_dims, config.horizon, config.arm_dim)
+            self.hand_head = DiffusionHead(unet, config.scheduler, config.horizon)
             fields[keys.ARM_ACTION] = (config.arm_dim, "min_max")
             fields[keys.HAND_ACTION] = (config.hand_dim, "min_max")
         else:
             whole = replace(unet, input_dim=config.state_dim, cond_dim=2 * D + state_cond)
-            self.action_head = DiffusionHead(whole, config.scheduler, config.pred_T)
+            self.action_head = DiffusionHead(whole, config.scheduler, config.horizon)
             fields[keys.ACTION] = (config.state_dim, "min_max")
         self.normalizer = Normalizer(fields)
         if generator is not None:
@@ -437,7 +332,7 @@ class TransDexPolicy(nn.Module):
         return torch.cat([f_s.mean(dim=1), state], dim=-1), torch.cat([f_c.mean(dim=1), state], dim=-1)
 
     def compute_loss(self, batch: Batch, generator: torch.Generator | None = None) -> LossOutput:
-        """L_t for a batch of windows: observations (B, obs_T, ...) and targets (B, pred_T, ...)."""
+        """L_t for a batch of windows: observations (B, obs_T, ...) and targets (B, horizon, ...)."""
         arm_cond, hand_cond = self.conditions(self.encode_frames(batch))
         if not self.config.differentiated:
             action = self.normalizer.normalize(keys.ACTION, batch[keys.ACTION])

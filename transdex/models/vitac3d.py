@@ -18,12 +18,18 @@ from transdex import keys
 from transdex.models.dp3 import DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.transdex_policy import PointCloudEncoder
+from transdex.models.blocks import PointCloudEncoder
 
 
 @dataclass(frozen=True)
 class ViTac3DConfig(DP3Config):
     point_channels: int = 7  # xyz + 3 feature channels (rgb or force) + modality flag
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The global cloud, s, and the tactile points with their mask and forces."""
+        return tuple(sorted((keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
+                             keys.TACTILE_POINT_FORCES)))
 
 
 def paper() -> ViTac3DConfig:

@@ -21,11 +21,7 @@ import torch
 from formats.dataset_zarr import DatasetReader
 from formats.errors import FormatError
 from transdex import keys
-from transdex.models.dp3 import DP3Config
-from transdex.models.privileged import PrivilegedConfig
-from transdex.models.tacdex3d import TacDex3DConfig
-from transdex.models.transdex_policy import TransDexConfig
-from transdex.models.vitac3d import ViTac3DConfig
+from transdex.models.interface import PolicyConfig
 from transdex.sim.privileged import episode_object_poses
 from transdex.training.sampler import episode_of, sequence_indices
 
@@ -33,26 +29,12 @@ logger = logging.getLogger(__name__)
 
 Load = Literal["auto", "memory", "lazy"]
 AUTO_MEMORY_BYTES = 4 * 2**30  # "auto" loads the arrays when they take less than this (uncompressed)
-TACTILE_KEYS = (keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE)
 DERIVED = {keys.OBJECT_POSE: episode_object_poses}  # observation key -> (reader) -> (T_total, ...) array
 
 
-def observation_keys(config: Any) -> tuple[str, ...]:
+def observation_keys(config: PolicyConfig) -> tuple[str, ...]:
     """The dataset keys a policy config's network reads (docs/policies.md), sorted."""
-    if isinstance(config, TransDexConfig):
-        chosen = (keys.GLOBAL_CLOUD_ZARR, config.hand_object_key, keys.STATE) + (TACTILE_KEYS if config.use_tactile else ())
-    elif isinstance(config, PrivilegedConfig):  # before DP3Config: a subclass of it
-        chosen = (keys.OBJECT_POSE, keys.STATE)
-    elif isinstance(config, ViTac3DConfig):
-        chosen = (keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
-                  keys.TACTILE_POINT_FORCES)
-    elif isinstance(config, TacDex3DConfig):
-        chosen = (keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_FORCES, keys.TAXEL_POSITIONS)
-    elif isinstance(config, DP3Config):
-        chosen = (keys.GLOBAL_CLOUD_ZARR, keys.STATE)
-    else:
-        raise TypeError(f"observation_keys: unknown policy config {type(config).__name__}")
-    return tuple(sorted(chosen))
+    return config.observation_keys
 
 
 @dataclass(frozen=True)
@@ -66,7 +48,7 @@ class WindowSpec:
     pad_after: int
 
     @classmethod
-    def for_policy(cls, config: Any) -> WindowSpec:
+    def for_policy(cls, config: PolicyConfig) -> WindowSpec:
         """diffusion_policy's padding: obs_T - 1 frames before the start, pred_T - 1 after the end."""
         return cls(config.obs_T, config.horizon, config.action_offset, config.obs_T - 1, config.pred_T - 1)
 

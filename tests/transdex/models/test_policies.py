@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from model_factories import make_batch, stats_of
+from transdex.models.interface import PolicyConfig, PolicyModel
 from transdex.models.registry import POLICIES, build_policy, policy_config
 
 NAMES = sorted(POLICIES)
@@ -26,6 +27,17 @@ def test_loss_and_action_shapes(name):
     assert actions.arm_action.shape == (4, pred_T, 6)
     assert actions.hand_action.shape == (4, pred_T, 16)
     torch.testing.assert_close(actions.action, torch.cat([actions.arm_action, actions.hand_action], -1))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_policy_follows_the_interface(name):
+    """One interface (models/interface.py): pred_T executed actions of a horizon from action_offset on."""
+    policy, _ = tiny_policy(name)
+    config = policy.config
+    assert isinstance(config, PolicyConfig) and isinstance(policy, PolicyModel)
+    assert config.observation_keys == tuple(sorted(set(config.observation_keys)))
+    assert 1 <= config.pred_T <= config.horizon - config.action_offset
+    assert config.arm_dim + config.hand_dim == config.state_dim
 
 
 @pytest.mark.parametrize("name", NAMES)
