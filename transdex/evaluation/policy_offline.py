@@ -21,7 +21,6 @@ run held out / trained on, recorded in ``policy.pt``) or ``all``. Outputs beside
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from transdex import keys
 from transdex.geometry.transforms import matrix_from_pose6, matrix_from_quat, rotation_angle_between
 from transdex.inference import POLICY_KIND, load_policy
 from transdex.checkpoint import load_checkpoint
+from transdex.training.metrics import new_figure, png_bytes
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
 from transdex.training.sampler import EPISODE_SPLITS
 
@@ -203,11 +203,7 @@ def render_markdown(report: OfflineReport) -> str:
 
 
 def _per_step_png(report: OfflineReport) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(12, 3))
-    FigureCanvasAgg(figure)
+    figure = new_figure(12, 3)
     titles = {"arm_position_mm": "arm position (mm)", "arm_rotation_deg": "arm rotation (deg)",
               "hand_joint_deg": "hand joints (deg)"}
     groups = {"all": report.overall, **report.per_task} if len(report.per_task) > 1 else {"all": report.overall}
@@ -220,6 +216,4 @@ def _per_step_png(report: OfflineReport) -> bytes:
         if len(groups) > 1:
             axis.legend(fontsize="small")
     figure.subplots_adjust(wspace=0.3, bottom=0.18)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=80)
-    return buffer.getvalue()
+    return png_bytes(figure)

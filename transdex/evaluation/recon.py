@@ -17,7 +17,6 @@ mask ratio) in ``out_dir``.
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 from collections.abc import Callable
@@ -35,6 +34,7 @@ from transdex.evaluation.metrics import chamfer_l2, f_score
 from transdex.geometry.fps import farthest_point_sample
 from transdex.models.reconstruction import ReconstructionNetwork
 from transdex.training.corpus_dataset import Corpus, normalize_input
+from transdex.training.metrics import new_figure, png_bytes
 from transdex.training.pretrain import load_network
 
 logger = logging.getLogger(__name__)
@@ -214,11 +214,7 @@ def render_markdown(report: ReconReport, config: ReconEvalConfig) -> str:
 
 
 def _sweep_png(sweep: list[dict[str, float]]) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(8, 3))
-    FigureCanvasAgg(figure)
+    figure = new_figure(8, 3)
     ratios = [s["mask_ratio"] for s in sweep]
     for i, key in enumerate(("cd_l2", "f_score")):
         axis = figure.add_subplot(1, 2, i + 1)
@@ -226,6 +222,4 @@ def _sweep_png(sweep: list[dict[str, float]]) -> bytes:
         axis.set_xlabel("mask ratio")
         axis.set_title({"cd_l2": "CD-L2 (normalised)", "f_score": "F-score"}[key])
     figure.subplots_adjust(wspace=0.3, bottom=0.18)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=80)
-    return buffer.getvalue()
+    return png_bytes(figure)

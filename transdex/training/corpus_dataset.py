@@ -12,8 +12,8 @@ its largest distance to c. The same (c, s) moves the ground-truth object points 
 drawn in that frame, so the input lies in the unit ball, inside [-1, 1]^3 as the paper asks, and
 every metric (CD-L2, F-score) is reported in these units.
 
-Sampling is pure functions of (seed, step): ``batch_positions`` says which corpus rows a rank reads
-at a step, and each row's randomness (FPS seed, queries) comes from its global position, so the
+Sampling is pure functions of (seed, step): ``sampler.batch_positions`` says which corpus rows a rank
+reads at a step, and each row's randomness (FPS seed, queries) comes from its global position, so the
 batches do not depend on the number of processes, and a resumed run replays them exactly.
 """
 
@@ -31,7 +31,7 @@ from formats.corpus_zarr import SPLIT_SELECTIONS, open_corpus
 from formats.errors import ConfigError, FormatError
 from transdex.corpus.queries import QueryConfig, make_queries
 from transdex.geometry.fps import farthest_point_sample
-
+from transdex.training.sampler import batch_positions, rows_at
 
 
 @dataclass(frozen=True)
@@ -121,27 +121,6 @@ def prepare_sample(input_points: npt.NDArray[np.float32], object_points: npt.NDA
     queries = make_queries(inputs, objects, config.queries, rng)
     return PretrainSample(input_points=inputs, object_points=objects, query_points=queries.points,
                           labels=queries.labels, centre=centre, scale=scale)
-
-
-def epoch_permutation(num: int, seed: int, epoch: int) -> npt.NDArray[np.int64]:
-    """The order of ``num`` training rows in ``epoch``: its own generator from SeedSequence([seed, epoch])."""
-    return np.random.default_rng(np.random.SeedSequence([seed, epoch])).permutation(num)
-
-
-def batch_positions(step: int, batch_size: int, rank: int, world_size: int) -> npt.NDArray[np.int64]:
-    """Global positions (batch_size,) read by ``rank`` at ``step``: rank r takes the r-th slice of the global batch."""
-    first = (step * world_size + rank) * batch_size
-    return np.arange(first, first + batch_size, dtype=np.int64)
-
-
-def rows_at(positions: npt.NDArray[np.int64], train_rows: npt.NDArray[np.int64], seed: int) -> npt.NDArray[np.int64]:
-    """Corpus rows at global ``positions`` of the endless sequence of shuffled epochs."""
-    epochs, offsets = np.divmod(positions, len(train_rows))
-    out = np.empty(len(positions), dtype=np.int64)
-    for epoch in np.unique(epochs):
-        where = epochs == epoch
-        out[where] = train_rows[epoch_permutation(len(train_rows), seed, int(epoch))[offsets[where]]]
-    return out
 
 
 def sample_rng(seed: int, position: int) -> np.random.Generator:

@@ -3,12 +3,13 @@
 One step = ``step_fn(model, step, generator) -> StepResult`` (the caller fetches its batch for that
 step and computes the loss), then backward, gradient clipping, an AdamW update with a cosine
 schedule after a linear warmup. Everything random in a step comes from ``step_generator(seed, step,
-rank)`` and the data of a step is a pure function of the step (``corpus_dataset.batch_positions``),
+rank)`` and the data of a step is a pure function of the step (``sampler.batch_positions``),
 so a resumed run replays exactly the steps it would have taken: same batches, same masks, same
 losses, bit for bit on CPU.
 
 Only rank 0 writes: ``metrics.jsonl`` (one JSON object per logged step), ``checkpoint.pt`` (atomic)
-and ``curves.png``. Under ``torchrun`` (WORLD_SIZE > 1) ``distributed`` joins the process group
+and ``curves.png`` (``training.metrics``). An evaluation hook (``evaluate(model, step)``) runs after the update
+of each logged step and adds its scalars (a policy run's ``val_loss``) to that step's record. Under ``torchrun`` (WORLD_SIZE > 1) ``distributed`` joins the process group
 (gloo on CPU, nccl on CUDA) and the model is wrapped in DistributedDataParallel; each rank takes its
 own slice of the global batch.
 """
@@ -17,8 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
-import json
 import logging
 import math
 import os
@@ -34,16 +33,14 @@ import torch.distributed as dist
 import torch.nn as nn
 from torch.nn.parallel import DistributedDataParallel
 
-from formats.atomic import write_bytes_atomic, write_text_atomic
-from formats.errors import ConfigError, FormatError
+from formats.errors import ConfigError
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.training.ema import EMA
+from transdex.training.metrics import METRICS_NAME, PLOT_NAME, append_metrics, plot_metrics, truncate_metrics
 
 logger = logging.getLogger(__name__)
 
 CHECKPOINT_NAME = "checkpoint.pt"
-METRICS_NAME = "metrics.jsonl"
-PLOT_NAME = "curves.png"
 
 
 @dataclass(frozen=True)
@@ -93,6 +90,7 @@ class StepResult:
 
 
 StepFn = Callable[[nn.Module, int, torch.Generator], StepResult]
+EvalFn = Callable[[nn.Module, int], dict[str, float]]  # (the weights of the step, steps done) -> scalars to log
 ProgressFn = Callable[[int, int, dict[str, float]], None]
 
 
@@ -180,13 +178,15 @@ class LoopSummary:
 def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: LoopConfig, run_dir: Path,
                kind: str, config: dict[str, Any], data_state: Callable[[int], dict[str, Any]], ctx: DistContext,
                resume: bool = False, max_steps: int | None = None,
-               progress: ProgressFn | None = None, ema: EMA | None = None) -> LoopSummary:
+               progress: ProgressFn | None = None, ema: EMA | None = None,
+               evaluate: EvalFn | None = None) -> LoopSummary:
     """Train ``model`` from step 0 (or from ``run_dir/checkpoint.pt`` with ``resume``) to ``max_steps``.
 
     ``max_steps`` (default ``loop.total_steps``) only stops the run early: the schedule always spans
     ``loop.total_steps``, so stopping at 3 and resuming to 6 equals one run to 6. ``data_state(step)``
     is recorded in each checkpoint (the data order is recomputed from it, never stored batch by batch).
-    ``ema`` is updated after every optimiser step and kept in the checkpoint.
+    ``ema`` is updated after every optimiser step and kept in the checkpoint. ``evaluate`` scores the weights of
+    each logged step after its update (the EMA's when there is one, as exported) and on every rank.
     """
     run_dir = Path(run_dir)
     checkpoint_path, metrics_path, plot_path = run_dir / CHECKPOINT_NAME, run_dir / METRICS_NAME, run_dir / PLOT_NAME
@@ -204,7 +204,7 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
             ema.averaged.load_state_dict(checkpoint.ema_state_dict)
         start = checkpoint.step
         if ctx.is_main:
-            _truncate_metrics(metrics_path, start)
+            truncate_metrics(metrics_path, start)
         logger.info("resumed %s at step %d", checkpoint_path, start)
     elif ctx.is_main and metrics_path.exists():
         metrics_path.unlink()
@@ -227,14 +227,15 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
         if ema is not None:
             ema.update(model, done)
         if done % loop.log_every == 0 or done == stop:
+            evaluated = {} if evaluate is None else evaluate(model if ema is None else ema.averaged, done)
             now = time.perf_counter()
-            last = _mean_over_ranks({"loss": float(result.loss.detach()), **result.metrics, "grad_norm": grad_norm}, ctx)
+            last = _mean_over_ranks({"loss": float(result.loss.detach()), **result.metrics, **evaluated,
+                                     "grad_norm": grad_norm}, ctx)
             last = {"step": done, "lr": lr, **last,
                     "samples_per_s": window_steps * loop.batch_size * ctx.world_size / max(now - window_start, 1e-9)}
             window_start, window_steps = now, 0
             if ctx.is_main:
-                with metrics_path.open("a", encoding="utf-8") as handle:
-                    handle.write(json.dumps(last) + "\n")
+                append_metrics(metrics_path, last)
         if ctx.is_main and (done % loop.checkpoint_every == 0 or done == stop):
             save_checkpoint(checkpoint_path, Checkpoint(
                 kind=kind, config=config, state_dict=model.state_dict(), step=done,
@@ -262,59 +263,3 @@ def _mean_over_ranks(values: dict[str, float], ctx: DistContext) -> dict[str, fl
     tensor = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=ctx.device)
     dist.all_reduce(tensor)
     return {k: float(v) / ctx.world_size for k, v in zip(keys, tensor.tolist())}
-
-
-def read_metrics(path: str | Path) -> list[dict[str, float]]:
-    """The records of a ``metrics.jsonl`` file, in order."""
-    path = Path(path)
-    records = []
-    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            raise FormatError(path, f"line {number}", "not a JSON object", "one JSON object per line") from None
-    return records
-
-
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop records after ``step`` (a run that died after its last checkpoint logged steps it will redo)."""
-    if path.exists():
-        kept = [r for r in read_metrics(path) if r["step"] <= step]
-        write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))
-
-
-def plot_metrics(metrics_path: Path, plot_path: Path) -> None:
-    """PNG of every logged scalar against the step (matplotlib's Agg canvas: no display, no global backend)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    if not metrics_path.exists():
-        return
-    records = read_metrics(metrics_path)
-    if not records:
-        return
-    keys = [k for k in records[0] if k not in ("step", "samples_per_s")]
-    losses = [k for k in keys if k.endswith("loss")]
-    panels = ([losses] if losses else []) + [[k] for k in keys if k not in losses]
-    columns = min(3, len(panels))
-    rows = math.ceil(len(panels) / columns)
-    figure = Figure(figsize=(4 * columns, 3 * rows))
-    FigureCanvasAgg(figure)
-    steps = [r["step"] for r in records]
-    for i, panel in enumerate(panels):
-        axis = figure.add_subplot(rows, columns, i + 1)
-        for key in panel:
-            axis.plot(steps, [r.get(key, float("nan")) for r in records], label=key)
-        axis.set_xlabel("step")
-        if panel is losses:
-            axis.legend(fontsize="small")
-            if all(r.get(k, 1.0) > 0 for r in records for k in panel):
-                axis.set_yscale("log")
-        else:
-            axis.set_title(panel[0])
-    figure.subplots_adjust(wspace=0.35, hspace=0.5)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=80)
-    write_bytes_atomic(plot_path, buffer.getvalue())

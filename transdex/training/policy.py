@@ -30,12 +30,11 @@ from transdex.checkpoint import Checkpoint, save_checkpoint
 from transdex.config import apply_overrides, config_to_dict, run_config, save_config
 from transdex.training.ema import EMA, EMAConfig
 from transdex.training.feature_cache import cache_frozen_features
-from transdex.training.corpus_dataset import batch_positions, rows_at
 from transdex.training.loop import (DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult, distributed,
                                     train_loop)
 from transdex.training.policy_dataset import (Load, PolicyWindows, WindowSpec, dataset_stats, observation_keys,
                                               open_arrays)
-from transdex.training.sampler import train_val_split
+from transdex.training.sampler import batch_positions, rows_at, train_val_split
 
 logger = logging.getLogger(__name__)
 
@@ -161,7 +160,6 @@ def train_policy(config: PolicyTrainConfig | None, dataset_path: str | Path, run
     val_mask = train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed)
     spec = WindowSpec.for_policy(model_config)
     arrays = open_arrays(reader, observation_keys(model_config), config.data.load)
-    stop = config.loop.total_steps if max_steps is None else min(max_steps, config.loop.total_steps)
     with distributed(device) as ctx:
         model = build_policy(config.policy, model_config, torch.Generator().manual_seed(config.loop.seed))
         model.set_normalizer(dataset_stats(reader, arrays))
@@ -181,12 +179,12 @@ def train_policy(config: PolicyTrainConfig | None, dataset_path: str | Path, run
         logger.info("training %s (%.2fM trainable parameters) on %d windows of %d episodes, %d held out; rank %d/%d",
                     config.policy, sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6, len(train),
                     int((~val_mask).sum()), int(val_mask.sum()), ctx.rank, ctx.world_size)
-        step_fn = _step_fn(config, train, val, val_samples, stop, ctx, None if ema is None else ema.averaged)
-        summary = train_loop(model, step_fn, optim=config.optim, loop=config.loop, run_dir=run_dir,
+        summary = train_loop(model, _step_fn(config, train, ctx), optim=config.optim, loop=config.loop, run_dir=run_dir,
                              kind=POLICY_RUN_KIND, config=config_to_dict(config),
                              data_state=lambda done: {"seed": config.loop.seed, "position": done * config.loop.batch_size
                                                       * ctx.world_size, "split_seed": config.data.split_seed},
-                             ctx=ctx, resume=resume, max_steps=max_steps, progress=progress, ema=ema)
+                             ctx=ctx, resume=resume, max_steps=max_steps, progress=progress, ema=ema,
+                             evaluate=_evaluate_fn(val, val_samples, config.loop.batch_size, ctx.device))
         policy_path = run_dir / POLICY_NAME
         if ctx.is_main:
             save_run_policy(policy_path, config, model if ema is None else ema.averaged, summary.step, reader, val_mask)
@@ -210,27 +208,27 @@ def _device_generator(generator: torch.Generator, device: torch.device) -> torch
     return torch.Generator(device).manual_seed(seed)
 
 
-def _step_fn(config: PolicyTrainConfig, train: PolicyWindows, val: PolicyWindows, val_samples: np.ndarray,
-             stop: int, ctx: DistContext, averaged: torch.nn.Module | None):
-    """The loop's step; ``averaged``: the EMA weights, which validation scores instead of the raw ones (as of
-    the previous update: validation runs inside the step)."""
+def _step_fn(config: PolicyTrainConfig, train: PolicyWindows, ctx: DistContext):
+    """The loop's step: this rank's batch of the step, its training loss."""
     train_samples = np.arange(len(train), dtype=np.int64)
-    batch_size, log_every = config.loop.batch_size, config.loop.log_every
-
-    def to_device(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {key: value.to(ctx.device) for key, value in batch.items()}
+    batch_size = config.loop.batch_size
 
     def step(model: torch.nn.Module, index: int, generator: torch.Generator) -> StepResult:
         positions = batch_positions(index, batch_size, ctx.rank, ctx.world_size)
-        batch = to_device(train.batch(rows_at(positions, train_samples, config.loop.seed)))
+        batch = {key: value.to(ctx.device) for key, value in train.batch(rows_at(positions, train_samples,
+                                                                                 config.loop.seed)).items()}
         out = model(batch, _device_generator(generator, ctx.device))  # forward is compute_loss (and DDP's hook)
-        metrics = {"arm_loss": float(out.arm_loss.detach()), "hand_loss": float(out.hand_loss.detach())}
-        done = index + 1
-        if len(val_samples) and (done % log_every == 0 or done == stop):  # every logged record has val_loss
-            scored = averaged if averaged is not None else getattr(model, "module", model)
-            metrics["val_loss"] = validation_loss(scored, val, val_samples, batch_size, ctx.device)
-        return StepResult(loss=out.loss, metrics=metrics)
+        return StepResult(loss=out.loss, metrics={"arm_loss": float(out.arm_loss.detach()),
+                                                  "hand_loss": float(out.hand_loss.detach())})
     return step
+
+
+def _evaluate_fn(val: PolicyWindows, val_samples: np.ndarray, batch_size: int, device: torch.device):
+    """The loop's evaluation hook: ``val_loss`` of the weights of the logged step (every record has it when
+    episodes are held out)."""
+    def evaluate(model: torch.nn.Module, done: int) -> dict[str, float]:
+        return {"val_loss": validation_loss(model, val, val_samples, batch_size, device)} if len(val_samples) else {}
+    return evaluate
 
 
 @torch.no_grad()

@@ -1,4 +1,5 @@
-"""Which frames each policy training sample reads: a pure index table, and the episode split.
+"""Which frames each policy training sample reads (a pure index table), the episode split, and the order in
+which a run reads its rows (``batch_positions``, ``rows_at``: pretraining's corpus rows and a policy's samples).
 
 diffusion_policy's sampler, as pure functions. A sample is centred on a *current* frame t of one episode:
 its observations are the ``obs_T`` frames ending at t, its targets the ``horizon`` frames starting at
@@ -10,7 +11,6 @@ global generator.
 """
 
 from __future__ import annotations
-
 
 import numpy as np
 import numpy.typing as npt
@@ -79,3 +79,24 @@ def train_val_split(num_episodes: int, val_ratio: float, seed: int) -> npt.NDArr
     num_val = min(max(1, round(num_episodes * val_ratio)), num_episodes - 1)
     mask[np.random.default_rng(seed).choice(num_episodes, size=num_val, replace=False)] = True
     return mask
+
+
+def epoch_permutation(num: int, seed: int, epoch: int) -> npt.NDArray[np.int64]:
+    """The order of ``num`` training rows in ``epoch``: its own generator from SeedSequence([seed, epoch])."""
+    return np.random.default_rng(np.random.SeedSequence([seed, epoch])).permutation(num)
+
+
+def batch_positions(step: int, batch_size: int, rank: int, world_size: int) -> npt.NDArray[np.int64]:
+    """Global positions (batch_size,) read by ``rank`` at ``step``: rank r takes the r-th slice of the global batch."""
+    first = (step * world_size + rank) * batch_size
+    return np.arange(first, first + batch_size, dtype=np.int64)
+
+
+def rows_at(positions: npt.NDArray[np.int64], train_rows: npt.NDArray[np.int64], seed: int) -> npt.NDArray[np.int64]:
+    """Rows (of a corpus, or sample indices) at global ``positions`` of the endless sequence of shuffled epochs."""
+    epochs, offsets = np.divmod(positions, len(train_rows))
+    out = np.empty(len(positions), dtype=np.int64)
+    for epoch in np.unique(epochs):
+        where = epochs == epoch
+        out[where] = train_rows[epoch_permutation(len(train_rows), seed, int(epoch))[offsets[where]]]
+    return out

@@ -17,9 +17,11 @@ from transdex import keys
 from transdex.inference import Policy
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import POLICIES, build_policy, policy_config
-from transdex.training.loop import LoopConfig, read_metrics
-from transdex.training.policy import policy_train_config, train_policy
+from transdex.training.loop import LoopConfig
+from transdex.training.metrics import read_metrics
+from transdex.training.policy import policy_train_config, train_policy, validation_loss
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
+from transdex.training.sampler import train_val_split
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -78,6 +80,21 @@ def test_resume_continues_the_same_loss_curve(hold_dataset: Path, tmp_path: Path
     trained = torch.load(straight.checkpoint_path, weights_only=True)
     assert trained["ema_state_dict"] and any(not torch.equal(trained["state_dict"][k], v)
                                              for k, v in trained["ema_state_dict"].items())
+
+
+def test_val_loss_scores_the_weights_of_its_step(hold_dataset: Path, tmp_path: Path):
+    """Validation is the loop's hook after the update (and the EMA's): the last record's val_loss is that of
+    the exported policy.pt, not of the weights one update older."""
+    config = tiny_run_config("dp3", tmp_path / "encoder.pt", total_steps=3, log_every=1)
+    summary = train_policy(config, hold_dataset, tmp_path / "run")
+    model = Policy.from_checkpoint(summary.policy_path).model
+    reader = DatasetReader.open(hold_dataset)
+    val = PolicyWindows.build(reader, open_arrays(reader, observation_keys(model.config)),
+                              WindowSpec.for_policy(model.config),
+                              train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed))
+    samples = val.evenly_spaced(config.data.max_val_samples)
+    scored = validation_loss(model, val, samples, config.loop.batch_size, torch.device("cpu"))
+    assert read_metrics(summary.metrics_path)[-1]["val_loss"] == scored
 
 
 def test_tiny_overfit_lowers_the_training_loss(hold_dataset: Path, tmp_path_factory: pytest.TempPathFactory):
