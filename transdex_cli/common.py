@@ -26,6 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from formats.errors import TransDexError
 from formats.corpus_zarr import SPLIT_SELECTIONS
 from transdex.keys import TASKS, UNKNOWN_TASK
+from transdex.names import CLOSED_LOOP_SETTINGS, POLICIES
 from transdex.training.sampler import EPISODE_SPLITS
 
 # soft_wrap: a message stays one line at any terminal width (a wrapped error would read as two).
@@ -44,6 +45,8 @@ Task = _choices("Task", TASKS)
 DatasetTask = _choices("DatasetTask", (*TASKS, UNKNOWN_TASK))
 CorpusSplit = _choices("CorpusSplit", SPLIT_SELECTIONS)
 EpisodeSplit = _choices("EpisodeSplit", EPISODE_SPLITS)
+PolicyName = _choices("PolicyName", POLICIES)
+Setting = _choices("Setting", CLOSED_LOOP_SETTINGS)
 
 
 def usage_error(option: str, message: str) -> typer.BadParameter:

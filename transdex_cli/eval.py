@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import (CorpusSplit, EpisodeSplit, Json, Task, print_json, progress_bars, reported_errors,
-                                 stdout, usage_error)
+from transdex_cli.common import (CorpusSplit, EpisodeSplit, Json, Setting, Task, print_json, progress_bars,
+                                 reported_errors, stdout, usage_error)
 
 app = typer.Typer(help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True)
 
@@ -56,7 +56,7 @@ def policy(
     sim: Annotated[Task | None, typer.Option("--sim", help="Closed loop in the simulated rig on this task.")] = None,
     episodes: Annotated[int, typer.Option(min=1, help="--sim: episodes to run.")] = 10,
     seed: Annotated[int, typer.Option(help="--sim: seed of the first episode (episode i: seed + i).")] = 1000,
-    setting: Annotated[str, typer.Option(help="--sim: seen, unseen_objects or strong_depth.")] = "seen",
+    setting: Annotated[Setting, typer.Option(help="--sim: objects and sensing (docs/results.md).")] = Setting("seen"),
     rrd_episodes: Annotated[int, typer.Option(min=0, help="--sim: write a Rerun recording of the first N episodes.")] = 1,
     action_steps: Annotated[int | None, typer.Option(min=1, help="--sim: actions executed per chunk (default pred_T).")] = None,
     time_limit: Annotated[float, typer.Option(min=1.0, help="--sim: episode length over the expert's own duration.")] = 1.5,
@@ -79,7 +79,7 @@ def policy(
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
     """
     if sim is not None:
-        _closed_loop(checkpoint, dataset, sim.value, episodes, seed, setting, rrd_episodes, action_steps, time_limit,
+        _closed_loop(checkpoint, dataset, sim.value, episodes, seed, setting.value, rrd_episodes, action_steps, time_limit,
                      out, device, json_output)
         return
     if dataset is None:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout, usage_error
+from transdex_cli.common import Json, PolicyName, print_json, progress_bars, reported_errors, stdout, usage_error
 
 app = typer.Typer(help="Train the reconstruction pre-training network or a policy.", no_args_is_help=True)
 
@@ -61,8 +61,7 @@ def pretrain(
 def policy(
     dataset: Annotated[Path, typer.Option(exists=True, file_okay=False, help="Dataset zarr from convert.")],
     out: Annotated[Path, typer.Option(file_okay=False, help="Run folder (config, metrics, checkpoint, policy.pt).")],
-    policy_name: Annotated[str | None, typer.Option("--policy", help=(
-        "transdex, transdex_no_pretrain, transdex_no_tactile, transdex_no_diff_pred, dp3, vitac3d or tacdex3d_p."))] = None,
+    policy_name: Annotated[PolicyName | None, typer.Option("--policy", help="The policy (docs/policies.md).")] = None,
     preset: Annotated[str | None, typer.Option(help="paper (default), fast (TransDex variants), cpu (trains on 2 cores within the hour) or tiny; ignored with --config.")] = None,
     pretrained: Annotated[Path | None, typer.Option(exists=True, dir_okay=False,
                                                     help="encoder.pt of a pre-training run (TransDex variants).")] = None,
@@ -88,10 +87,10 @@ def policy(
                 and not overrides):
             if config_file is None and policy_name is None:
                 raise usage_error("--policy", "needed (or --config FILE, or --resume)")
-            named = [f"policy={policy_name}"] if policy_name else []
+            named = [f"policy={policy_name.value}"] if policy_name else []
             named += [f"pretrained_encoder={pretrained}"] if pretrained else []
             base = load_config(PolicyTrainConfig, config_file) if config_file else \
-                policy_train_config(policy_name, preset or "paper", pretrained)
+                policy_train_config(policy_name.value, preset or "paper", pretrained)
             config = apply_overrides(base, [*named, *(overrides or [])])
         summary = train_policy(config, dataset, out, max_steps=max_steps, resume=resume, device=device,
                                progress=lambda done, total, _: bars("policy steps", done, total))

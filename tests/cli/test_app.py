@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -21,6 +23,15 @@ def test_help_lists_the_commands():
     assert result.exit_code == 0
     for command in ("convert", "gen-pretrain", "viz", "train", "eval", "sim", "inspect", "rig"):
         assert command in result.output
+
+
+def test_the_cli_starts_without_torch_or_pybullet():
+    """Every choice (--policy, --setting, ...) is built from transdex.names and the light registries: --help stays
+    about a second."""
+    code = "import sys, transdex_cli.app; print(sorted(m for m in ('torch', 'pybullet') if m in sys.modules))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                            cwd=Path(__file__).parents[2])
+    assert result.stdout.strip() == "[]"
 
 
 def test_version():
@@ -91,6 +102,11 @@ def test_viz_recon_needs_one_input(tmp_path: Path):
     (["eval", "recon", "--checkpoint", "pyproject.toml", "--corpus", ".", "--split", "unseen"], "--split",
      "'train', 'val', 'test_unseen_shapes', 'test_unseen_category', 'test'"),
     (["eval", "policy", "--checkpoint", "pyproject.toml", "--split", "test"], "--split", "'val', 'train', 'all'"),
+    (["eval", "policy", "--checkpoint", "pyproject.toml", "--sim", "pour", "--setting", "dark"], "--setting",
+     "'seen', 'unseen_objects', 'strong_depth'"),
+    (["train", "policy", "--dataset", ".", "--out", "run", "--policy", "dp4"], "--policy",
+     "'transdex', 'transdex_no_pretrain', 'transdex_no_tactile', 'transdex_no_diff_pred', 'dp3', 'vitac3d', "
+     "'tacdex3d_p', 'privileged'"),
 ])
 def test_a_value_outside_the_registry_is_a_usage_error(args: list[str], option: str, choices: str):
     result = runner.invoke(app, args)

@@ -51,7 +51,7 @@ from formats.atomic import write_text_atomic
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, FormatError
 from formats.rig import Rig
-from transdex import keys
+from transdex import keys, names
 from transdex.geometry.transforms import matrix_from_pose6, pose6_from_matrix
 from transdex.inference import POLICY_KIND, ActionChunk, Policy, load_policy
 from transdex.keys import TASKS
@@ -71,7 +71,6 @@ from transdex.training.policy_dataset import observation_keys
 
 logger = logging.getLogger(__name__)
 
-SETTINGS = ("seen", "unseen_objects", "strong_depth")
 # Depth for the strong_depth setting: three times the stereo noise (a dim, low-texture scene) and every
 # glass pixel fully corrupted with a wider lost silhouette and larger refraction shifts.
 STRONG_DEPTH = SensorConfig(
@@ -91,7 +90,7 @@ class ClosedLoopConfig:
     task: str
     episodes: int = 10
     seed: int = 1000  # episode i uses seed + i; demonstrations recorded with seeds 0..N-1 stay clear of it
-    setting: str = "seen"  # one of SETTINGS
+    setting: str = "seen"  # one of names.CLOSED_LOOP_SETTINGS
     rrd_episodes: int = 1  # the first this many episodes are also written as Rerun recordings
     action_steps: int | None = None  # actions executed per chunk; None: all pred_T
     time_limit: float = TIME_LIMIT
@@ -99,8 +98,8 @@ class ClosedLoopConfig:
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ConfigError("task", f"{self.task!r}, expected one of {', '.join(TASKS)}")
-        if self.setting not in SETTINGS:
-            raise ConfigError("setting", f"{self.setting!r}, expected one of {', '.join(SETTINGS)}")
+        if self.setting not in names.CLOSED_LOOP_SETTINGS:
+            raise ConfigError("setting", f"{self.setting!r}, expected one of {', '.join(names.CLOSED_LOOP_SETTINGS)}")
         if self.time_limit < 1.0:
             raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
         if self.episodes < 1 or self.rrd_episodes < 0:

@@ -14,6 +14,7 @@ from typing import Any
 import torch
 
 from formats.errors import ConfigError
+from transdex import names
 from transdex.models import dp3, privileged, tacdex3d, transdex_policy, vitac3d
 from transdex.models.interface import PolicyConfig, PolicyModel
 from transdex.models.transdex_policy import TransDexConfig, TransDexPolicy
@@ -36,7 +37,7 @@ def _transdex_presets(**changes: Any) -> dict[str, Callable[[], TransDexConfig]]
              ("tiny", transdex_policy.tiny))}
 
 
-POLICIES: dict[str, PolicyEntry] = {
+POLICIES: dict[str, PolicyEntry] = {  # in the order of names.POLICIES
     "transdex": PolicyEntry(TransDexConfig, TransDexPolicy, _transdex_presets()),
     "transdex_no_pretrain": PolicyEntry(TransDexConfig, TransDexPolicy,
                                         _transdex_presets(pretrained_encoder=False, freeze_encoder=False)),
@@ -51,6 +52,8 @@ POLICIES: dict[str, PolicyEntry] = {
     "privileged": PolicyEntry(privileged.PrivilegedConfig, privileged.PrivilegedPolicy,
                               {"cpu": privileged.cpu, "tiny": privileged.tiny}),
 }
+# The CLI's --policy choices are names.POLICIES (no torch at start-up): the two lists are one.
+assert tuple(POLICIES) == names.POLICIES, "registry entries differ from transdex.names.POLICIES"
 
 
 def policy_entry(name: str) -> PolicyEntry:
