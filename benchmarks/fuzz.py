@@ -32,6 +32,7 @@ from fuzz_harness import DAMAGE_KINDS, Damage, check, targets  # noqa: E402
 def build_fixtures(root: Path) -> Path:
     """The undamaged originals the targets name: a session, a dataset, a corpus and a pre-training run."""
     from factories import tiny_pretrain_config
+
     from transdex.pipeline.config import ConvertConfig
     from transdex.pipeline.convert import convert_sessions
     from transdex.training.pretrain import train_pretrain

@@ -33,7 +33,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-
 from formats.errors import ConfigError
 from formats.rig import load_default_rig
 from transdex.corpus.generate import CorpusConfig, child_rng, generate_corpus, grasp_object

@@ -29,11 +29,11 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from transdex.models.registry import build_policy, policy_entry
-from transdex.models.blocks import FrameFeatures
-from transdex.models.interface import PolicyModel
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.config import config_from_dict, config_to_dict
+from transdex.models.blocks import FrameFeatures
+from transdex.models.interface import PolicyModel
+from transdex.models.registry import build_policy, policy_entry
 
 logger = logging.getLogger(__name__)
 

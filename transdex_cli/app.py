@@ -7,9 +7,8 @@ from typing import Annotated
 import typer
 
 from transdex import __version__
-from transdex_cli import convert, gen_pretrain, inspect, rig, sim, viz
+from transdex_cli import convert, gen_pretrain, inspect, rig, sim, train, viz
 from transdex_cli import eval as eval_cmd
-from transdex_cli import train
 from transdex_cli.common import setup_logging
 
 app = typer.Typer(

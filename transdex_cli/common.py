@@ -21,10 +21,17 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
-from formats.errors import TransDexError
 from formats.corpus_zarr import SPLIT_SELECTIONS
+from formats.errors import TransDexError
 from transdex.keys import TASKS, UNKNOWN_TASK
 from transdex.names import CLOSED_LOOP_SETTINGS, POLICIES
 from transdex.training.sampler import EPISODE_SPLITS

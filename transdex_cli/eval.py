@@ -7,8 +7,18 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import (CorpusSplit, EpisodeSplit, Json, Setting, Task, print_json, progress_bars,
-                                 reported_errors, stdout, usage_error)
+from transdex_cli.common import (
+    CorpusSplit,
+    EpisodeSplit,
+    Json,
+    Setting,
+    Task,
+    print_json,
+    progress_bars,
+    reported_errors,
+    stdout,
+    usage_error,
+)
 
 app = typer.Typer(help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True)
 

@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, PolicyName, print_json, progress_bars, reported_errors, stdout, usage_error
+from transdex_cli.common import (
+    Json,
+    PolicyName,
+    print_json,
+    progress_bars,
+    reported_errors,
+    stdout,
+    usage_error,
+)
 
 app = typer.Typer(help="Train the reconstruction pre-training network or a policy.", no_args_is_help=True)
 
@@ -45,7 +53,8 @@ def pretrain(
         transdex train pretrain --corpus out/corpus.zarr --out runs/pre --resume
     """
     from transdex.config import apply_overrides, load_config
-    from transdex.training.pretrain import PretrainConfig, preset as pretrain_preset, train_pretrain
+    from transdex.training.pretrain import PretrainConfig, train_pretrain
+    from transdex.training.pretrain import preset as pretrain_preset
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
         config = None

@@ -6,9 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
+from factories import rrd_verify, strict_json, tiny_pretrain_config, write_toy_corpus
 from typer.testing import CliRunner
 
-from factories import rrd_verify, strict_json, tiny_pretrain_config, write_toy_corpus
 from transdex.config import save_config
 from transdex_cli.app import app
 

@@ -23,6 +23,7 @@ DEFAULT_EXAMPLES = 8
 def fixtures(tmp_path_factory: pytest.TempPathFactory, hold_session: Path, hold_dataset: Path) -> Path:
     """Undamaged originals: a session, a dataset, a corpus and a pre-training run, as the targets name them."""
     from factories import tiny_pretrain_config
+
     from transdex.training.pretrain import train_pretrain
 
     root = tmp_path_factory.mktemp("fuzz")

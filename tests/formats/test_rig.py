@@ -11,8 +11,16 @@ import pytest
 import yaml
 
 from formats.errors import ConfigError, FormatError
-from formats.rig import (FINGERS, TAXEL_COUNT, default_rig_path, load_default_rig, read_rig, rig_camera, rig_from_document,
-                         scale_cameras)
+from formats.rig import (
+    FINGERS,
+    TAXEL_COUNT,
+    default_rig_path,
+    load_default_rig,
+    read_rig,
+    rig_camera,
+    rig_from_document,
+    scale_cameras,
+)
 
 
 @pytest.fixture

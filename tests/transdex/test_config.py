@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
 from factories import tiny_pretrain_config
+
 from formats.errors import ConfigError
 from transdex.config import apply_overrides, config_from_dict, config_to_dict, load_config, save_config
 from transdex.training.pretrain import PretrainConfig

@@ -34,7 +34,15 @@ from formats.errors import ConfigError
 from formats.rig import load_default_rig
 from transdex.config import config_from_dict, config_to_dict
 from transdex.corpus.depth_view import DepthViewConfig, DepthViewer
-from transdex.corpus.grasps import REJECTIONS, AttemptStats, ClearanceSpheres, GraspConfig, GraspSimulator, HandModel, synthesize_grasp
+from transdex.corpus.grasps import (
+    REJECTIONS,
+    AttemptStats,
+    ClearanceSpheres,
+    GraspConfig,
+    GraspSimulator,
+    HandModel,
+    synthesize_grasp,
+)
 from transdex.corpus.noise import NoiseConfig, apply_noise, draw_noise
 from transdex.corpus.sampling import LinkSurfacePool, SurfaceMesh
 from transdex.geometry.transforms import transform_points

@@ -52,6 +52,7 @@ from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, FormatError
 from formats.rig import Rig
 from transdex import keys, names
+from transdex.checkpoint import load_checkpoint
 from transdex.geometry.transforms import matrix_from_pose6, pose6_from_matrix
 from transdex.inference import POLICY_KIND, ActionChunk, Policy, load_policy
 from transdex.keys import TASKS
@@ -66,7 +67,6 @@ from transdex.sim.recorder import seed_streams
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 from transdex.sim.sensors import RigSensors, SensorConfig
-from transdex.checkpoint import load_checkpoint
 from transdex.training.policy_dataset import observation_keys
 
 logger = logging.getLogger(__name__)

@@ -36,9 +36,9 @@ from formats.atomic import write_bytes_atomic, write_text_atomic
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, FormatError
 from transdex import keys
+from transdex.checkpoint import load_checkpoint
 from transdex.geometry.transforms import matrix_from_pose6, matrix_from_quat, rotation_angle_between
 from transdex.inference import POLICY_KIND, load_policy
-from transdex.checkpoint import load_checkpoint
 from transdex.training.metrics import new_figure, png_bytes
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
 from transdex.training.sampler import EPISODE_SPLITS

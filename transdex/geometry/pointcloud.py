@@ -8,7 +8,6 @@ the pixel at (cx, cy) back-projects onto the optical axis.
 
 from __future__ import annotations
 
-
 import numpy as np
 import numpy.typing as npt
 

@@ -18,8 +18,16 @@ from torch import nn
 
 from formats.errors import ConfigError
 from transdex import keys
-from transdex.models.blocks import (ActionOutput, Batch, DiffusionHead, FrameFeatures, LossOutput, PointCloudEncoder,
-                                    mlp, reset_parameters)
+from transdex.models.blocks import (
+    ActionOutput,
+    Batch,
+    DiffusionHead,
+    FrameFeatures,
+    LossOutput,
+    PointCloudEncoder,
+    mlp,
+    reset_parameters,
+)
 from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.scheduler import SchedulerConfig
 from transdex.models.unet1d import UNet1DConfig

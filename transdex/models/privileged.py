@@ -15,10 +15,10 @@ import torch
 from torch import nn
 
 from transdex import keys
+from transdex.models.blocks import mlp
 from transdex.models.dp3 import DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.blocks import mlp
 from transdex.sim.privileged import OBJECT_POSE_DIM
 
 

@@ -28,10 +28,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from formats.errors import ConfigError
-from transdex.geometry.grouping import gather_points, group_patches
-from transdex.models.attention import Block
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.config import config_from_dict, config_to_dict
+from transdex.geometry.grouping import gather_points, group_patches
+from transdex.models.attention import Block
 
 ENCODER_KIND = "reconstruction_encoder"
 

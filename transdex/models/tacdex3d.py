@@ -18,10 +18,10 @@ from torch import nn
 
 from formats.errors import ConfigError
 from transdex import keys
+from transdex.models.blocks import PointCloudEncoder, mlp
 from transdex.models.dp3 import DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.blocks import PointCloudEncoder, mlp
 
 
 @dataclass(frozen=True)

@@ -25,12 +25,20 @@ from torch import nn
 
 from formats.errors import ConfigError
 from transdex import keys
+from transdex.config import config_differences
 from transdex.geometry.grouping import batched_farthest_point_sample, gather_points
 from transdex.models import reconstruction
-from transdex.config import config_differences
 from transdex.models.attention import Block
-from transdex.models.blocks import (ActionOutput, Batch, DiffusionHead, FrameFeatures, LossOutput, PointCloudEncoder,
-                                    mlp, reset_parameters)
+from transdex.models.blocks import (
+    ActionOutput,
+    Batch,
+    DiffusionHead,
+    FrameFeatures,
+    LossOutput,
+    PointCloudEncoder,
+    mlp,
+    reset_parameters,
+)
 from transdex.models.normalizer import Mode, Normalizer
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionEncoder
 from transdex.models.scheduler import SchedulerConfig

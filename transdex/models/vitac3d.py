@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import torch
 
 from transdex import keys
+from transdex.models.blocks import PointCloudEncoder
 from transdex.models.dp3 import DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
 from transdex.models.scheduler import SchedulerConfig
-from transdex.models.blocks import PointCloudEncoder
 
 
 @dataclass(frozen=True)

@@ -23,17 +23,30 @@ import torch
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
+from transdex.checkpoint import Checkpoint, save_checkpoint
+from transdex.config import apply_overrides, config_to_dict, run_config, save_config
 from transdex.inference import POLICY_KIND
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import build_policy, policy_config
-from transdex.checkpoint import Checkpoint, save_checkpoint
-from transdex.config import apply_overrides, config_to_dict, run_config, save_config
 from transdex.training.ema import EMA, EMAConfig
 from transdex.training.feature_cache import cache_frozen_features
-from transdex.training.loop import (DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult, distributed,
-                                    train_loop)
-from transdex.training.policy_dataset import (Load, PolicyWindows, WindowSpec, dataset_stats, observation_keys,
-                                              open_arrays)
+from transdex.training.loop import (
+    DistContext,
+    LoopConfig,
+    OptimConfig,
+    ProgressFn,
+    StepResult,
+    distributed,
+    train_loop,
+)
+from transdex.training.policy_dataset import (
+    Load,
+    PolicyWindows,
+    WindowSpec,
+    dataset_stats,
+    observation_keys,
+    open_arrays,
+)
 from transdex.training.sampler import batch_positions, rows_at, train_val_split
 
 logger = logging.getLogger(__name__)

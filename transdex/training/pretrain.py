@@ -19,14 +19,22 @@ from typing import Any
 import torch
 
 from formats.errors import ConfigError
+from transdex.checkpoint import load_checkpoint
+from transdex.config import config_from_dict, config_to_dict, run_config, save_config
 from transdex.corpus.queries import QueryConfig
 from transdex.models import reconstruction
 from transdex.models.reconstruction import ReconstructionConfig, ReconstructionNetwork
-from transdex.checkpoint import load_checkpoint
-from transdex.config import config_from_dict, config_to_dict, run_config, save_config
 from transdex.training.corpus_dataset import Corpus, CorpusDataConfig, PretrainBatches
-from transdex.training.loop import (CHECKPOINT_NAME, DistContext, LoopConfig, OptimConfig, ProgressFn, StepResult,
-                                    distributed, train_loop)
+from transdex.training.loop import (
+    CHECKPOINT_NAME,
+    DistContext,
+    LoopConfig,
+    OptimConfig,
+    ProgressFn,
+    StepResult,
+    distributed,
+    train_loop,
+)
 
 logger = logging.getLogger(__name__)
 

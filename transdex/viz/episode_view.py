@@ -34,10 +34,26 @@ from formats.rig import Rig
 from transdex import keys
 from transdex.robot.assembly import RobotModel
 from transdex.viz.blueprints import TACTILE_ROOT, episode_blueprint
-from transdex.viz.recording import (force_image_colors, log_image_columns, log_series, open_recording, recording_id,
-                                    scalar_colors, set_time, time_columns)
-from transdex.viz.robot import (EE_POSE_NAMES, SERIES, WORLD, log_action_series, log_joint_series, log_robot_motion,
-                                log_robot_shapes, log_world)
+from transdex.viz.recording import (
+    force_image_colors,
+    log_image_columns,
+    log_series,
+    open_recording,
+    recording_id,
+    scalar_colors,
+    set_time,
+    time_columns,
+)
+from transdex.viz.robot import (
+    EE_POSE_NAMES,
+    SERIES,
+    WORLD,
+    log_action_series,
+    log_joint_series,
+    log_robot_motion,
+    log_robot_shapes,
+    log_world,
+)
 
 logger = logging.getLogger(__name__)
 

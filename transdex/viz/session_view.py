@@ -41,10 +41,25 @@ from transdex import keys
 from transdex.geometry.tactile import forces_to_image
 from transdex.robot.assembly import RobotModel
 from transdex.viz.blueprints import CAMERA_ROOT, TACTILE_ROOT, session_blueprint
-from transdex.viz.recording import (force_image_colors, log_image_columns, log_series, open_recording, recording_id,
-                                    set_time, time_columns)
-from transdex.viz.robot import (EE_POSE_NAMES, SERIES, WORLD, log_joint_series, log_robot_motion, log_robot_shapes,
-                                log_transforms, log_world)
+from transdex.viz.recording import (
+    force_image_colors,
+    log_image_columns,
+    log_series,
+    open_recording,
+    recording_id,
+    set_time,
+    time_columns,
+)
+from transdex.viz.robot import (
+    EE_POSE_NAMES,
+    SERIES,
+    WORLD,
+    log_joint_series,
+    log_robot_motion,
+    log_robot_shapes,
+    log_transforms,
+    log_world,
+)
 
 logger = logging.getLogger(__name__)
 

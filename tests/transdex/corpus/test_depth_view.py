@@ -6,7 +6,14 @@ import pytest
 from formats.errors import ConfigError
 from formats.rig import load_default_rig
 from transdex.corpus.depth_view import DepthViewConfig, DepthViewer
-from transdex.corpus.grasps import ClearanceSpheres, GraspConfig, GraspSimulator, HandModel, ProfileDistance, synthesize_grasp
+from transdex.corpus.grasps import (
+    ClearanceSpheres,
+    GraspConfig,
+    GraspSimulator,
+    HandModel,
+    ProfileDistance,
+    synthesize_grasp,
+)
 from transdex.geometry.transforms import invert_pose, transform_points
 from transdex.sim.glassware import sample_glass
 

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from formats.errors import ConfigError
-from transdex.corpus.noise import NoiseConfig, apply_noise, draw_noise, missing_regions, scatter_outliers, view_ray_offsets
+from transdex.corpus.noise import (
+    NoiseConfig,
+    apply_noise,
+    draw_noise,
+    missing_regions,
+    scatter_outliers,
+    view_ray_offsets,
+)
 
 
 def _cloud(count=2000, seed=0):

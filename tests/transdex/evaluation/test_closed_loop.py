@@ -4,16 +4,22 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 from factories import HoldExpert, write_small_rig
+from scipy.spatial import cKDTree
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, FormatError
 from formats.rig import read_rig
 from transdex import keys
-from transdex.geometry.transforms import pose6_from_matrix
-from transdex.evaluation.closed_loop import ClosedLoopConfig, PolicyController, _episode, dataset_conversion, wilson_interval
+from transdex.evaluation.closed_loop import (
+    ClosedLoopConfig,
+    PolicyController,
+    _episode,
+    dataset_conversion,
+    wilson_interval,
+)
 from transdex.evaluation.replay import DemonstrationReplay, replay_demonstration
+from transdex.geometry.transforms import pose6_from_matrix
 from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.convert import convert_sessions
 from transdex.robot.assembly import RobotModel

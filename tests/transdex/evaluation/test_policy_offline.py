@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import overfit_run, tiny_encoder
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError
-from factories import overfit_run, tiny_encoder
 from transdex.evaluation.policy_offline import METRICS, action_errors, evaluate_policy_offline
 from transdex.geometry.transforms import matrix_from_quat, matrix_from_rotvec, rotvec_from_matrix
 from transdex.inference import save_policy

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from factories import tiny_pretrain_config, write_toy_corpus
 
 from formats.errors import ConfigError
-from factories import tiny_pretrain_config, write_toy_corpus
 from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 from transdex.training.pretrain import train_pretrain
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 import torch
-
 from model_factories import make_batch, stats_of
+
 from formats.errors import FormatError
 from transdex.inference import Policy, save_policy
 from transdex.models.registry import build_policy, policy_config

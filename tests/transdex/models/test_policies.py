@@ -1,7 +1,7 @@
 import pytest
 import torch
-
 from model_factories import make_batch, stats_of
+
 from transdex.models.interface import PolicyConfig, PolicyModel
 from transdex.models.registry import POLICIES, build_policy, policy_config
 

@@ -6,9 +6,17 @@ import pytest
 import torch
 
 from formats.errors import ConfigError, FormatError
-from transdex.models.reconstruction import (ReconstructionConfig, ReconstructionEncoder, ReconstructionNetwork,
-                                            classification_loss, cpu, fourier_features, nt_xent, paper,
-                                            random_visible)
+from transdex.models.reconstruction import (
+    ReconstructionConfig,
+    ReconstructionEncoder,
+    ReconstructionNetwork,
+    classification_loss,
+    cpu,
+    fourier_features,
+    nt_xent,
+    paper,
+    random_visible,
+)
 
 TINY = ReconstructionConfig(num_points=128, num_groups=8, group_size=16, embed_dim=32, depth=2, num_heads=2,
                             pre_encoder_width=32, moco_queue=8)

@@ -9,7 +9,9 @@ from transdex.models.scheduler import NoiseScheduler, SchedulerConfig, cosine_be
 
 def closed_form_alpha_bar(k: int, K: int) -> float:
     # Nichol & Dhariwal eq. 17: alpha_bar(t) = f(t) / f(0), f(t) = cos^2((t / K + s) / (1 + s) * pi / 2)
-    f = lambda t: math.cos((t / K + 0.008) / 1.008 * math.pi / 2) ** 2
+    def f(t: int) -> float:
+        return math.cos((t / K + 0.008) / 1.008 * math.pi / 2) ** 2
+
     return f(k + 1) / f(0)
 
 

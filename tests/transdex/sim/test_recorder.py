@@ -37,8 +37,8 @@ def test_dart_perturbation_pushes_the_robot_and_records_the_experts_command(tmp_
     """With recoveries on, the arm is pushed ~1 cm off the (constant) commanded pose while the robot log keeps
     the expert's command; without, the arm holds it."""
     import numpy as np
-
     from factories import HoldExpert
+
     from formats.rig import read_rig
     from formats.robot_csv import read_robot_csv
     from transdex.robot.assembly import RobotModel

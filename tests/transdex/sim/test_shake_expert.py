@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from formats.rig import load_default_rig
-from transdex.robot import RobotModel
 from transdex.geometry.transforms import invert_pose, transform_points
+from transdex.robot import RobotModel
 from transdex.sim.experts.shake import THUMB_INDEX_JOINT_NAMES, ShakeConfig, ShakeExpert, pinch_configuration
 from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.rollout import run

@@ -14,7 +14,13 @@ from transdex import keys
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.models.registry import POLICIES, build_policy, policy_config
 from transdex.training.feature_cache import cache_frozen_features
-from transdex.training.policy_dataset import PolicyWindows, WindowSpec, dataset_stats, observation_keys, open_arrays
+from transdex.training.policy_dataset import (
+    PolicyWindows,
+    WindowSpec,
+    dataset_stats,
+    observation_keys,
+    open_arrays,
+)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

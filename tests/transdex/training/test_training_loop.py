@@ -16,16 +16,17 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 import zarr
-
 from factories import tiny_pretrain_config, write_toy_corpus
+
 from formats.errors import ConfigError, FormatError
 from transdex.config import config_to_dict
 from transdex.models.reconstruction import ReconstructionEncoder
 from transdex.training.corpus_dataset import Corpus, PretrainBatches
-from transdex.training.sampler import batch_positions, rows_at
 from transdex.training.loop import OptimConfig, cosine_lr
 from transdex.training.metrics import read_metrics
 from transdex.training.pretrain import export_encoder, train_pretrain
+from transdex.training.sampler import batch_positions, rows_at
+
 
 @pytest.fixture
 def corpus(tmp_path: Path) -> Path:

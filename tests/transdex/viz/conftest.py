@@ -6,7 +6,6 @@ from pathlib import Path
 
 import pytest
 import rerun as rr
-
 from viz_factories import write_dataset, write_session
 
 

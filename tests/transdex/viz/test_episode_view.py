@@ -6,13 +6,13 @@ import sys
 
 import numpy as np
 import pytest
+from factories import rrd_verify
+from viz_factories import entity_paths, read_column, write_policy_checkpoint
 
 from formats.dataset_zarr import DatasetReader
 from formats.errors import ConfigError, TransDexError
 from formats.rig import load_default_rig
 from transdex.viz.episode_view import write_episode_view
-from factories import rrd_verify
-from viz_factories import entity_paths, read_column, write_policy_checkpoint
 
 
 def test_episode_is_logged_on_frame_and_session_time_and_verifies(dataset_path, tmp_path):

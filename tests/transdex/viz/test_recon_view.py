@@ -7,15 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from factories import rrd_verify, write_toy_corpus
+from viz_factories import entity_paths, read_column, train_pretrain_checkpoint, write_dataset
+
 from formats.errors import ConfigError
 from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 from transdex.models.reconstruction import num_visible
 from transdex.training.corpus_dataset import Corpus, normalize_input
 from transdex.training.pretrain import load_network
 from transdex.viz.recon_view import reconstruct_sample, write_recon_frame_view, write_recon_view
-from viz_factories import entity_paths, read_column, train_pretrain_checkpoint, write_dataset
 
 FAST = ReconEvalConfig(num_queries=2000, num_points=150, sweep_ratios=())
 

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-
 from factories import rrd_verify
 from viz_factories import CLOCK_OFFSET_S, entity_paths, read_column, write_session
+
 from formats.errors import FormatError
 from formats.rig import load_default_rig
 from transdex.viz.session_view import write_session_view

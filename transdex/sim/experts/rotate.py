@@ -31,7 +31,7 @@ from transdex.geometry.transforms import matrix_from_axis_angle, tilt_from_verti
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glass_body import base_from_glass, create_glass_body
 from transdex.sim.glassware import GlassSpec, max_radius, rim_height, sample_glass
-from transdex.sim.scene import SceneConfig, RigScene
+from transdex.sim.scene import RigScene, SceneConfig
 
 logger = logging.getLogger(__name__)
 

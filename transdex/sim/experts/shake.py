@@ -22,7 +22,7 @@ from transdex.robot.hand import segment_links
 from transdex.sim.experts.base import Command, Outcome, SceneObject
 from transdex.sim.glass_body import base_from_glass, create_glass_body
 from transdex.sim.glassware import GlassCategory, mouth_radius, rim_height, sample_glass
-from transdex.sim.scene import SceneConfig, RigScene, home_configuration
+from transdex.sim.scene import RigScene, SceneConfig, home_configuration
 
 logger = logging.getLogger(__name__)
 
