@@ -62,7 +62,11 @@ def render_depth_mm(world_from_camera: np.ndarray) -> np.ndarray:
     z = np.full(rays.shape[0], np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         table = -origin[2] / rays[:, 2]
-        hit = (table > 0) & (np.abs(origin[0] + table * rays[:, 0]) < 0.5) & (np.abs(origin[1] + table * rays[:, 1]) < 0.5)
+        hit = (
+            (table > 0)
+            & (np.abs(origin[0] + table * rays[:, 0]) < 0.5)
+            & (np.abs(origin[1] + table * rays[:, 1]) < 0.5)
+        )
         z = np.where(hit, table, z)
         for lo, hi in BOXES:
             t0 = (np.asarray(lo) - origin) / rays
@@ -111,7 +115,10 @@ def median_ms(function: Callable[[], object], repeats: int) -> float:
 
 def run(rng: np.random.Generator) -> dict[str, object]:
     """Measure every row; returns {"rows": [...], "counts": {...}, "icp": {...}}."""
-    world_from_cameras = [look_at(np.array([0.6, -0.3, 0.5]), np.zeros(3)), look_at(np.array([-0.4, -0.6, 0.6]), np.zeros(3))]
+    world_from_cameras = [
+        look_at(np.array([0.6, -0.3, 0.5]), np.zeros(3)),
+        look_at(np.array([-0.4, -0.6, 0.6]), np.zeros(3)),
+    ]
     depths = [render_depth_mm(pose) for pose in world_from_cameras]
     projector_1 = DepthBackprojector(FX, FY, CX, CY, WIDTH, HEIGHT, stride=1)
     projector_2 = DepthBackprojector(FX, FY, CX, CY, WIDTH, HEIGHT, stride=2)
@@ -135,7 +142,10 @@ def run(rng: np.random.Generator) -> dict[str, object]:
     source = transform_points(error, clouds[1])
 
     def homogeneous_crop() -> np.ndarray:
-        moved = (np.column_stack([camera_points, np.ones(camera_points.shape[0], np.float32)]) @ world_from_cameras[0].T)[:, :3]
+        moved = (
+            np.column_stack([camera_points, np.ones(camera_points.shape[0], np.float32)])
+            @ world_from_cameras[0].T
+        )[:, :3]
         return moved[crop_box(moved, CROP_LO, CROP_HI)]
 
     def ours_crop() -> np.ndarray:
@@ -149,29 +159,60 @@ def run(rng: np.random.Generator) -> dict[str, object]:
         "point_to_plane_tukey": {"point_to_plane": True},
     }
     groups: list[tuple[str, list[tuple[str, Callable[[], object], int]]]] = [
-        ("backproject", [
-            ("meshgrid per frame, stride 1 (baseline)", lambda: backproject_meshgrid(depths[0]), 10),
-            ("DepthBackprojector stride 1", lambda: projector_1(depths[0]), 10),
-            ("DepthBackprojector stride 2", lambda: projector_2(depths[0]), 10),
-        ]),
-        ("transform+crop", [
-            ("homogeneous (N,4) matmul (baseline)", homogeneous_crop, 10),
-            ("transform_points + crop_box", ours_crop, 10),
-        ]),
-        ("voxel 5 mm", [
-            ("open3d voxel_down_sample (baseline)", lambda: open3d_cloud.voxel_down_sample(0.005), 5),
-            ("voxel_downsample (numpy)", lambda: voxel_downsample(cropped, 0.005), 5),
-        ]),
-        ("fps 1024", [
-            ("naive numpy loop (baseline)", lambda: fps_naive(fps_input, 1024), 1),
-            ("fpsample kdline (ours)", lambda: farthest_point_sample(fps_input, 1024), 5),
-            ("open3d farthest_point_down_sample", lambda: open3d_fps_cloud.farthest_point_down_sample(1024), 3),
-        ]),
-        ("icp 2 cameras", [
-            ("point-to-point (baseline)", lambda: register_icp(source, clouds[0], **variants["point_to_point"], **icp_kwargs), 3),
-            ("point-to-plane", lambda: register_icp(source, clouds[0], **variants["point_to_plane"], **icp_kwargs), 3),
-            ("point-to-plane + Tukey 5 mm (ours)", lambda: register_icp(source, clouds[0], **icp_kwargs), 3),
-        ]),
+        (
+            "backproject",
+            [
+                ("meshgrid per frame, stride 1 (baseline)", lambda: backproject_meshgrid(depths[0]), 10),
+                ("DepthBackprojector stride 1", lambda: projector_1(depths[0]), 10),
+                ("DepthBackprojector stride 2", lambda: projector_2(depths[0]), 10),
+            ],
+        ),
+        (
+            "transform+crop",
+            [
+                ("homogeneous (N,4) matmul (baseline)", homogeneous_crop, 10),
+                ("transform_points + crop_box", ours_crop, 10),
+            ],
+        ),
+        (
+            "voxel 5 mm",
+            [
+                ("open3d voxel_down_sample (baseline)", lambda: open3d_cloud.voxel_down_sample(0.005), 5),
+                ("voxel_downsample (numpy)", lambda: voxel_downsample(cropped, 0.005), 5),
+            ],
+        ),
+        (
+            "fps 1024",
+            [
+                ("naive numpy loop (baseline)", lambda: fps_naive(fps_input, 1024), 1),
+                ("fpsample kdline (ours)", lambda: farthest_point_sample(fps_input, 1024), 5),
+                (
+                    "open3d farthest_point_down_sample",
+                    lambda: open3d_fps_cloud.farthest_point_down_sample(1024),
+                    3,
+                ),
+            ],
+        ),
+        (
+            "icp 2 cameras",
+            [
+                (
+                    "point-to-point (baseline)",
+                    lambda: register_icp(source, clouds[0], **variants["point_to_point"], **icp_kwargs),
+                    3,
+                ),
+                (
+                    "point-to-plane",
+                    lambda: register_icp(source, clouds[0], **variants["point_to_plane"], **icp_kwargs),
+                    3,
+                ),
+                (
+                    "point-to-plane + Tukey 5 mm (ours)",
+                    lambda: register_icp(source, clouds[0], **icp_kwargs),
+                    3,
+                ),
+            ],
+        ),
     ]
     rows = []
     for group, entries in groups:
@@ -179,7 +220,9 @@ def run(rng: np.random.Generator) -> dict[str, object]:
         for name, function, repeats in entries:
             ms = median_ms(function, repeats)
             baseline_ms = ms if baseline_ms is None else baseline_ms
-            rows.append({"group": group, "name": name, "ms": round(ms, 3), "speedup": round(baseline_ms / ms, 2)})
+            rows.append(
+                {"group": group, "name": name, "ms": round(ms, 3), "speedup": round(baseline_ms / ms, 2)}
+            )
     icp = {}
     for label, variant in variants.items():
         result = register_icp(source, clouds[0], **variant, **icp_kwargs)
@@ -188,7 +231,9 @@ def run(rng: np.random.Generator) -> dict[str, object]:
             "fitness": round(result.fitness, 4),
             "inlier_rmse_mm": round(result.inlier_rmse * 1000, 3),
             "translation_error_mm": round(float(np.linalg.norm(residual[:3, 3])) * 1000, 3),
-            "rotation_error_deg": round(float(np.rad2deg(np.arccos(np.clip((np.trace(residual[:3, :3]) - 1) / 2, -1, 1)))), 4),
+            "rotation_error_deg": round(
+                float(np.rad2deg(np.arccos(np.clip((np.trace(residual[:3, :3]) - 1) / 2, -1, 1)))), 4
+            ),
         }
     counts = {
         "stride1_points": int(camera_points.shape[0]),

@@ -49,7 +49,9 @@ def convert(sessions: list[Path], workers: int, baseline: bool) -> dict:
     """One conversion in a fresh process; returns its figures."""
     with tempfile.TemporaryDirectory(prefix="transdex-bench-") as out:
         args = json.dumps([[str(s) for s in sessions], out, workers, baseline])
-        done = subprocess.run([sys.executable, "-c", CHILD, args], capture_output=True, text=True, check=True, cwd=ROOT)
+        done = subprocess.run(
+            [sys.executable, "-c", CHILD, args], capture_output=True, text=True, check=True, cwd=ROOT
+        )
         figures = json.loads(done.stdout.strip().splitlines()[-1])
     figures["frames_per_s"] = figures["frames"] / figures["wall_s"]
     figures["realtime_factor"] = figures["recording_s"] / figures["wall_s"]
@@ -75,7 +77,11 @@ def main() -> None:
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
 
-    inputs = {"samples": sorted(p for p in (ROOT / "samples" / "sessions").iterdir() if (p / "session.json").exists())}
+    inputs = {
+        "samples": sorted(
+            p for p in (ROOT / "samples" / "sessions").iterdir() if (p / "session.json").exists()
+        )
+    }
     inputs["long"] = [long_session(args.work, args.task, args.seconds)]
     inputs["long-half"] = [long_session(args.work, args.task, args.seconds / 2)]
     rows = {}
@@ -83,16 +89,26 @@ def main() -> None:
         rows[f"{name}/ours"] = convert(inputs[name], workers=2, baseline=False)
         rows[f"{name}/baseline"] = convert(inputs[name], workers=1, baseline=True)
     rows["long-half/ours"] = convert(inputs["long-half"], workers=2, baseline=False)
-    ratios = {name: rows[f"{name}/ours"]["frames_per_s"] / rows[f"{name}/baseline"]["frames_per_s"] for name in ("samples", "long")}
+    ratios = {
+        name: rows[f"{name}/ours"]["frames_per_s"] / rows[f"{name}/baseline"]["frames_per_s"]
+        for name in ("samples", "long")
+    }
     memory_growth = rows["long/ours"]["peak_rss_mb"] / rows["long-half/ours"]["peak_rss_mb"]
-    result = {"rows": rows, "speedup_vs_baseline": ratios, "peak_memory_long_over_half": memory_growth,
-              "long_session_s": args.seconds, "cameras": "2 x 640x480 @ 30 Hz (long); samples: 2 x 424x240 @ 6 Hz"}
+    result = {
+        "rows": rows,
+        "speedup_vs_baseline": ratios,
+        "peak_memory_long_over_half": memory_growth,
+        "long_session_s": args.seconds,
+        "cameras": "2 x 640x480 @ 30 Hz (long); samples: 2 x 424x240 @ 6 Hz",
+    }
     if args.json:
         print(json.dumps(result, sort_keys=True))
         return
     print(f"{'run':<22}{'frames':>8}{'wall s':>9}{'frames/s':>10}{'x real time':>13}{'peak MB':>10}")
     for name, r in rows.items():
-        print(f"{name:<22}{r['frames']:>8}{r['wall_s']:>9.2f}{r['frames_per_s']:>10.1f}{r['realtime_factor']:>13.2f}{r['peak_rss_mb']:>10.0f}")
+        print(
+            f"{name:<22}{r['frames']:>8}{r['wall_s']:>9.2f}{r['frames_per_s']:>10.1f}{r['realtime_factor']:>13.2f}{r['peak_rss_mb']:>10.0f}"
+        )
     for name, ratio in ratios.items():
         print(f"speed-up of ours over the baseline on {name}: {ratio:.2f}x")
     print(f"peak memory, long session over half-length session: {memory_growth:.2f}x")

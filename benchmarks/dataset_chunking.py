@@ -40,8 +40,11 @@ from formats.dataset_zarr import Compression
 from transdex.keys import ACTION, FORCE_IMAGE, GLOBAL_CLOUD_ZARR, HAND_OBJECT_CLOUD, STATE
 
 CHUNK_FRAMES = (1, 10, 100, 1000)
-COMPRESSIONS: dict[str, Compression | None] = {"none": None, "lz4": Compression(cname="lz4", clevel=5),
-                                               "zstd3": Compression(cname="zstd", clevel=3)}
+COMPRESSIONS: dict[str, Compression | None] = {
+    "none": None,
+    "lz4": Compression(cname="lz4", clevel=5),
+    "zstd3": Compression(cname="zstd", clevel=3),
+}
 BASELINE = (100, "zstd3")  # DP3's chunks and compressor
 OBS_FRAMES, PRED_FRAMES = 3, 8  # a training window: 3 observed frames, then 8 predicted
 
@@ -59,11 +62,19 @@ def synthetic_dataset(num_frames: int, rng: np.random.Generator) -> dict[str, np
 
     contact = (np.sin(np.arange(num_frames) / 40.0) > 0.3)[:, None, None, None]
     active = rng.random(size=(1, 22, 30, 1)) < 0.15
-    force = np.round(np.abs(rng.normal(0.0, 2.0, size=(num_frames, 22, 30, 3))) * 100) / 100 * contact * active
+    force = (
+        np.round(np.abs(rng.normal(0.0, 2.0, size=(num_frames, 22, 30, 3))) * 100) / 100 * contact * active
+    )
 
     state = np.cumsum(rng.normal(0.0, 0.01, size=(num_frames, 22)), axis=0)
     action = state + rng.normal(0.0, 0.001, size=state.shape)
-    arrays = {GLOBAL_CLOUD_ZARR: cloud, HAND_OBJECT_CLOUD: hand, FORCE_IMAGE: force, STATE: state, ACTION: action}
+    arrays = {
+        GLOBAL_CLOUD_ZARR: cloud,
+        HAND_OBJECT_CLOUD: hand,
+        FORCE_IMAGE: force,
+        STATE: state,
+        ACTION: action,
+    }
     return {key: value.astype(np.float32) for key, value in arrays.items()}
 
 
@@ -73,15 +84,28 @@ def folder_size(path: Path) -> tuple[int, int]:
     return sum(sizes), len(sizes)
 
 
-def measure(arrays: dict[str, np.ndarray], path: Path, chunk_frames: int, compression: Compression | None,
-            num_windows: int, max_seconds: float, rng: np.random.Generator) -> dict[str, float]:
+def measure(
+    arrays: dict[str, np.ndarray],
+    path: Path,
+    chunk_frames: int,
+    compression: Compression | None,
+    num_windows: int,
+    max_seconds: float,
+    rng: np.random.Generator,
+) -> dict[str, float]:
     """Write ``arrays`` with this layout, then time a whole load and random training windows."""
     started = time.perf_counter()
     data = zarr.open_group(path, mode="w", zarr_format=2).create_group("data")
     codec = None if compression is None else compression.codec(2)
     for key, value in arrays.items():
-        array = data.create_array(key, shape=value.shape, chunks=(chunk_frames, *value.shape[1:]),
-                                  dtype=value.dtype, compressors=codec, fill_value=0)
+        array = data.create_array(
+            key,
+            shape=value.shape,
+            chunks=(chunk_frames, *value.shape[1:]),
+            dtype=value.dtype,
+            compressors=codec,
+            fill_value=0,
+        )
         array[:] = value
     write_s = time.perf_counter() - started
     size, files = folder_size(path)
@@ -99,13 +123,19 @@ def measure(arrays: dict[str, np.ndarray], path: Path, chunk_frames: int, compre
     started, started_wall, done = time.process_time(), time.perf_counter(), 0
     for start in starts:
         for array in stored.values():
-            array[start:start + window]
+            array[start : start + window]
         done += 1
         if time.perf_counter() - started_wall > max_seconds:
             break
     windows_per_s = done / (time.process_time() - started)
     shutil.rmtree(path)
-    return {"bytes": size, "files": files, "write_s": write_s, "load_s": load_s, "windows_per_s": windows_per_s}
+    return {
+        "bytes": size,
+        "files": files,
+        "write_s": write_s,
+        "load_s": load_s,
+        "windows_per_s": windows_per_s,
+    }
 
 
 def run(num_frames: int, num_windows: int, max_seconds: float, seed: int, workdir: Path) -> dict[str, object]:
@@ -115,8 +145,15 @@ def run(num_frames: int, num_windows: int, max_seconds: float, seed: int, workdi
     rows = []
     for chunk_frames in CHUNK_FRAMES:
         for name, compression in COMPRESSIONS.items():
-            numbers = measure(arrays, workdir / f"c{chunk_frames}_{name}.zarr", chunk_frames, compression,
-                              num_windows, max_seconds, np.random.default_rng(seed + 1))
+            numbers = measure(
+                arrays,
+                workdir / f"c{chunk_frames}_{name}.zarr",
+                chunk_frames,
+                compression,
+                num_windows,
+                max_seconds,
+                np.random.default_rng(seed + 1),
+            )
             rows.append({"chunk_frames": chunk_frames, "compression": name, **numbers})
     base = next(r for r in rows if (r["chunk_frames"], r["compression"]) == BASELINE)
     for row in rows:
@@ -125,7 +162,13 @@ def run(num_frames: int, num_windows: int, max_seconds: float, seed: int, workdi
         row["windows_ratio"] = row["windows_per_s"] / base["windows_per_s"]
     raw = sum(value.nbytes for value in arrays.values())
     baseline = {"chunk_frames": BASELINE[0], "compression": BASELINE[1]}
-    return {"frames": num_frames, "raw_bytes": raw, "baseline": baseline, "cpu_count": os.cpu_count(), "rows": rows}
+    return {
+        "frames": num_frames,
+        "raw_bytes": raw,
+        "baseline": baseline,
+        "cpu_count": os.cpu_count(),
+        "rows": rows,
+    }
 
 
 def main() -> None:
@@ -141,14 +184,20 @@ def main() -> None:
     if args.json:
         print(json.dumps(report))
         return
-    print(f"T = {report['frames']} frames, {report['raw_bytes'] / 2**20:.0f} MiB raw; "
-          f"ratios against chunk 100 + zstd3 (DP3), measured in this run")
-    print(f"{'chunk':>6} {'codec':>6} {'MiB':>8} {'files':>7} {'size':>6} {'write s':>8} {'load cpu s':>10} {'load':>6}"
-          f" {'win/cpu s':>10} {'win':>6}")
+    print(
+        f"T = {report['frames']} frames, {report['raw_bytes'] / 2**20:.0f} MiB raw; "
+        f"ratios against chunk 100 + zstd3 (DP3), measured in this run"
+    )
+    print(
+        f"{'chunk':>6} {'codec':>6} {'MiB':>8} {'files':>7} {'size':>6} {'write s':>8} {'load cpu s':>10} {'load':>6}"
+        f" {'win/cpu s':>10} {'win':>6}"
+    )
     for r in report["rows"]:
-        print(f"{r['chunk_frames']:>6} {r['compression']:>6} {r['bytes'] / 2**20:>8.1f} {r['files']:>7} "
-              f"{r['size_ratio']:>5.2f}x {r['write_s']:>8.2f} {r['load_s']:>10.2f} {r['load_ratio']:>5.2f}x "
-              f"{r['windows_per_s']:>10.0f} {r['windows_ratio']:>5.2f}x")
+        print(
+            f"{r['chunk_frames']:>6} {r['compression']:>6} {r['bytes'] / 2**20:>8.1f} {r['files']:>7} "
+            f"{r['size_ratio']:>5.2f}x {r['write_s']:>8.2f} {r['load_s']:>10.2f} {r['load_ratio']:>5.2f}x "
+            f"{r['windows_per_s']:>10.0f} {r['windows_ratio']:>5.2f}x"
+        )
 
 
 if __name__ == "__main__":

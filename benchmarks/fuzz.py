@@ -23,7 +23,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT)]
-sys.path.append(str(ROOT / "tests"))  # the harness and factories; after the package so tests/transdex shadows nothing
+sys.path.append(
+    str(ROOT / "tests")
+)  # the harness and factories; after the package so tests/transdex shadows nothing
 
 from factories import record_hold_session, write_small_rig, write_toy_corpus  # noqa: E402
 from fuzz_harness import DAMAGE_KINDS, Damage, check, targets  # noqa: E402
@@ -58,7 +60,9 @@ def main() -> None:
         fixtures = build_fixtures(Path(work) / "fixtures")
         for i, target in enumerate(targets(fixtures / "corpus.zarr")):
             started = time.perf_counter()
-            check(target, fixtures, Damage("zero", 0.0, 0), Path(work) / f"baseline-{i}")  # zero bytes: undamaged
+            check(
+                target, fixtures, Damage("zero", 0.0, 0), Path(work) / f"baseline-{i}"
+            )  # zero bytes: undamaged
             baseline_s = time.perf_counter() - started
             counts = {"rejected": 0, "accepted": 0, "broken": 0}
             started = time.perf_counter()
@@ -68,18 +72,32 @@ def main() -> None:
                     counts[check(target, fixtures, damage, Path(work) / f"{i}-{k}")] += 1
                 except AssertionError as error:
                     counts["broken"] += 1
-                    broken.append({"file": target.name, "damage": repr(damage),
-                                   "error": "".join(traceback.format_exception_only(error)).strip()[-500:]})
+                    broken.append(
+                        {
+                            "file": target.name,
+                            "damage": repr(damage),
+                            "error": "".join(traceback.format_exception_only(error)).strip()[-500:],
+                        }
+                    )
             mean_s = (time.perf_counter() - started) / max(args.examples, 1)
-            rows[target.name] = {**counts, "examples": args.examples, "mean_s": mean_s, "baseline_s": baseline_s,
-                                 "ratio": mean_s / baseline_s}
+            rows[target.name] = {
+                **counts,
+                "examples": args.examples,
+                "mean_s": mean_s,
+                "baseline_s": baseline_s,
+                "ratio": mean_s / baseline_s,
+            }
     if args.json:
         print(json.dumps({"seed": args.seed, "file_types": rows, "broken": broken}, sort_keys=True))
     else:
-        print(f"{'file type':40} {'examples':>8} {'rejected':>8} {'accepted':>8} {'broken':>6} {'mean s':>7} {'ratio':>6}")
+        print(
+            f"{'file type':40} {'examples':>8} {'rejected':>8} {'accepted':>8} {'broken':>6} {'mean s':>7} {'ratio':>6}"
+        )
         for name, row in rows.items():
-            print(f"{name:40} {row['examples']:8d} {row['rejected']:8d} {row['accepted']:8d} {row['broken']:6d} "
-                  f"{row['mean_s']:7.3f} {row['ratio']:6.2f}")
+            print(
+                f"{name:40} {row['examples']:8d} {row['rejected']:8d} {row['accepted']:8d} {row['broken']:6d} "
+                f"{row['mean_s']:7.3f} {row['ratio']:6.2f}"
+            )
         for case in broken:
             print(f"BROKEN {case['file']} {case['damage']}: {case['error']}")
     sys.exit(1 if broken else 0)

@@ -46,10 +46,18 @@ from transdex.sim.glassware import glass_mesh, sample_glass
 def run_library(grasps: int, workers: int, config: CorpusConfig, seed: int) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as folder:
         summary = generate_corpus(Path(folder) / "bench.zarr", config, grasps, seed=seed, workers=workers)
-    return {"grasps": summary.accepted_grasps, "attempts": summary.attempts, "acceptance": summary.acceptance_rate,
-            "samples": summary.samples_written, "seconds": summary.total_s, "physics_s": summary.physics_s,
-            "sampling_s": summary.sampling_s, "noise_s": summary.noise_s, "writing_s": summary.writing_s,
-            "rejected": summary.rejected}
+    return {
+        "grasps": summary.accepted_grasps,
+        "attempts": summary.attempts,
+        "acceptance": summary.acceptance_rate,
+        "samples": summary.samples_written,
+        "seconds": summary.total_s,
+        "physics_s": summary.physics_s,
+        "sampling_s": summary.sampling_s,
+        "noise_s": summary.noise_s,
+        "writing_s": summary.writing_s,
+        "rejected": summary.rejected,
+    }
 
 
 def run_baseline(attempts: int, config: CorpusConfig, seed: int) -> dict[str, float]:
@@ -68,7 +76,9 @@ def run_baseline(attempts: int, config: CorpusConfig, seed: int) -> dict[str, fl
         category, shape = grasp_object(config, seed, g)
         spec = sample_glass(config.categories[category], shape, seed)
         try:
-            with GraspSimulator(hand, grasp_config) as sim:  # reconnect and regenerate the glass URDF per grasp
+            with GraspSimulator(
+                hand, grasp_config
+            ) as sim:  # reconnect and regenerate the glass URDF per grasp
                 grasp = synthesize_grasp(sim, spheres, spec, seed, g, stats, stepping=True)
         except ConfigError:
             g += 1
@@ -76,7 +86,9 @@ def run_baseline(attempts: int, config: CorpusConfig, seed: int) -> dict[str, fl
         start = time.perf_counter()
         mesh = SurfaceMesh.from_trimesh(glass_mesh(spec))
         poses = hand.link_poses(grasp.q_hand[None])[0]
-        transform_points(grasp.palm_from_object, mesh.sample(config.num_object_points, child_rng(seed, g, 2))[0])
+        transform_points(
+            grasp.palm_from_object, mesh.sample(config.num_object_points, child_rng(seed, g, 2))[0]
+        )
         for v in range(config.variants_per_grasp):
             rng = child_rng(seed, g, 3, v)
             pool = LinkSurfacePool.build(links, config.num_hand_points, rng)  # mesh and sample the hand again
@@ -88,28 +100,42 @@ def run_baseline(attempts: int, config: CorpusConfig, seed: int) -> dict[str, fl
         timing["sampling_s"] += time.perf_counter() - start
         g += 1
     timing["sampling_s"] -= timing["noise_s"]
-    return {"grasps": stats.accepted, "attempts": stats.attempts, "acceptance": stats.accepted / stats.attempts,
-            "samples": stats.accepted * config.variants_per_grasp, "seconds": time.perf_counter() - began,
-            "physics_s": stats.physics_s, "writing_s": 0.0, **timing, "rejected": stats.rejected}
+    return {
+        "grasps": stats.accepted,
+        "attempts": stats.attempts,
+        "acceptance": stats.accepted / stats.attempts,
+        "samples": stats.accepted * config.variants_per_grasp,
+        "seconds": time.perf_counter() - began,
+        "physics_s": stats.physics_s,
+        "writing_s": 0.0,
+        **timing,
+        "rejected": stats.rejected,
+    }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grasps", type=int, default=48, help="accepted grasps for the library row")
-    parser.add_argument("--baseline-attempts", type=int, default=40, help="grasp attempts for the baseline row")
+    parser.add_argument(
+        "--baseline-attempts", type=int, default=40, help="grasp attempts for the baseline row"
+    )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     config = CorpusConfig()
-    rows = {"generate_corpus": run_library(args.grasps, args.workers, config, args.seed),
-            "baseline": run_baseline(args.baseline_attempts, config, args.seed)}
+    rows = {
+        "generate_corpus": run_library(args.grasps, args.workers, config, args.seed),
+        "baseline": run_baseline(args.baseline_attempts, config, args.seed),
+    }
     for row in rows.values():
         # Per attempt x acceptance: a few baseline attempts may accept no grasp at all.
         row["grasps_per_s"] = row["attempts"] * row["acceptance"] / row["seconds"]
         row["samples_per_s"] = row["grasps_per_s"] * config.variants_per_grasp
         row["seconds_per_attempt"] = row["seconds"] / row["attempts"]
-        row["extrapolated_100k_min"] = 100_000 / row["samples_per_s"] / 60 if row["samples_per_s"] else float("inf")
+        row["extrapolated_100k_min"] = (
+            100_000 / row["samples_per_s"] / 60 if row["samples_per_s"] else float("inf")
+        )
     # Ratios to the baseline: accepted grasps per second (the figure that matters), and seconds per
     # attempt (the work done per simulation, whatever the acceptance).
     for row in rows.values():
@@ -118,13 +144,17 @@ def main() -> int:
     if args.json:
         print(json.dumps({"workers": args.workers, "rows": rows}, default=float))
         return 0
-    header = f"{'row':<16}{'grasps/s':>10}{'samples/s':>11}{'accept':>8}{'physics':>9}{'sampling':>10}{'noise':>7}" \
-             f"{'writing':>9}{'total s':>9}{'100k min':>10}{'x base':>8}{'x/attempt':>10}"
+    header = (
+        f"{'row':<16}{'grasps/s':>10}{'samples/s':>11}{'accept':>8}{'physics':>9}{'sampling':>10}{'noise':>7}"
+        f"{'writing':>9}{'total s':>9}{'100k min':>10}{'x base':>8}{'x/attempt':>10}"
+    )
     print(header)
     for name, r in rows.items():
-        print(f"{name:<16}{r['grasps_per_s']:>10.2f}{r['samples_per_s']:>11.1f}{r['acceptance']:>8.1%}"
-              f"{r['physics_s']:>9.1f}{r['sampling_s']:>10.2f}{r['noise_s']:>7.2f}{r['writing_s']:>9.2f}"
-              f"{r['seconds']:>9.1f}{r['extrapolated_100k_min']:>10.1f}{r['speedup']:>8.1f}{r['attempt_speedup']:>10.1f}")
+        print(
+            f"{name:<16}{r['grasps_per_s']:>10.2f}{r['samples_per_s']:>11.1f}{r['acceptance']:>8.1%}"
+            f"{r['physics_s']:>9.1f}{r['sampling_s']:>10.2f}{r['noise_s']:>7.2f}{r['writing_s']:>9.2f}"
+            f"{r['seconds']:>9.1f}{r['extrapolated_100k_min']:>10.1f}{r['speedup']:>8.1f}{r['attempt_speedup']:>10.1f}"
+        )
     print(f"(physics/sampling/noise/writing: seconds summed over {args.workers} workers for generate_corpus)")
     return 0
 

@@ -46,8 +46,12 @@ from formats.rig import default_rig_path, scale_cameras
 from transdex.keys import TASKS
 
 TABLE1 = (("3D-ViTac", "vitac3d"), ("DP3", "dp3"), ("3DTacDex-P", "tacdex3d_p"), ("TransDex", "transdex"))
-TABLE2 = (("Ours w/o Diff. Pred.", "transdex_no_diff_pred"), ("Ours w/o Tac", "transdex_no_tactile"),
-          ("Ours w/o Pre-train", "transdex_no_pretrain"), ("TransDex", "transdex"))
+TABLE2 = (
+    ("Ours w/o Diff. Pred.", "transdex_no_diff_pred"),
+    ("Ours w/o Tac", "transdex_no_tactile"),
+    ("Ours w/o Pre-train", "transdex_no_pretrain"),
+    ("TransDex", "transdex"),
+)
 TABLE3 = (("Strong depth corruption", "strong_depth"), ("Unseen objects", "unseen_objects"))
 TASK_TITLES = {"pour": "Pouring", "shake": "Shaking", "rotate": "Rotating"}
 EVAL_SEED = 1000
@@ -69,29 +73,58 @@ class Budget:
 
 BUDGETS = {
     # About an hour on 2 shared CPU cores (docs/results.md has the measured split).
-    "laptop": Budget(preset="tiny", demos=8, steps=800, batch=16, episodes=5, camera_scale=4, corpus_grasps=64,
-                     pretrain_steps=200),
+    "laptop": Budget(
+        preset="tiny",
+        demos=8,
+        steps=800,
+        batch=16,
+        episodes=5,
+        camera_scale=4,
+        corpus_grasps=64,
+        pretrain_steps=200,
+    ),
     # One policy on one task in under 45 minutes of one core (docs/training.md), 20 episodes per cell as the
     # paper's goal runs; the cpu encoder pre-trained for 600 steps on a 1000-grasp corpus (docs/pretraining.md:
     # the first 500 steps give most of the CD-L2).
-    "cpu": Budget(preset="cpu", demos=30, steps=None, batch=None, episodes=20, camera_scale=4, corpus_grasps=1000,
-                  pretrain_steps=600),
+    "cpu": Budget(
+        preset="cpu",
+        demos=30,
+        steps=None,
+        batch=None,
+        episodes=20,
+        camera_scale=4,
+        corpus_grasps=1000,
+        pretrain_steps=600,
+    ),
     # The paper's scale: 10+ trials per task, the authors' network sizes and schedules; a GPU machine.
-    "paper": Budget(preset="paper", demos=50, steps=None, batch=None, episodes=20, camera_scale=1, corpus_grasps=25_000,
-                    pretrain_steps=None),
+    "paper": Budget(
+        preset="paper",
+        demos=50,
+        steps=None,
+        batch=None,
+        episodes=20,
+        camera_scale=1,
+        corpus_grasps=25_000,
+        pretrain_steps=None,
+    ),
 }
 
 
 POLICIES = sorted({name for _, name in TABLE1 + TABLE2})
 TABLE3_SETTINGS = tuple(setting for _, setting in TABLE3)
-PRIVILEGED = "privileged"  # the diagnostic ladder's privileged-state policy (docs/results.md), shown under Table 1
+PRIVILEGED = (
+    "privileged"  # the diagnostic ladder's privileged-state policy (docs/results.md), shown under Table 1
+)
 
 
 # ------------------------------------------------------------------------------------------ stages
 
+
 def write_rig(out: Path, scale: int) -> Path:
     path = out / "rig.yaml"
-    document = scale_cameras(yaml.safe_load(default_rig_path().read_text()), scale, f"transdex-cameras-1-{scale}")
+    document = scale_cameras(
+        yaml.safe_load(default_rig_path().read_text()), scale, f"transdex-cameras-1-{scale}"
+    )
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     return path
 
@@ -141,21 +174,41 @@ def pretrain_encoder(out: Path, budget: Budget, device: str, workers: int) -> Pa
     if encoder.exists():
         return encoder
     corpus = out / "corpus.zarr"
-    generate_corpus(corpus, CorpusConfig(), budget.corpus_grasps, seed=0, workers=workers, resume=corpus.exists())
+    generate_corpus(
+        corpus, CorpusConfig(), budget.corpus_grasps, seed=0, workers=workers, resume=corpus.exists()
+    )
     model = policy_config("transdex", budget.preset).encoder
     config = pretrain.preset("paper" if budget.preset == "paper" else "cpu")
     if model != config.model:  # the tiny preset: the cpu schedule with the tiny encoder and fewer queries
-        config = dataclasses.replace(config, model=model, data=dataclasses.replace(
-            config.data, num_input_points=model.num_points, queries=QueryConfig(num_positive=64, num_negative=448)))
+        config = dataclasses.replace(
+            config,
+            model=model,
+            data=dataclasses.replace(
+                config.data,
+                num_input_points=model.num_points,
+                queries=QueryConfig(num_positive=64, num_negative=448),
+            ),
+        )
     if budget.pretrain_steps is not None:
-        config = dataclasses.replace(config, loop=dataclasses.replace(config.loop, total_steps=budget.pretrain_steps))
-    pretrain.train_pretrain(config, corpus, out / "pretrain", resume=(out / "pretrain" / "checkpoint.pt").exists(),
-                            device=device)
+        config = dataclasses.replace(
+            config, loop=dataclasses.replace(config.loop, total_steps=budget.pretrain_steps)
+        )
+    pretrain.train_pretrain(
+        config, corpus, out / "pretrain", resume=(out / "pretrain" / "checkpoint.pt").exists(), device=device
+    )
     return encoder
 
 
-def train_one(name: str, task: str, dataset: Path, out: Path, budget: Budget, encoder: Path, device: str,
-              max_steps: int | None = None) -> Path:
+def train_one(
+    name: str,
+    task: str,
+    dataset: Path,
+    out: Path,
+    budget: Budget,
+    encoder: Path,
+    device: str,
+    max_steps: int | None = None,
+) -> Path:
     import torch
 
     from transdex.models.registry import policy_config
@@ -168,14 +221,22 @@ def train_one(name: str, task: str, dataset: Path, out: Path, budget: Budget, en
     uses_encoder = getattr(policy_config(name, budget.preset), "pretrained_encoder", False)
     config = policy_train_config(name, budget.preset, encoder if uses_encoder else None)
     loop = config.loop
-    loop = dataclasses.replace(loop, total_steps=budget.steps or loop.total_steps, batch_size=budget.batch or loop.batch_size,
-                               log_every=max(1, min(loop.log_every, (budget.steps or loop.total_steps) // 10)))
+    loop = dataclasses.replace(
+        loop,
+        total_steps=budget.steps or loop.total_steps,
+        batch_size=budget.batch or loop.batch_size,
+        log_every=max(1, min(loop.log_every, (budget.steps or loop.total_steps) // 10)),
+    )
     config = dataclasses.replace(config, loop=loop)
-    train_policy(config, dataset, run, max_steps=max_steps, resume=(run / "checkpoint.pt").exists(), device=device)
+    train_policy(
+        config, dataset, run, max_steps=max_steps, resume=(run / "checkpoint.pt").exists(), device=device
+    )
     return run / "policy.pt"
 
 
-def evaluate_one(checkpoint: Path, task: str, setting: str, episodes: int, out: Path, device: str) -> dict[str, Any]:
+def evaluate_one(
+    checkpoint: Path, task: str, setting: str, episodes: int, out: Path, device: str
+) -> dict[str, Any]:
     import torch
 
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
@@ -197,11 +258,16 @@ def expert_one(task: str, episodes: int, setting: str) -> dict[str, Any]:
     categories = UNSEEN_CATEGORIES[task] if setting == "unseen_objects" else None
     outcomes = [evaluate_expert(task, EVAL_SEED + i, categories=categories) for i in range(episodes)]
     successes = sum(o.success for o in outcomes)
-    return {"successes": successes, "episodes": episodes, "success_rate": successes / episodes,
-            "failure_modes": sorted(o.reason for o in outcomes if not o.success)}
+    return {
+        "successes": successes,
+        "episodes": episodes,
+        "success_rate": successes / episodes,
+        "failure_modes": sorted(o.reason for o in outcomes if not o.success),
+    }
 
 
 # ------------------------------------------------------------------------------------------ tables
+
 
 def _cell(result: dict[str, Any] | None) -> str:
     if result is None:
@@ -215,8 +281,13 @@ def _rate(result: dict[str, Any] | None) -> float | None:
     return None if result is None else result["success_rate"]
 
 
-def _table(title: str, header: str, rows: list[tuple[str, list[dict[str, Any] | None]]], tasks: list[str],
-           baselines: list[tuple[str, dict[str, dict[str, Any]]]]) -> str:
+def _table(
+    title: str,
+    header: str,
+    rows: list[tuple[str, list[dict[str, Any] | None]]],
+    tasks: list[str],
+    baselines: list[tuple[str, dict[str, dict[str, Any]]]],
+) -> str:
     """One table; ``x expert`` divides each row's average by the first baseline's."""
     head = f"| {header} | " + " | ".join(TASK_TITLES[t] for t in tasks) + " | Avg | x expert |"
     lines = [f"### {title}", "", head, "|" + "---|" * (len(tasks) + 3)]
@@ -225,66 +296,126 @@ def _table(title: str, header: str, rows: list[tuple[str, list[dict[str, Any] | 
         rates = [_rate(r) for r in results]
         avg = None if None in rates else sum(rates) / len(rates)  # type: ignore[arg-type]
         ratio = "-" if avg is None or expert_avg == 0 else f"{avg / expert_avg:.2f}"
-        lines.append(f"| {label} | " + " | ".join(_cell(r) for r in results)
-                     + f" | {'-' if avg is None else f'{100 * avg:.0f}%'} | {ratio} |")
+        lines.append(
+            f"| {label} | "
+            + " | ".join(_cell(r) for r in results)
+            + f" | {'-' if avg is None else f'{100 * avg:.0f}%'} | {ratio} |"
+        )
     for label, expert in baselines:
         average = sum(expert[t]["success_rate"] for t in tasks) / len(tasks)
-        lines.append(f"| {label} | " + " | ".join(
-            f"{100 * expert[t]['success_rate']:.0f}% ({expert[t]['successes']}/{expert[t]['episodes']})" for t in tasks)
-            + f" | {100 * average:.0f}% | {average / expert_avg if expert_avg else 0:.2f} |")
+        lines.append(
+            f"| {label} | "
+            + " | ".join(
+                f"{100 * expert[t]['success_rate']:.0f}% ({expert[t]['successes']}/{expert[t]['episodes']})"
+                for t in tasks
+            )
+            + f" | {100 * average:.0f}% | {average / expert_avg if expert_avg else 0:.2f} |"
+        )
     return "\n".join(lines)
 
 
-def render_tables(results: dict[str, dict[str, dict[str, Any]]], expert: dict[str, dict[str, dict[str, Any]]],
-                  tasks: list[str]) -> str:
+def render_tables(
+    results: dict[str, dict[str, dict[str, Any]]],
+    expert: dict[str, dict[str, dict[str, Any]]],
+    tasks: list[str],
+) -> str:
     """The three tables (Markdown). ``results[setting][f"{task}-{policy}"]`` is a closed-loop report,
     ``expert[setting][task]`` the scripted expert's record on the same seeds."""
     seen = results["seen"]
-    rung = [("Privileged state (diagnostic)", PRIVILEGED)] if any(k.endswith(f"-{PRIVILEGED}") for k in seen) else []
+    rung = (
+        [("Privileged state (diagnostic)", PRIVILEGED)]
+        if any(k.endswith(f"-{PRIVILEGED}") for k in seen)
+        else []
+    )
     table1 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in (*TABLE1, *rung)]
     table2 = [(label, [seen.get(f"{t}-{name}") for t in tasks]) for label, name in TABLE2]
     table3 = [(label, [results[setting].get(f"{t}-transdex") for t in tasks]) for label, setting in TABLE3]
     baseline = [("Scripted expert (baseline)", expert["seen"])]
-    return "\n\n".join([
-        _table("Table 1: success rate of TransDex and baseline policies", "Method", table1, tasks, baseline),
-        _table("Table 2: success rate of the ablations", "Method", table2, tasks, baseline),
-        _table("Table 3: TransDex under perturbations and on unseen objects", "Settings", table3, tasks,
-               baseline + [("Scripted expert, unseen objects", expert[s]) for s in expert if s == "unseen_objects"])])
+    return "\n\n".join(
+        [
+            _table(
+                "Table 1: success rate of TransDex and baseline policies", "Method", table1, tasks, baseline
+            ),
+            _table("Table 2: success rate of the ablations", "Method", table2, tasks, baseline),
+            _table(
+                "Table 3: TransDex under perturbations and on unseen objects",
+                "Settings",
+                table3,
+                tasks,
+                baseline
+                + [("Scripted expert, unseen objects", expert[s]) for s in expert if s == "unseen_objects"],
+            ),
+        ]
+    )
 
 
 # ------------------------------------------------------------------------------------------ main
 
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True, help="working folder (reused: an interrupted run resumes)")
+    parser.add_argument(
+        "--out", type=Path, required=True, help="working folder (reused: an interrupted run resumes)"
+    )
     parser.add_argument("--budget", choices=sorted(BUDGETS), default="laptop")
-    for name, kind in (("demos", int), ("steps", int), ("batch", int), ("episodes", int), ("camera-scale", int),
-                       ("corpus-grasps", int), ("pretrain-steps", int), ("preset", str)):
+    for name, kind in (
+        ("demos", int),
+        ("steps", int),
+        ("batch", int),
+        ("episodes", int),
+        ("camera-scale", int),
+        ("corpus-grasps", int),
+        ("pretrain-steps", int),
+        ("preset", str),
+    ):
         parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
-    parser.add_argument("--max-steps", type=int, default=None,
-                        help="stop each policy run at this step of its schedule (policy.pt from there; resumable)")
-    parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated subset of pour,shake,rotate")
-    parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated subset of the tables' policies")
-    parser.add_argument("--table3", default=",".join(TABLE3_SETTINGS),
-                        help="comma-separated Table 3 settings TransDex is also evaluated in ('' for none)")
-    parser.add_argument("--encoder", type=Path, default=None, help="encoder.pt to use instead of pre-training one")
-    parser.add_argument("--workers", type=int, default=2, help="processes for recording, training and evaluation")
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="stop each policy run at this step of its schedule (policy.pt from there; resumable)",
+    )
+    parser.add_argument(
+        "--tasks", default=",".join(TASKS), help="comma-separated subset of pour,shake,rotate"
+    )
+    parser.add_argument(
+        "--policies", default=",".join(POLICIES), help="comma-separated subset of the tables' policies"
+    )
+    parser.add_argument(
+        "--table3",
+        default=",".join(TABLE3_SETTINGS),
+        help="comma-separated Table 3 settings TransDex is also evaluated in ('' for none)",
+    )
+    parser.add_argument(
+        "--encoder", type=Path, default=None, help="encoder.pt to use instead of pre-training one"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes for recording, training and evaluation"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", action="store_true", help="also print one JSON object with every number")
     args = parser.parse_args()
-    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(Budget) if getattr(args, f.name) is not None}
+    overrides = {
+        f.name: getattr(args, f.name) for f in dataclasses.fields(Budget) if getattr(args, f.name) is not None
+    }
     budget = dataclasses.replace(BUDGETS[args.budget], **overrides)
     tasks = [t for t in args.tasks.split(",") if t]
     if unknown := sorted(set(tasks) - set(TASKS)):
         parser.error(f"--tasks: unknown task {unknown[0]!r}, expected some of {', '.join(TASKS)}")
     policies = [p for p in args.policies.split(",") if p]
     if unknown := sorted(set(policies) - set(POLICIES) - {PRIVILEGED}):
-        parser.error(f"--policies: unknown policy {unknown[0]!r}, expected some of {', '.join(POLICIES)} "
-                     f"(or the diagnostic {PRIVILEGED})")
+        parser.error(
+            f"--policies: unknown policy {unknown[0]!r}, expected some of {', '.join(POLICIES)} "
+            f"(or the diagnostic {PRIVILEGED})"
+        )
     table3 = [s for s in args.table3.split(",") if s]
     if unknown := sorted(set(table3) - set(TABLE3_SETTINGS)):
-        parser.error(f"--table3: unknown setting {unknown[0]!r}, expected some of {', '.join(TABLE3_SETTINGS)}")
-    expert_settings = ["seen"] + [s for s in table3 if s == "unseen_objects"]  # sensing does not change the expert
+        parser.error(
+            f"--table3: unknown setting {unknown[0]!r}, expected some of {', '.join(TABLE3_SETTINGS)}"
+        )
+    expert_settings = ["seen"] + [
+        s for s in table3 if s == "unseen_objects"
+    ]  # sensing does not change the expert
     out: Path = args.out
     (out / "demos").mkdir(parents=True, exist_ok=True)
     (out / "budget.json").write_text(json.dumps(dataclasses.asdict(budget), indent=2) + "\n")
@@ -292,6 +423,7 @@ def main() -> None:
     started = time.perf_counter()
     context = multiprocessing.get_context("forkserver")
     with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
+
         def timed(stage: str, futures: dict[Any, cf.Future]) -> dict[Any, Any]:
             began = time.perf_counter()
             done = {key: future.result() for key, future in futures.items()}
@@ -300,22 +432,39 @@ def main() -> None:
             return done
 
         rig = write_rig(out, budget.camera_scale)
-        demos = timed("demonstrations", {t: pool.submit(record_demos, t, out, rig, budget.demos) for t in tasks})
+        demos = timed(
+            "demonstrations", {t: pool.submit(record_demos, t, out, rig, budget.demos) for t in tasks}
+        )
         datasets = timed("conversion", {t: pool.submit(convert_task, t, demos[t], out) for t in tasks})
         began = time.perf_counter()
         encoder = args.encoder or pretrain_encoder(out, budget, args.device, args.workers)
         walls["pre-training"] = time.perf_counter() - began
         print(f"pre-training: {walls['pre-training']:.0f} s", file=sys.stderr, flush=True)
-        trained = timed("training", {(t, p): pool.submit(train_one, p, t, datasets[t], out, budget, encoder, args.device,
-                                                                  args.max_steps)
-                                      for t in tasks for p in policies})
+        trained = timed(
+            "training",
+            {
+                (t, p): pool.submit(
+                    train_one, p, t, datasets[t], out, budget, encoder, args.device, args.max_steps
+                )
+                for t in tasks
+                for p in policies
+            },
+        )
         jobs = {("seen", t, p): (trained[(t, p)], t, "seen") for t in tasks for p in policies}
         if "transdex" in policies:
             jobs |= {(s, t, "transdex"): (trained[(t, "transdex")], t, s) for s in table3 for t in tasks}
-        evaluated = timed("evaluation", {key: pool.submit(evaluate_one, c, t, s, budget.episodes, out, args.device)
-                                         for key, (c, t, s) in jobs.items()}
-                          | {("expert", t, s): pool.submit(expert_one, t, budget.episodes, s)
-                             for t in tasks for s in expert_settings})
+        evaluated = timed(
+            "evaluation",
+            {
+                key: pool.submit(evaluate_one, c, t, s, budget.episodes, out, args.device)
+                for key, (c, t, s) in jobs.items()
+            }
+            | {
+                ("expert", t, s): pool.submit(expert_one, t, budget.episodes, s)
+                for t in tasks
+                for s in expert_settings
+            },
+        )
     walls["total"] = time.perf_counter() - started
 
     expert = {s: {t: evaluated[("expert", t, s)] for t in tasks} for s in expert_settings}
@@ -326,13 +475,28 @@ def main() -> None:
     tables = render_tables(results, expert, tasks)
     timing = " | ".join(f"{stage} {seconds / 60:.1f} min" for stage, seconds in walls.items())
     budget_line = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(budget).items())
-    print(f"Budget ({args.budget}): {budget_line}; {args.workers} workers on {args.device}\n\n{tables}\n\nWall time: {timing}")
+    print(
+        f"Budget ({args.budget}): {budget_line}; {args.workers} workers on {args.device}\n\n{tables}\n\nWall time: {timing}"
+    )
     (out / "tables.md").write_text(f"{tables}\n\nWall time: {timing}\n")
     if args.json:
-        summary = {"budget": dataclasses.asdict(budget), "tasks": tasks, "wall_s": walls, "expert": expert,
-                   "success": {s: {k: {"rate": r["success_rate"], "ci95": r["success_ci95"],
-                                       "failure_modes": r["failure_modes"]} for k, r in v.items()}
-                               for s, v in results.items()}}
+        summary = {
+            "budget": dataclasses.asdict(budget),
+            "tasks": tasks,
+            "wall_s": walls,
+            "expert": expert,
+            "success": {
+                s: {
+                    k: {
+                        "rate": r["success_rate"],
+                        "ci95": r["success_ci95"],
+                        "failure_modes": r["failure_modes"],
+                    }
+                    for k, r in v.items()
+                }
+                for s, v in results.items()
+            },
+        }
         print(json.dumps(summary, sort_keys=True))
 
 

@@ -38,15 +38,22 @@ NUM_POINTS = 1024  # p and n of the contract
 def synthetic_frame(rng: np.random.Generator) -> dict[str, np.ndarray]:
     """One observation frame of the contract with plausible ranges (no time axis)."""
     mask = rng.random(50) < 0.3
-    return {keys.GLOBAL_CLOUD_ZARR: np.concatenate([rng.normal(0, 0.3, (NUM_POINTS, 3)), rng.random((NUM_POINTS, 3))], 1),
-            keys.HAND_OBJECT_CLOUD: rng.normal(0, 0.05, (NUM_POINTS, 3)),
-            keys.TACTILE_POINTS: rng.normal(0, 0.05, (50, 3)) * mask[:, None], keys.TACTILE_POINTS_MASK: mask,
-            keys.FORCE_IMAGE: rng.normal(0, 2, (22, 30, 3)), keys.STATE: rng.normal(0, 0.5, 22)}
+    return {
+        keys.GLOBAL_CLOUD_ZARR: np.concatenate(
+            [rng.normal(0, 0.3, (NUM_POINTS, 3)), rng.random((NUM_POINTS, 3))], 1
+        ),
+        keys.HAND_OBJECT_CLOUD: rng.normal(0, 0.05, (NUM_POINTS, 3)),
+        keys.TACTILE_POINTS: rng.normal(0, 0.05, (50, 3)) * mask[:, None],
+        keys.TACTILE_POINTS_MASK: mask,
+        keys.FORCE_IMAGE: rng.normal(0, 2, (22, 30, 3)),
+        keys.STATE: rng.normal(0, 0.5, 22),
+    }
 
 
 def dataset_stats() -> dict[str, dict[str, np.ndarray]]:
     def box(low: float, high: float, c: int) -> dict[str, np.ndarray]:
         return {"min": np.full(c, low), "max": np.full(c, high), "mean": np.zeros(c), "std": np.ones(c)}
+
     return {keys.STATE: box(-1, 1, 22), keys.FORCE_IMAGE: box(-15, 25, 3), keys.ACTION: box(-1, 1, 22)}
 
 
@@ -103,25 +110,40 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
         condition = unet.condition(hand_cond)
         x = torch.zeros(1, model.config.pred_T, model.config.hand_dim)
         k = torch.tensor([model.config.scheduler.num_train_timesteps // 2])
-        split = {"encoders_ms": median_ms(lambda: model.encode_frames(one), repeats),
-                 "fusion_ms": median_ms(lambda: model.conditions(features), repeats),
-                 "denoising_step_ms": median_ms(lambda: unet(x, k, condition), repeats)}
+        split = {
+            "encoders_ms": median_ms(lambda: model.encode_frames(one), repeats),
+            "fusion_ms": median_ms(lambda: model.conditions(features), repeats),
+            "denoising_step_ms": median_ms(lambda: unet(x, k, condition), repeats),
+        }
         with FlopCounterMode(display=False) as counter:
             model.encode_frames(one)  # the new frame ...
-            model.predict_from_features(features, torch.Generator().manual_seed(0))  # ... and the window's heads
+            model.predict_from_features(
+                features, torch.Generator().manual_seed(0)
+            )  # ... and the window's heads
         flops = counter.get_total_flops()
     steps = model.config.scheduler.num_inference_steps
     unet_bytes = sum(p.numel() for p in unet.parameters()) * 4
     other_bytes = sum(p.numel() for p in model.parameters()) * 4 - unet_bytes
     weight_bytes = unet_bytes * steps + other_bytes
-    return {"preset": preset, "obs_T": model.config.obs_T, "pred_T": model.config.pred_T, "ddim_steps": steps,
-            "parameters_m": sum(p.numel() for p in model.parameters()) / 1e6,
-            "cached_ms": cached_ms, "uncached_ms": uncached_ms, "speedup": uncached_ms / cached_ms,
-            "chunks_per_s": 1e3 / cached_ms, "same_outputs": same, **split,
-            "gflop_per_chunk": flops / 1e9, "flop_bound_ms": flops / gflops / 1e6,
-            "flop_bound_ratio": cached_ms / (flops / gflops / 1e6),
-            "weight_mb_per_chunk": weight_bytes / 1e6, "weight_bound_ms": weight_bytes / gbs / 1e6,
-            "weight_bound_ratio": cached_ms / (weight_bytes / gbs / 1e6)}
+    return {
+        "preset": preset,
+        "obs_T": model.config.obs_T,
+        "pred_T": model.config.pred_T,
+        "ddim_steps": steps,
+        "parameters_m": sum(p.numel() for p in model.parameters()) / 1e6,
+        "cached_ms": cached_ms,
+        "uncached_ms": uncached_ms,
+        "speedup": uncached_ms / cached_ms,
+        "chunks_per_s": 1e3 / cached_ms,
+        "same_outputs": same,
+        **split,
+        "gflop_per_chunk": flops / 1e9,
+        "flop_bound_ms": flops / gflops / 1e6,
+        "flop_bound_ratio": cached_ms / (flops / gflops / 1e6),
+        "weight_mb_per_chunk": weight_bytes / 1e6,
+        "weight_bound_ms": weight_bytes / gbs / 1e6,
+        "weight_bound_ratio": cached_ms / (weight_bytes / gbs / 1e6),
+    }
 
 
 def main() -> None:
@@ -140,9 +162,21 @@ def main() -> None:
         print(json.dumps(result))
         return
     print(f"threads {result['threads']}, fp32 matmul {gflops:.0f} GFLOP/s, matrix-vector {gbs:.1f} GB/s")
-    columns = ["preset", "cached_ms", "uncached_ms", "speedup", "chunks_per_s", "encoders_ms", "fusion_ms",
-               "denoising_step_ms", "gflop_per_chunk", "flop_bound_ratio", "weight_bound_ms", "weight_bound_ratio",
-               "same_outputs"]
+    columns = [
+        "preset",
+        "cached_ms",
+        "uncached_ms",
+        "speedup",
+        "chunks_per_s",
+        "encoders_ms",
+        "fusion_ms",
+        "denoising_step_ms",
+        "gflop_per_chunk",
+        "flop_bound_ratio",
+        "weight_bound_ms",
+        "weight_bound_ratio",
+        "same_outputs",
+    ]
     print(" | ".join(columns))
     for row in rows:
         print(" | ".join(f"{row[c]:.2f}" if isinstance(row[c], float) else str(row[c]) for c in columns))

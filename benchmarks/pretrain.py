@@ -42,7 +42,9 @@ def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
 
 
 def _batch(config: PretrainConfig, batch: int, generator: torch.Generator):
-    points = torch.nn.functional.normalize(torch.randn(batch, config.model.num_points, 3, generator=generator), dim=-1)
+    points = torch.nn.functional.normalize(
+        torch.randn(batch, config.model.num_points, 3, generator=generator), dim=-1
+    )
     q = config.data.queries.num_queries
     queries = torch.rand(batch, q, 3, generator=generator) * 2.2 - 1.1
     labels = (torch.rand(batch, q, generator=generator) < 0.15).long()
@@ -72,8 +74,14 @@ def measure(name: str, config: PretrainConfig, batch: int, steps: int) -> dict[s
         times.append(time.perf_counter() - start)
     seconds = statistics.median(times)
     params = sum(p.numel() for p in network.parameters() if p.requires_grad)
-    return {"preset": name, "batch": batch, "queries": config.data.queries.num_queries, "params_m": params / 1e6,
-            "samples_per_s": batch / seconds, "gflop_per_sample": counter.get_total_flops() / batch / 1e9}
+    return {
+        "preset": name,
+        "batch": batch,
+        "queries": config.data.queries.num_queries,
+        "params_m": params / 1e6,
+        "samples_per_s": batch / seconds,
+        "gflop_per_sample": counter.get_total_flops() / batch / 1e9,
+    }
 
 
 def main() -> None:
@@ -82,7 +90,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3, help="timed steps per preset (median)")
     args = parser.parse_args()
     peak = matmul_gflops()
-    rows = [measure("cpu", cpu(), batch=16, steps=args.steps), measure("paper", paper(), batch=2, steps=args.steps)]
+    rows = [
+        measure("cpu", cpu(), batch=16, steps=args.steps),
+        measure("paper", paper(), batch=2, steps=args.steps),
+    ]
     for row in rows:
         row["achieved_gflops"] = row["samples_per_s"] * row["gflop_per_sample"]
         row["flop_ratio"] = row["achieved_gflops"] / peak
@@ -91,11 +102,15 @@ def main() -> None:
         sys.stdout.write(json.dumps(result) + "\n")
         return
     sys.stdout.write(f"fp32 matmul 1024^3: {peak:.1f} GFLOP/s on {result['threads']} threads\n")
-    sys.stdout.write(f"{'preset':<7}{'batch':>6}{'queries':>8}{'params M':>9}{'samples/s':>10}{'GFLOP/sample':>13}"
-                     f"{'GFLOP/s':>9}{'ratio':>7}\n")
+    sys.stdout.write(
+        f"{'preset':<7}{'batch':>6}{'queries':>8}{'params M':>9}{'samples/s':>10}{'GFLOP/sample':>13}"
+        f"{'GFLOP/s':>9}{'ratio':>7}\n"
+    )
     for r in rows:
-        sys.stdout.write(f"{r['preset']:<7}{r['batch']:>6}{r['queries']:>8}{r['params_m']:>9.2f}{r['samples_per_s']:>10.2f}"
-                         f"{r['gflop_per_sample']:>13.2f}{r['achieved_gflops']:>9.1f}{r['flop_ratio']:>7.2f}\n")
+        sys.stdout.write(
+            f"{r['preset']:<7}{r['batch']:>6}{r['queries']:>8}{r['params_m']:>9.2f}{r['samples_per_s']:>10.2f}"
+            f"{r['gflop_per_sample']:>13.2f}{r['achieved_gflops']:>9.1f}{r['flop_ratio']:>7.2f}\n"
+        )
 
 
 if __name__ == "__main__":

@@ -70,17 +70,28 @@ def _one(task: str, seed: int, work: str) -> dict:
     root = Path(work) / f"{task}-{seed}"
     root.mkdir()
     rig = root / "rig.yaml"
-    rig.write_text(yaml.safe_dump(scale_cameras(yaml.safe_load(default_rig_path().read_text()), CAMERA_SCALE, "small"),
-                                  sort_keys=False))
+    rig.write_text(
+        yaml.safe_dump(
+            scale_cameras(yaml.safe_load(default_rig_path().read_text()), CAMERA_SCALE, "small"),
+            sort_keys=False,
+        )
+    )
     started = time.perf_counter()
     summary = record_session(task, root / "session", seed, RecordConfig(camera_rate_hz=10.0), rig)
     convert_sessions([root / "session"], root / "demo.zarr", None, ConvertConfig())
     result, _ = replay_demonstration(DatasetReader.open(root / "demo.zarr"), 0, task, seed)
     late = _late_expert(task, seed, rig)
-    return {"task": task, "seed": seed, "expert": summary.outcome.reason, "expert_success": summary.outcome.success,
-            "replay": result.reason, "replay_success": result.success, "late_expert": late,
-            "late_expert_success": late == summary.outcome.reason and summary.outcome.success,
-            "wall_s": time.perf_counter() - started}
+    return {
+        "task": task,
+        "seed": seed,
+        "expert": summary.outcome.reason,
+        "expert_success": summary.outcome.success,
+        "replay": result.reason,
+        "replay_success": result.success,
+        "late_expert": late,
+        "late_expert_success": late == summary.outcome.reason and summary.outcome.success,
+        "wall_s": time.perf_counter() - started,
+    }
 
 
 def main() -> None:
@@ -91,36 +102,58 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     started = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="transdex-bench-replay-") as work, cf.ProcessPoolExecutor(
-            args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with (
+        tempfile.TemporaryDirectory(prefix="transdex-bench-replay-") as work,
+        cf.ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool,
+    ):
         futures = [pool.submit(_one, task, seed, work) for task in args.tasks for seed in range(args.seeds)]
         episodes = []
         for done, future in enumerate(cf.as_completed(futures), 1):
             e = future.result()
             episodes.append(e)
-            print(f"{done}/{len(futures)} {e['task']} seed {e['seed']}: expert {e['expert']}, replay {e['replay']}, "
-                  f"expert 10 ms late {e['late_expert']}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"{done}/{len(futures)} {e['task']} seed {e['seed']}: expert {e['expert']}, replay {e['replay']}, "
+                f"expert 10 ms late {e['late_expert']}",
+                file=sys.stderr,
+                flush=True,
+            )
     episodes.sort(key=lambda e: (TASKS.index(e["task"]), e["seed"]))
     rows = {}
     for task in args.tasks:
         mine = [e for e in episodes if e["task"] == task]
         expert = [e for e in mine if e["expert_success"]]
         kept = sum(e["replay_success"] for e in expert)
-        rows[task] = {"seeds": len(mine), "expert_successes": len(expert), "replay_successes": sum(e["replay_success"] for e in mine),
-                      "replay_on_expert_successes": kept, "ratio_to_baseline": kept / len(expert) if expert else None,
-                      "late_expert_on_expert_successes": sum(e["late_expert_success"] for e in expert),
-                      "replay_failures": [f"seed {e['seed']}: {e['replay']}" for e in expert if not e["replay_success"]]}
+        rows[task] = {
+            "seeds": len(mine),
+            "expert_successes": len(expert),
+            "replay_successes": sum(e["replay_success"] for e in mine),
+            "replay_on_expert_successes": kept,
+            "ratio_to_baseline": kept / len(expert) if expert else None,
+            "late_expert_on_expert_successes": sum(e["late_expert_success"] for e in expert),
+            "replay_failures": [
+                f"seed {e['seed']}: {e['replay']}" for e in expert if not e["replay_success"]
+            ],
+        }
     if args.json:
-        print(json.dumps({"tasks": rows, "episodes": episodes, "wall_s": time.perf_counter() - started}, sort_keys=True))
+        print(
+            json.dumps(
+                {"tasks": rows, "episodes": episodes, "wall_s": time.perf_counter() - started}, sort_keys=True
+            )
+        )
         return
-    print(f"{'task':<8}{'seeds':>6}{'expert (baseline)':>19}{'replay':>8}{'replay | expert ok':>20}{'ratio':>7}"
-          f"{'10 ms late | expert ok':>24}  replay failures")
+    print(
+        f"{'task':<8}{'seeds':>6}{'expert (baseline)':>19}{'replay':>8}{'replay | expert ok':>20}{'ratio':>7}"
+        f"{'10 ms late | expert ok':>24}  replay failures"
+    )
     for task, r in rows.items():
         ratio = "-" if r["ratio_to_baseline"] is None else f"{r['ratio_to_baseline']:.2f}"
-        print(f"{task:<8}{r['seeds']:>6}{r['expert_successes']:>19}{r['replay_successes']:>8}{r['replay_on_expert_successes']:>20}"
-              f"{ratio:>7}{r['late_expert_on_expert_successes']:>24}  {', '.join(r['replay_failures']) or '-'}")
-    print(f"ratio = replay successes on the expert's successful seeds / expert successes; {time.perf_counter() - started:.0f} s")
+        print(
+            f"{task:<8}{r['seeds']:>6}{r['expert_successes']:>19}{r['replay_successes']:>8}{r['replay_on_expert_successes']:>20}"
+            f"{ratio:>7}{r['late_expert_on_expert_successes']:>24}  {', '.join(r['replay_failures']) or '-'}"
+        )
+    print(
+        f"ratio = replay successes on the expert's successful seeds / expert successes; {time.perf_counter() - started:.0f} s"
+    )
 
 
 if __name__ == "__main__":

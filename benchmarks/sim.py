@@ -29,7 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=None, help="sim seconds per run (default: the expert's)")
+    parser.add_argument(
+        "--seconds", type=float, default=None, help="sim seconds per run (default: the expert's)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     rows = {}
@@ -39,9 +41,13 @@ def main() -> None:
             evaluate_expert(task, 0, seconds=args.seconds)
             physics_wall = time.perf_counter() - started
             full = record_session(task, Path(work) / f"{task}-full", 0, RecordConfig(seconds=args.seconds))
-            samples = record_session(task, Path(work) / f"{task}-samples", 0,
-                                     RecordConfig(seconds=args.seconds, camera_rate_hz=5.0, bag_compression="bz2"),
-                                     ROOT / "samples" / "rig.yaml")
+            samples = record_session(
+                task,
+                Path(work) / f"{task}-samples",
+                0,
+                RecordConfig(seconds=args.seconds, camera_rate_hz=5.0, bag_compression="bz2"),
+                ROOT / "samples" / "rig.yaml",
+            )
             sim_s = full.sim_seconds
             baseline = sim_s / physics_wall
             rows[task] = {
@@ -55,10 +61,14 @@ def main() -> None:
     if args.json:
         print(json.dumps(rows, sort_keys=True))
         return
-    print(f"{'task':<8}{'sim s':>7}{'physics only':>14}{'record 640x480@30':>19}{'ratio':>7}{'record samples':>16}{'ratio':>7}")
+    print(
+        f"{'task':<8}{'sim s':>7}{'physics only':>14}{'record 640x480@30':>19}{'ratio':>7}{'record samples':>16}{'ratio':>7}"
+    )
     for task, r in rows.items():
-        print(f"{task:<8}{r['sim_s']:>7.1f}{r['baseline_sim_s_per_wall_s']:>14.2f}{r['record_sim_s_per_wall_s']:>19.2f}"
-              f"{r['record_ratio_to_baseline']:>7.2f}{r['record_samples_sim_s_per_wall_s']:>16.2f}{r['record_samples_ratio_to_baseline']:>7.2f}")
+        print(
+            f"{task:<8}{r['sim_s']:>7.1f}{r['baseline_sim_s_per_wall_s']:>14.2f}{r['record_sim_s_per_wall_s']:>19.2f}"
+            f"{r['record_ratio_to_baseline']:>7.2f}{r['record_samples_sim_s_per_wall_s']:>16.2f}{r['record_samples_ratio_to_baseline']:>7.2f}"
+        )
     print("figures in simulated seconds per wall second; ratio = over the physics-only baseline")
 
 

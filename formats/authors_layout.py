@@ -94,7 +94,9 @@ def read_authors_episode(path: str | Path) -> AuthorsEpisode:
         red = (rgb[:, 0] >= 1.0 - RED_TOLERANCE) & np.all(rgb[:, 1:] <= RED_TOLERANCE, axis=1)
         global_clouds.append(np.concatenate([xyz[~red], rgb[~red]], axis=1))
         tactile_points.append(np.ascontiguousarray(xyz[red]))
-    hand_object_clouds = tuple(_read_pcd(root, file, need_colours=False)[0] for file in frames[HAND_OBJECT_CLOUD_DIR])
+    hand_object_clouds = tuple(
+        _read_pcd(root, file, need_colours=False)[0] for file in frames[HAND_OBJECT_CLOUD_DIR]
+    )
     images, bits = _read_force_images(root, frames[FORCE_IMAGE_DIR])
     logger.info("%s: %d frames, %d-bit force images", root.name, len(names), bits)
     return AuthorsEpisode(
@@ -119,7 +121,8 @@ def authors_episode_checksum(path: str | Path) -> str:
     if not is_authors_episode(root):
         raise FormatError(root, None, f"no {META_NAME}", _EPISODE_FOLDER)
     files = [root / META_NAME] + sorted(
-        (p for folder, suffix in FRAME_DIRS for p in (root / folder).glob(f"*{suffix}")), key=lambda p: p.relative_to(root)
+        (p for folder, suffix in FRAME_DIRS for p in (root / folder).glob(f"*{suffix}")),
+        key=lambda p: p.relative_to(root),
     )
     digest = hashlib.sha256()
     for file in files:
@@ -139,7 +142,9 @@ def decode_force_image(pixels: npt.NDArray[np.integer], bits: int) -> npt.NDArra
 def encode_force_image(forces: npt.ArrayLike, bits: int) -> npt.NDArray[np.integer]:
     """PNG levels (..., 3) from forces (..., 3) N, clipped to the ranges: the inverse of decode_force_image."""
     levels = float(2**bits - 1)
-    unit = (np.asarray(forces, dtype=np.float64) - FORCE_RANGES_N[:, 0]) / (FORCE_RANGES_N[:, 1] - FORCE_RANGES_N[:, 0])
+    unit = (np.asarray(forces, dtype=np.float64) - FORCE_RANGES_N[:, 0]) / (
+        FORCE_RANGES_N[:, 1] - FORCE_RANGES_N[:, 0]
+    )
     return np.rint(np.clip(unit, 0.0, 1.0) * levels).astype(np.uint8 if bits == 8 else np.uint16)
 
 
@@ -152,57 +157,86 @@ def _read_meta(path: Path) -> dict[str, np.ndarray]:
         with np.load(path, allow_pickle=False) as npz:
             raw = {key: npz[key] for key in npz.files}
     except (OSError, ValueError, zipfile.BadZipFile) as error:
-        raise FormatError(path, None, f"cannot be read ({error})", "a numpy .npz archive without pickled objects") from None
+        raise FormatError(
+            path, None, f"cannot be read ({error})", "a numpy .npz archive without pickled objects"
+        ) from None
     for key in REQUIRED_KEYS:
         if key not in raw:
             raise FormatError(path, key, "missing", f"keys {', '.join(REQUIRED_KEYS)}")
     timestamp = _numeric(path, "timestamp", raw["timestamp"])
     if sum(n > 1 for n in timestamp.shape) > 1 or timestamp.size < 1:
-        raise FormatError(path, "timestamp", f"shape {timestamp.shape}", "(T,), (T, 1) or (1, T) with T >= 1, seconds")
+        raise FormatError(
+            path, "timestamp", f"shape {timestamp.shape}", "(T,), (T, 1) or (1, T) with T >= 1, seconds"
+        )
     timestamp = timestamp.reshape(-1)  # the authors' loader flattens it, so (T, 1) and (1, T) mean (T,)
     count = timestamp.shape[0]
     _finite(path, "timestamp", timestamp)
     steps = np.diff(timestamp)
     if np.any(steps <= 0):
         i = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise FormatError(path, f"timestamp[{i}]", f"{float(timestamp[i])} after {float(timestamp[i - 1])}",
-                          "increasing time")
+        raise FormatError(
+            path,
+            f"timestamp[{i}]",
+            f"{float(timestamp[i])} after {float(timestamp[i - 1])}",
+            "increasing time",
+        )
 
     joints = _numeric(path, "robot_arm_joint", raw["robot_arm_joint"])
     if joints.shape == (count, ARM_JOINT_COUNT):
         if HAND_JOINT_KEY not in raw:
-            raise FormatError(path, "robot_arm_joint", f"shape {joints.shape} holds the arm joints only and there is no "
-                              f"{HAND_JOINT_KEY!r} key", f"({count}, {JOINT_COUNT}) arm + hand joints, or a "
-                              f"({count}, {HAND_JOINT_COUNT}) {HAND_JOINT_KEY!r} key")
+            raise FormatError(
+                path,
+                "robot_arm_joint",
+                f"shape {joints.shape} holds the arm joints only and there is no {HAND_JOINT_KEY!r} key",
+                f"({count}, {JOINT_COUNT}) arm + hand joints, or a "
+                f"({count}, {HAND_JOINT_COUNT}) {HAND_JOINT_KEY!r} key",
+            )
         hand = _numeric(path, HAND_JOINT_KEY, raw[HAND_JOINT_KEY])
         if hand.shape != (count, HAND_JOINT_COUNT):
-            raise FormatError(path, HAND_JOINT_KEY, f"shape {hand.shape}", f"({count}, {HAND_JOINT_COUNT}) hand joints, rad")
+            raise FormatError(
+                path, HAND_JOINT_KEY, f"shape {hand.shape}", f"({count}, {HAND_JOINT_COUNT}) hand joints, rad"
+            )
         _finite(path, HAND_JOINT_KEY, hand)
         joints = np.concatenate([joints, hand], axis=1)
     elif joints.shape != (count, JOINT_COUNT):
-        raise FormatError(path, "robot_arm_joint", f"shape {joints.shape}", f"({count}, {JOINT_COUNT}) 7 arm + 16 hand "
-                          f"joints, or ({count}, {ARM_JOINT_COUNT}) with a {HAND_JOINT_KEY!r} key")
+        raise FormatError(
+            path,
+            "robot_arm_joint",
+            f"shape {joints.shape}",
+            f"({count}, {JOINT_COUNT}) 7 arm + 16 hand "
+            f"joints, or ({count}, {ARM_JOINT_COUNT}) with a {HAND_JOINT_KEY!r} key",
+        )
     _finite(path, "robot_arm_joint", joints)
 
     meta = {"timestamp": timestamp, "joint_positions": joints}
     for key in ("end_state_pose", "end_target_pose"):
         pose = _numeric(path, key, raw[key])
         if pose.shape not in ((count, 6), (count, 7)):
-            raise FormatError(path, key, f"shape {pose.shape}", f"({count}, 6) position + rotation vector or ({count}, 7) "
-                              "position + quaternion xyzw")
+            raise FormatError(
+                path,
+                key,
+                f"shape {pose.shape}",
+                f"({count}, 6) position + rotation vector or ({count}, 7) position + quaternion xyzw",
+            )
         _finite(path, key, pose)
         if pose.shape[1] == 7:
             norms = np.linalg.norm(pose[:, 3:], axis=1)
             bad = np.flatnonzero(np.abs(norms - 1.0) > QUATERNION_NORM_TOLERANCE)
             if bad.size:
-                raise FormatError(path, f"{key}[{int(bad[0])}]", f"quaternion norm {norms[bad[0]]:.6g}",
-                                  f"1 within {QUATERNION_NORM_TOLERANCE:g}")
+                raise FormatError(
+                    path,
+                    f"{key}[{int(bad[0])}]",
+                    f"quaternion norm {norms[bad[0]]:.6g}",
+                    f"1 within {QUATERNION_NORM_TOLERANCE:g}",
+                )
         meta[key] = pose
     meta["success"] = True
     if SUCCESS_KEY in raw:
         success = raw[SUCCESS_KEY]
         if success.shape != () or success.dtype != np.bool_:
-            raise FormatError(path, SUCCESS_KEY, f"{success.dtype} array of shape {success.shape}", "a scalar bool")
+            raise FormatError(
+                path, SUCCESS_KEY, f"{success.dtype} array of shape {success.shape}", "a scalar bool"
+            )
         meta["success"] = bool(success)
     return meta
 
@@ -226,26 +260,39 @@ def _frame_files(root: Path, count: int) -> dict[str, list[Path]]:
     for folder, suffix in FRAME_DIRS:
         directory = root / folder
         if not directory.is_dir():
-            raise FormatError(root, f"{folder}/", "no such folder", f"{', '.join(f + '/' for f, _ in FRAME_DIRS)} beside "
-                              f"{META_NAME}")
+            raise FormatError(
+                root,
+                f"{folder}/",
+                "no such folder",
+                f"{', '.join(f + '/' for f, _ in FRAME_DIRS)} beside {META_NAME}",
+            )
         files = list(directory.glob(f"*{suffix}"))
         for file in files:
             if not _FRAME_NAME.fullmatch(file.stem):
-                raise FormatError(root, f"{folder}/{file.name}", "not a frame number", f"names like 0000{suffix}")
+                raise FormatError(
+                    root, f"{folder}/{file.name}", "not a frame number", f"names like 0000{suffix}"
+                )
         if len(files) != count:
-            raise FormatError(root, f"{folder}/", f"{len(files)} {suffix} files",
-                              f"{count}, one per {META_NAME} timestamp")
+            raise FormatError(
+                root, f"{folder}/", f"{len(files)} {suffix} files", f"{count}, one per {META_NAME} timestamp"
+            )
         frames[folder] = sorted(files, key=lambda p: int(p.stem))
     reference = [int(p.stem) for p in frames[GLOBAL_CLOUD_DIR]]
     for folder, _ in FRAME_DIRS[1:]:
         for expected, file in zip(reference, frames[folder]):
             if int(file.stem) != expected:
-                raise FormatError(root, f"{folder}/{file.name}", f"frame {int(file.stem)}",
-                                  f"frame {expected} as in {GLOBAL_CLOUD_DIR}/ (the same frame numbers in every folder)")
+                raise FormatError(
+                    root,
+                    f"{folder}/{file.name}",
+                    f"frame {int(file.stem)}",
+                    f"frame {expected} as in {GLOBAL_CLOUD_DIR}/ (the same frame numbers in every folder)",
+                )
     return frames
 
 
-def _read_pcd(root: Path, file: Path, need_colours: bool) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+def _read_pcd(
+    root: Path, file: Path, need_colours: bool
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
     """xyz (N, 3) and rgb (N, 3) in [0, 1] (zeros without colours) of one PCD file."""
     where = f"{file.parent.name}/{file.name}"
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -289,7 +336,9 @@ def _read_force_images(root: Path, files: list[Path]) -> tuple[npt.NDArray[np.fl
         if depth is None:
             raise FormatError(root, where, f"dtype {pixels.dtype}", "an 8- or 16-bit RGB PNG")
         if bits is not None and depth != bits:
-            raise FormatError(root, where, f"{depth}-bit", f"{bits}-bit as {files[0].parent.name}/{files[0].name}")
+            raise FormatError(
+                root, where, f"{depth}-bit", f"{bits}-bit as {files[0].parent.name}/{files[0].name}"
+            )
         bits = depth
         images.append(decode_force_image(pixels, depth))
     return np.stack(images), int(bits)

@@ -53,8 +53,20 @@ SAMPLES, PROGRESS, CHUNK_DONE = "samples", "progress", "chunk_done"
 SPLITS = ("train", "val", "test_unseen_shapes", "test_unseen_category")  # codes 0..3
 # The names that select samples by split, and their codes: each split, and "test" for both unseen ones.
 SPLIT_SELECTIONS = {**{name: (code,) for code, name in enumerate(SPLITS)}, "test": (2, 3)}
-META_KEYS = ("format_version", "categories", "held_out_category", "num_samples", "num_grasps",
-             "variants_per_grasp", "chunk_grasps", "num_input_points", "num_object_points", "seed", "config", "splits")
+META_KEYS = (
+    "format_version",
+    "categories",
+    "held_out_category",
+    "num_samples",
+    "num_grasps",
+    "variants_per_grasp",
+    "chunk_grasps",
+    "num_input_points",
+    "num_object_points",
+    "seed",
+    "config",
+    "splits",
+)
 _CODEC = numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE)  # DP3's setting
 
 
@@ -103,8 +115,13 @@ class CorpusLayout:
     @classmethod
     def from_meta(cls, meta: Mapping[str, Any]) -> CorpusLayout:
         """The layout recorded in the root attributes."""
-        return cls(int(meta["num_grasps"]), int(meta["variants_per_grasp"]), int(meta["chunk_grasps"]),
-                   int(meta["num_input_points"]), int(meta["num_object_points"]))
+        return cls(
+            int(meta["num_grasps"]),
+            int(meta["variants_per_grasp"]),
+            int(meta["chunk_grasps"]),
+            int(meta["num_input_points"]),
+            int(meta["num_object_points"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -145,22 +162,40 @@ def create_corpus(path: str | Path, layout: CorpusLayout, meta: Mapping[str, Any
         root = zarr.open_group(tmp, mode="w", zarr_format=2)
         samples = root.create_group(SAMPLES)
         for name, (dtype, shape) in sample_arrays(layout.num_input_points, layout.num_object_points).items():
-            samples.create_array(name, shape=(layout.num_samples, *shape), chunks=(layout.chunk_samples, *shape),
-                                 dtype=dtype, compressors=_CODEC, fill_value=0)
-        root.create_group(PROGRESS).create_array(CHUNK_DONE, shape=(layout.num_chunks,), chunks=(1,), dtype=np.uint8,
-                                                 compressors=None, fill_value=0)
+            samples.create_array(
+                name,
+                shape=(layout.num_samples, *shape),
+                chunks=(layout.chunk_samples, *shape),
+                dtype=dtype,
+                compressors=_CODEC,
+                fill_value=0,
+            )
+        root.create_group(PROGRESS).create_array(
+            CHUNK_DONE,
+            shape=(layout.num_chunks,),
+            chunks=(1,),
+            dtype=np.uint8,
+            compressors=None,
+            fill_value=0,
+        )
         root.attrs[CORPUS_ATTR] = meta
         try:
             os.rename(tmp, path)
-            logger.info("created corpus %s: %d samples in %d chunks", path, layout.num_samples, layout.num_chunks)
+            logger.info(
+                "created corpus %s: %d samples in %d chunks", path, layout.num_samples, layout.num_chunks
+            )
             return True
         except OSError:
             shutil.rmtree(tmp, ignore_errors=True)
     found = read_meta(path)
     for key in META_KEYS:
         if found.get(key) != meta[key]:
-            raise FormatError(path, f"attrs.{CORPUS_ATTR}.{key}", f"{json.dumps(found.get(key))[:80]} differs from "
-                              "this run's", "the same seed, grasp count and config to continue a corpus")
+            raise FormatError(
+                path,
+                f"attrs.{CORPUS_ATTR}.{key}",
+                f"{json.dumps(found.get(key))[:80]} differs from this run's",
+                "the same seed, grasp count and config to continue a corpus",
+            )
     return False
 
 
@@ -177,7 +212,9 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     return dict(meta)
 
 
-def write_chunk(path: str | Path, layout: CorpusLayout, chunk: int, arrays: Mapping[str, npt.NDArray[Any]]) -> None:
+def write_chunk(
+    path: str | Path, layout: CorpusLayout, chunk: int, arrays: Mapping[str, npt.NDArray[Any]]
+) -> None:
     """Write every sample array of ``chunk`` (whole chunk files), then mark the chunk done."""
     path = Path(path)
     grasps = layout.chunk_grasp_range(chunk)
@@ -186,7 +223,9 @@ def write_chunk(path: str | Path, layout: CorpusLayout, chunk: int, arrays: Mapp
         value = np.asarray(arrays[name])
         expected = (region.stop - region.start, *shape)
         if value.shape != expected or value.dtype != dtype:
-            raise ValueError(f"chunk {chunk} {name}: {value.dtype}{value.shape}, expected {np.dtype(dtype)}{expected}")
+            raise ValueError(
+                f"chunk {chunk} {name}: {value.dtype}{value.shape}, expected {np.dtype(dtype)}{expected}"
+            )
         zarr.open_array(path / SAMPLES / name, mode="r+", zarr_format=2)[region] = value
     zarr.open_array(path / PROGRESS / CHUNK_DONE, mode="r+", zarr_format=2)[chunk] = 1
 
@@ -234,8 +273,12 @@ def open_corpus(path: str | Path) -> tuple[dict[str, Any], CorpusLayout, dict[st
     except (TypeError, ValueError):
         raise FormatError(path, field, "sizes are not integers", "integer sizes") from None
     if meta["num_samples"] != layout.num_samples:
-        raise FormatError(path, f"{field}.num_samples", f"{meta['num_samples']}",
-                          f"{layout.num_samples} (num_grasps x variants_per_grasp)")
+        raise FormatError(
+            path,
+            f"{field}.num_samples",
+            f"{meta['num_samples']}",
+            f"{layout.num_samples} (num_grasps x variants_per_grasp)",
+        )
     root = open_group(path, "a corpus.zarr folder", zarr_format=2)
     arrays = {}
     for name, (dtype, shape) in sample_arrays(layout.num_input_points, layout.num_object_points).items():
@@ -245,7 +288,9 @@ def open_corpus(path: str | Path) -> tuple[dict[str, Any], CorpusLayout, dict[st
         with decoding(path, "zarr v2 array metadata", key):
             array = root[key]
         if not isinstance(array, zarr.Array):
-            raise FormatError(path, key, "not a zarr array (damaged .zarray?)", f"a {np.dtype(dtype).name} array")
+            raise FormatError(
+                path, key, "not a zarr array (damaged .zarray?)", f"a {np.dtype(dtype).name} array"
+            )
         if array.dtype != dtype:
             raise FormatError(path, key, f"dtype {array.dtype}", np.dtype(dtype).name)
         if array.shape != (layout.num_samples, *shape):
@@ -253,13 +298,18 @@ def open_corpus(path: str | Path) -> tuple[dict[str, Any], CorpusLayout, dict[st
         if array.chunks[0] != layout.chunk_samples:
             raise FormatError(path, key, f"chunks of {array.chunks[0]} samples", f"{layout.chunk_samples}")
         arrays[name] = array
-    if f"{PROGRESS}/{CHUNK_DONE}" not in root or root[f"{PROGRESS}/{CHUNK_DONE}"].shape != (layout.num_chunks,):
-        raise FormatError(path, f"{PROGRESS}/{CHUNK_DONE}", "missing or of the wrong length", f"({layout.num_chunks},)")
+    if f"{PROGRESS}/{CHUNK_DONE}" not in root or root[f"{PROGRESS}/{CHUNK_DONE}"].shape != (
+        layout.num_chunks,
+    ):
+        raise FormatError(
+            path, f"{PROGRESS}/{CHUNK_DONE}", "missing or of the wrong length", f"({layout.num_chunks},)"
+        )
     return meta, layout, arrays
 
 
-def validate_corpus(path: str | Path, require_complete: bool = True,
-                    progress: Callable[[int], None] | None = None) -> CorpusInfo:
+def validate_corpus(
+    path: str | Path, require_complete: bool = True, progress: Callable[[int], None] | None = None
+) -> CorpusInfo:
     """Check a corpus's metadata, layout, dtypes, shapes, values and completeness; the first fault
     raises a one-line ``FormatError``. ``progress`` is called with the samples checked after each chunk."""
     path = Path(path)
@@ -270,52 +320,101 @@ def validate_corpus(path: str | Path, require_complete: bool = True,
     gaps = _missing_ranges(layout, done)
     if require_complete and gaps:
         first = gaps[0]
-        raise FormatError(path, f"{PROGRESS}/{CHUNK_DONE}", f"{int((~done).sum())} of {layout.num_chunks} chunks "
-                          f"not written (first missing grasps {first[0]}-{first[1] - 1})",
-                          "every chunk written (continue with --resume)")
+        raise FormatError(
+            path,
+            f"{PROGRESS}/{CHUNK_DONE}",
+            f"{int((~done).sum())} of {layout.num_chunks} chunks "
+            f"not written (first missing grasps {first[0]}-{first[1] - 1})",
+            "every chunk written (continue with --resume)",
+        )
     counts = np.zeros(len(SPLITS), dtype=np.int64)
     held_out_code = categories.index(held_out)
     variants = layout.variants_per_grasp
     for chunk in np.flatnonzero(done):
         grasps = layout.chunk_grasp_range(int(chunk))
         rows = slice(grasps.start * variants, grasps.stop * variants)
-        _check_chunk(path, {name: read_array(path, array, f"{SAMPLES}/{name}", rows) for name, array in arrays.items()}, rows.start,
-                     layout, len(categories), held_out_code, counts)
+        _check_chunk(
+            path,
+            {name: read_array(path, array, f"{SAMPLES}/{name}", rows) for name, array in arrays.items()},
+            rows.start,
+            layout,
+            len(categories),
+            held_out_code,
+            counts,
+        )
         if progress is not None:
             progress(rows.stop - rows.start)
     splits = {name: int(count) for name, count in zip(SPLITS, counts)}
     if not gaps and splits != meta["splits"]:
-        raise FormatError(path, f"{field}.splits", f"{meta['splits']} but the samples count {splits}",
-                          "counts that match samples/split")
-    logger.info("corpus %s: %d samples, %d of %d chunks done", path, layout.num_samples, int(done.sum()), layout.num_chunks)
-    return CorpusInfo(path, layout, tuple(categories), held_out, int(meta["seed"]), splits, int(done.sum()), gaps)
+        raise FormatError(
+            path,
+            f"{field}.splits",
+            f"{meta['splits']} but the samples count {splits}",
+            "counts that match samples/split",
+        )
+    logger.info(
+        "corpus %s: %d samples, %d of %d chunks done",
+        path,
+        layout.num_samples,
+        int(done.sum()),
+        layout.num_chunks,
+    )
+    return CorpusInfo(
+        path, layout, tuple(categories), held_out, int(meta["seed"]), splits, int(done.sum()), gaps
+    )
 
 
-def _check_chunk(path: Path, values: dict[str, npt.NDArray[Any]], start: int, layout: CorpusLayout,
-                 num_categories: int, held_out_code: int, counts: npt.NDArray[np.int64]) -> None:
+def _check_chunk(
+    path: Path,
+    values: dict[str, npt.NDArray[Any]],
+    start: int,
+    layout: CorpusLayout,
+    num_categories: int,
+    held_out_code: int,
+    counts: npt.NDArray[np.int64],
+) -> None:
     for name in ("input_points", "object_points"):
         finite = np.isfinite(values[name]).all(axis=(1, 2))
         if not finite.all():
-            raise FormatError(path, f"{SAMPLES}/{name}", f"sample {start + int(np.argmin(finite))} is not finite",
-                              "finite coordinates")
+            raise FormatError(
+                path,
+                f"{SAMPLES}/{name}",
+                f"sample {start + int(np.argmin(finite))} is not finite",
+                "finite coordinates",
+            )
     labels = values["input_is_object"]
     mixed = labels.any(axis=1) & ~labels.all(axis=1)
     if not mixed.all():
-        raise FormatError(path, f"{SAMPLES}/input_is_object", f"sample {start + int(np.argmin(mixed))} has points of "
-                          "one kind only", "hand and object points in every sample")
+        raise FormatError(
+            path,
+            f"{SAMPLES}/input_is_object",
+            f"sample {start + int(np.argmin(mixed))} has points of one kind only",
+            "hand and object points in every sample",
+        )
     category = values["category"]
     if category.min() < 0 or category.max() >= num_categories:
-        raise FormatError(path, f"{SAMPLES}/category", f"index {int(category.max())}", f"in [0, {num_categories})")
+        raise FormatError(
+            path, f"{SAMPLES}/category", f"index {int(category.max())}", f"in [0, {num_categories})"
+        )
     split = values["split"]
     if split.max() >= len(SPLITS):
         raise FormatError(path, f"{SAMPLES}/split", f"code {int(split.max())}", f"< {len(SPLITS)}")
     wrong = (split == 3) != (category == held_out_code)
     if wrong.any():
-        raise FormatError(path, f"{SAMPLES}/split", f"sample {start + int(np.argmax(wrong))} split {int(split[np.argmax(wrong)])}"
-                          f" for category {int(category[np.argmax(wrong)])}", "split 3 exactly on the held-out category")
+        raise FormatError(
+            path,
+            f"{SAMPLES}/split",
+            f"sample {start + int(np.argmax(wrong))} split {int(split[np.argmax(wrong)])}"
+            f" for category {int(category[np.argmax(wrong)])}",
+            "split 3 exactly on the held-out category",
+        )
     expected = (start + np.arange(len(split))) // layout.variants_per_grasp
     if not np.array_equal(values["grasp_index"], expected):
         bad = int(np.argmax(values["grasp_index"] != expected))
-        raise FormatError(path, f"{SAMPLES}/grasp_index", f"sample {start + bad} has grasp {int(values['grasp_index'][bad])}",
-                          f"{int(expected[bad])} (sample // variants_per_grasp)")
+        raise FormatError(
+            path,
+            f"{SAMPLES}/grasp_index",
+            f"sample {start + bad} has grasp {int(values['grasp_index'][bad])}",
+            f"{int(expected[bad])} (sample // variants_per_grasp)",
+        )
     counts += np.bincount(split, minlength=len(SPLITS))[: len(SPLITS)]

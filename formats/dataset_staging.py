@@ -72,12 +72,17 @@ def _remove_stale_staging(path: Path) -> None:
                 continue
             pid = int(pid_text)
             if pid != os.getpid() and _process_alive(pid):
-                raise FormatError(path, None, f"{sibling.name} belongs to running process {pid}",
-                                  "one writer at a time")
+                raise FormatError(
+                    path, None, f"{sibling.name} belongs to running process {pid}", "one writer at a time"
+                )
             if kind == "old" and not path.exists():
                 # Killed between the two renames of the swap: the previous dataset is in this folder.
-                raise FormatError(path, None, f"missing, but {sibling.name} holds it from before an interrupted append",
-                                  f"renaming {sibling.name} back to {path.name}")
+                raise FormatError(
+                    path,
+                    None,
+                    f"missing, but {sibling.name} holds it from before an interrupted append",
+                    f"renaming {sibling.name} back to {path.name}",
+                )
             logger.info("removing %s left by process %d", sibling, pid)
             if sibling.is_dir():
                 shutil.rmtree(sibling)

@@ -44,10 +44,14 @@ logger = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 ATTRIBUTE = "transdex_dataset"  # the one entry of the root group's attributes
 META = "meta"
-EPISODE_ENDS = "episode_ends"  # meta/episode_ends: cumulative exclusive ends, as diffusion_policy's ReplayBuffer
+EPISODE_ENDS = (
+    "episode_ends"  # meta/episode_ends: cumulative exclusive ends, as diffusion_policy's ReplayBuffer
+)
 EPISODE_FIELDS = ("index", "source_session", "task", "success", "source_checksum", "num_frames", "extra")
 _KEY_PATTERN = re.compile(r"[A-Za-z0-9_]+")
-_STATS_BLOCK_BYTES = 32 * 2**20  # frames read per step of the statistics pass: memory bound, not dataset-sized
+_STATS_BLOCK_BYTES = (
+    32 * 2**20
+)  # frames read per step of the statistics pass: memory bound, not dataset-sized
 _ENDS_CHUNK = 4096  # episodes per chunk of meta/episode_ends
 
 
@@ -100,8 +104,15 @@ class DatasetWriter:
     then the target path holds nothing (create) or the old dataset, unchanged (append).
     """
 
-    def __init__(self, path: Path, swap: contextlib.AbstractContextManager[Path], staging: Path,
-                 shape_meta: dict[str, Feature], rig_document: dict[str, Any], episodes: list[dict[str, Any]]):
+    def __init__(
+        self,
+        path: Path,
+        swap: contextlib.AbstractContextManager[Path],
+        staging: Path,
+        shape_meta: dict[str, Feature],
+        rig_document: dict[str, Any],
+        episodes: list[dict[str, Any]],
+    ):
         # Use the named constructors; this only stores what they prepared.
         self.path = path
         self.shape_meta = shape_meta
@@ -116,9 +127,15 @@ class DatasetWriter:
         self._closed = False
 
     @classmethod
-    def create(cls, path: str | Path, shape_meta: Mapping[str, Feature | tuple[tuple[int, ...], str]],
-               rig_document: Mapping[str, Any], zarr_format: int = 2, chunk_frames: int = 100,
-               compression: Compression | None = Compression()) -> DatasetWriter:
+    def create(
+        cls,
+        path: str | Path,
+        shape_meta: Mapping[str, Feature | tuple[tuple[int, ...], str]],
+        rig_document: Mapping[str, Any],
+        zarr_format: int = 2,
+        chunk_frames: int = 100,
+        compression: Compression | None = Compression(),
+    ) -> DatasetWriter:
         """Start a new dataset at ``path`` (which must not exist) with one array per ``shape_meta`` key.
 
         ``zarr_format=2`` (default) is what zarr-2.x loaders (DP3, diffusion_policy) read.
@@ -133,7 +150,9 @@ class DatasetWriter:
         rig = _json_normalised(rig_document, path, "rig_document")
         _remove_stale_staging(path)
         if path.exists():
-            raise FormatError(path, None, "already exists", "a new path (DatasetWriter.append_to adds episodes)")
+            raise FormatError(
+                path, None, "already exists", "a new path (DatasetWriter.append_to adds episodes)"
+            )
         swap = atomic_path(path)
         staging = swap.__enter__()
         try:
@@ -141,10 +160,17 @@ class DatasetWriter:
             data = group.create_group(DATA)
             codec = None if compression is None else compression.codec(zarr_format)
             for key, feature in features.items():
-                data.create_array(key, shape=(0, *feature.shape), chunks=(chunk_frames, *feature.shape),
-                                  dtype=feature.dtype, compressors=codec, fill_value=0)
-            group.create_group(META).create_array(EPISODE_ENDS, shape=(0,), chunks=(_ENDS_CHUNK,),
-                                                  dtype="int64", compressors=None, fill_value=0)
+                data.create_array(
+                    key,
+                    shape=(0, *feature.shape),
+                    chunks=(chunk_frames, *feature.shape),
+                    dtype=feature.dtype,
+                    compressors=codec,
+                    fill_value=0,
+                )
+            group.create_group(META).create_array(
+                EPISODE_ENDS, shape=(0,), chunks=(_ENDS_CHUNK,), dtype="int64", compressors=None, fill_value=0
+            )
             writer = cls(path, swap, staging, features, rig, [])
         except BaseException as error:
             swap.__exit__(type(error), error, error.__traceback__)
@@ -167,8 +193,10 @@ class DatasetWriter:
         staging = swap.__enter__()
         try:
             links = _stage_copy(path, staging, sealed)
-            episodes = [_episode_document(i, info, int(n)) for i, (info, n) in
-                        enumerate(zip(reader.episodes, np.diff(reader.episode_ends, prepend=0)))]
+            episodes = [
+                _episode_document(i, info, int(n))
+                for i, (info, n) in enumerate(zip(reader.episodes, np.diff(reader.episode_ends, prepend=0)))
+            ]
             writer = cls(path, swap, staging, dict(reader.shape_meta), reader.rig_document, episodes)
         except BaseException as error:
             swap.__exit__(type(error), error, error.__traceback__)
@@ -204,8 +232,10 @@ class DatasetWriter:
         self._check_open()
         where = f"episode {self.num_episodes}, frame {len(self._frames[next(iter(self._frames))])}"
         _check_keys(self.path, where, frame.keys(), self.shape_meta)
-        checked = {key: _check_array(self.path, f"{where}, {key!r}", frame[key], feature.shape, feature)
-                   for key, feature in self.shape_meta.items()}
+        checked = {
+            key: _check_array(self.path, f"{where}, {key!r}", frame[key], feature.shape, feature)
+            for key, feature in self.shape_meta.items()
+        }
         for key, value in checked.items():
             self._frames[key].append(np.array(value, copy=True))
 
@@ -214,8 +244,12 @@ class DatasetWriter:
         self._check_open()
         num_frames = len(self._frames[next(iter(self._frames))])
         if num_frames == 0:
-            raise FormatError(self.path, f"episode {self.num_episodes}", "no frames added",
-                              "add_frame() before save_episode()")
+            raise FormatError(
+                self.path,
+                f"episode {self.num_episodes}",
+                "no frames added",
+                "add_frame() before save_episode()",
+            )
         self._write_episode({key: np.stack(values) for key, values in self._frames.items()}, info, num_frames)
         self._frames = {key: [] for key in self.shape_meta}
 
@@ -224,14 +258,20 @@ class DatasetWriter:
         self._check_open()
         where = f"episode {self.num_episodes}"
         if any(self._frames.values()):
-            raise FormatError(self.path, where, "frames added but not saved", "save_episode() before add_episode()")
+            raise FormatError(
+                self.path, where, "frames added but not saved", "save_episode() before add_episode()"
+            )
         _check_keys(self.path, where, arrays.keys(), self.shape_meta)
         first = next(iter(self.shape_meta))
         num_frames = int(np.shape(arrays[first])[0]) if np.ndim(arrays[first]) else 0
         if num_frames == 0:
             raise FormatError(self.path, f"{where}, {first!r}", "no frames", "an array (T, ...) with T >= 1")
-        checked = {key: _check_array(self.path, f"{where}, {key!r}", arrays[key], (num_frames, *feature.shape), feature)
-                   for key, feature in self.shape_meta.items()}
+        checked = {
+            key: _check_array(
+                self.path, f"{where}, {key!r}", arrays[key], (num_frames, *feature.shape), feature
+            )
+            for key, feature in self.shape_meta.items()
+        }
         self._write_episode(checked, info, num_frames)
 
     def finalize(self) -> Path:
@@ -239,16 +279,23 @@ class DatasetWriter:
         self._check_open()
         pending = len(self._frames[next(iter(self._frames))])
         if pending:
-            raise FormatError(self.path, f"episode {self.num_episodes}", f"{pending} frames added but not saved",
-                              "save_episode() before finalize()")
+            raise FormatError(
+                self.path,
+                f"episode {self.num_episodes}",
+                f"{pending} frames added but not saved",
+                "save_episode() before finalize()",
+            )
         document = {
             "format_version": FORMAT_VERSION,
             "created_by": _created_by(),
             "rig": self._rig,
             "shape_meta": {key: _feature_document(f) for key, f in self.shape_meta.items()},
             "episodes": self._episodes,
-            "stats": {key: _array_stats(array, self.shape_meta[key]) for key, array in self._arrays.items()
-                      if array.shape[0] > 0},
+            "stats": {
+                key: _array_stats(array, self.shape_meta[key])
+                for key, array in self._arrays.items()
+                if array.shape[0] > 0
+            },
         }
         group = zarr.open_group(self._staging, mode="r+")
         group.attrs[ATTRIBUTE] = _json_normalised(document, self.path, ATTRIBUTE)
@@ -270,7 +317,9 @@ class DatasetWriter:
             raise RuntimeError(f"{self.path.name}: writer already finalized or aborted")
 
     def _write_episode(self, arrays: Mapping[str, np.ndarray], info: EpisodeInfo, num_frames: int) -> None:
-        document = _episode_document(self.num_episodes, _check_info(self.path, self.num_episodes, info), num_frames)
+        document = _episode_document(
+            self.num_episodes, _check_info(self.path, self.num_episodes, info), num_frames
+        )
         try:
             start = int(self._ends[-1]) if self.num_episodes else 0
             for key, array in self._arrays.items():
@@ -292,8 +341,15 @@ class _Aborted(Exception):
 class DatasetReader:
     """A validated dataset; arrays are read lazily through ``data[key]`` (zarr arrays)."""
 
-    def __init__(self, path: Path, group: zarr.Group, document: dict[str, Any], shape_meta: dict[str, Feature],
-                 episode_ends: npt.NDArray[np.int64], episodes: list[EpisodeInfo]):
+    def __init__(
+        self,
+        path: Path,
+        group: zarr.Group,
+        document: dict[str, Any],
+        shape_meta: dict[str, Feature],
+        episode_ends: npt.NDArray[np.int64],
+        episodes: list[EpisodeInfo],
+    ):
         # Use DatasetReader.open; this only stores what it validated.
         self.path = path
         self.zarr_format: int = group.metadata.zarr_format
@@ -305,7 +361,8 @@ class DatasetReader:
         self.created_by: str = document["created_by"]
         self.stats: dict[str, dict[str, npt.NDArray[np.float64]]] = {
             key: {name: np.asarray(values, dtype=np.float64) for name, values in entry.items()}
-            for key, entry in document["stats"].items()}
+            for key, entry in document["stats"].items()
+        }
 
     @classmethod
     def open(cls, path: str | Path) -> DatasetReader:
@@ -316,18 +373,24 @@ class DatasetReader:
         group = open_group(path, "a zarr dataset folder")
         document = group.attrs.get(ATTRIBUTE)
         if not isinstance(document, dict):
-            raise FormatError(path, "attributes", f"no {ATTRIBUTE!r} entry", "a dataset written by DatasetWriter")
+            raise FormatError(
+                path, "attributes", f"no {ATTRIBUTE!r} entry", "a dataset written by DatasetWriter"
+            )
         version = document.get("format_version")
         if version != FORMAT_VERSION:
-            raise FormatError(path, f"{ATTRIBUTE}.format_version", f"unsupported version {version!r}",
-                              str(FORMAT_VERSION))
+            raise FormatError(
+                path, f"{ATTRIBUTE}.format_version", f"unsupported version {version!r}", str(FORMAT_VERSION)
+            )
         fields = {"created_by": str, "rig": dict, "shape_meta": dict, "episodes": list, "stats": dict}
         for name, kind in fields.items():
             if not isinstance(document.get(name), kind):
-                raise FormatError(path, f"{ATTRIBUTE}.{name}", "missing or of the wrong type",
-                                  f"a JSON {kind.__name__}")
+                raise FormatError(
+                    path, f"{ATTRIBUTE}.{name}", "missing or of the wrong type", f"a JSON {kind.__name__}"
+                )
         check_numbers(document, path, (ATTRIBUTE,))
-        shape_meta = {key: _parse_feature(path, key, entry) for key, entry in sorted(document["shape_meta"].items())}
+        shape_meta = {
+            key: _parse_feature(path, key, entry) for key, entry in sorted(document["shape_meta"].items())
+        }
         with decoding(path, "zarr arrays as the dataset's metadata declares them"):
             num_frames = _check_arrays(path, group, shape_meta)
             episode_ends = _check_episode_ends(path, group, num_frames)
@@ -386,8 +449,12 @@ def _check_shape_meta(shape_meta: Mapping[str, Feature | tuple[tuple[int, ...], 
             raise ConfigError(f"shape_meta.{key}", f"shape {feature.shape}, expected positive integers")
         dtype = np.dtype(feature.dtype)
         if dtype.kind not in "biuf":
-            raise ConfigError(f"shape_meta.{key}", f"dtype {feature.dtype!r}, expected bool, integer or float")
-        features[key] = Feature(tuple(int(n) for n in feature.shape), dtype.name, feature.units, feature.frame)
+            raise ConfigError(
+                f"shape_meta.{key}", f"dtype {feature.dtype!r}, expected bool, integer or float"
+            )
+        features[key] = Feature(
+            tuple(int(n) for n in feature.shape), dtype.name, feature.units, feature.frame
+        )
     return features
 
 
@@ -402,7 +469,9 @@ def _check_keys(path: Path, where: str, keys: Iterable[str], shape_meta: Mapping
         raise FormatError(path, where, f"unknown key {unknown[0]!r}", f"only the keys {expected}")
 
 
-def _check_array(path: Path, where: str, value: npt.ArrayLike, shape: tuple[int, ...], feature: Feature) -> np.ndarray:
+def _check_array(
+    path: Path, where: str, value: npt.ArrayLike, shape: tuple[int, ...], feature: Feature
+) -> np.ndarray:
     array = np.asarray(value)
     if array.shape != shape:
         raise FormatError(path, where, f"shape {array.shape}", f"{shape}")
@@ -412,7 +481,9 @@ def _check_array(path: Path, where: str, value: npt.ArrayLike, shape: tuple[int,
         finite = np.isfinite(array)
         if not finite.all():
             index = tuple(int(i) for i in np.argwhere(~finite)[0])
-            raise FormatError(path, where, f"non-finite value {array[index]} at index {index}", "finite values")
+            raise FormatError(
+                path, where, f"non-finite value {array[index]} at index {index}", "finite values"
+            )
     return array
 
 
@@ -429,26 +500,37 @@ def _check_info(path: Path, index: int, info: EpisodeInfo) -> EpisodeInfo:
 
 def _check_arrays(path: Path, group: zarr.Group, shape_meta: Mapping[str, Feature]) -> int:
     if DATA not in group or META not in group:
-        raise FormatError(path, None, f"no {DATA!r} or {META!r} group", "the ReplayBuffer layout data/ and meta/")
+        raise FormatError(
+            path, None, f"no {DATA!r} or {META!r} group", "the ReplayBuffer layout data/ and meta/"
+        )
     present = set(group[DATA].array_keys())
     for key in shape_meta:
         if key not in present:
             raise FormatError(path, f"{DATA}/{key}", "missing", "an array for every shape_meta key")
     undeclared = sorted(present - set(shape_meta))
     if undeclared:
-        raise FormatError(path, f"{DATA}/{undeclared[0]}", "not declared in shape_meta",
-                          f"only {', '.join(shape_meta)}")
+        raise FormatError(
+            path, f"{DATA}/{undeclared[0]}", "not declared in shape_meta", f"only {', '.join(shape_meta)}"
+        )
     reference, length = None, 0
     for key, feature in shape_meta.items():
         array = group[DATA][key]
         if array.shape[1:] != feature.shape or array.dtype != np.dtype(feature.dtype):
-            raise FormatError(path, f"{DATA}/{key}", f"frames of shape {array.shape[1:]} and dtype {array.dtype}",
-                              f"{feature.shape} and {feature.dtype} as in shape_meta")
+            raise FormatError(
+                path,
+                f"{DATA}/{key}",
+                f"frames of shape {array.shape[1:]} and dtype {array.dtype}",
+                f"{feature.shape} and {feature.dtype} as in shape_meta",
+            )
         if reference is None:
             reference, length = key, array.shape[0]
         elif array.shape[0] != length:
-            raise FormatError(path, f"{DATA}/{key}", f"length {array.shape[0]}",
-                              f"{length} (the length of {DATA}/{reference})")
+            raise FormatError(
+                path,
+                f"{DATA}/{key}",
+                f"length {array.shape[0]}",
+                f"{length} (the length of {DATA}/{reference})",
+            )
     return length
 
 
@@ -458,14 +540,18 @@ def _check_episode_ends(path: Path, group: zarr.Group, num_frames: int) -> npt.N
         raise FormatError(path, where, "missing", "an int64 array of cumulative episode ends")
     array = group[META][EPISODE_ENDS]
     if not isinstance(array, zarr.Array):
-        raise FormatError(path, where, "not a zarr array (damaged .zarray?)", "an int64 array of cumulative episode ends")
+        raise FormatError(
+            path, where, "not a zarr array (damaged .zarray?)", "an int64 array of cumulative episode ends"
+        )
     if array.ndim != 1 or array.dtype != np.int64:
         raise FormatError(path, where, f"shape {array.shape} and dtype {array.dtype}", "a 1-D int64 array")
     ends = read_array(path, array, where)
     for i, end in enumerate(ends):
         previous = int(ends[i - 1]) if i else 0
         if end <= previous:
-            raise FormatError(path, where, f"{int(end)} at episode {i} after {previous}", "strictly increasing ends")
+            raise FormatError(
+                path, where, f"{int(end)} at episode {i} after {previous}", "strictly increasing ends"
+            )
     last = int(ends[-1]) if ends.size else 0
     if last != num_frames:
         raise FormatError(path, where, f"last end {last}", f"{num_frames} (the length of every {DATA} array)")
@@ -475,7 +561,11 @@ def _check_episode_ends(path: Path, group: zarr.Group, num_frames: int) -> npt.N
 def _parse_feature(path: Path, key: str, entry: Any) -> Feature:
     where = f"{ATTRIBUTE}.shape_meta.{key}"
     expected = '{"shape": [int, ...], "dtype": a numpy dtype name}'
-    if not (isinstance(entry, dict) and isinstance(entry.get("shape"), list) and isinstance(entry.get("dtype"), str)):
+    if not (
+        isinstance(entry, dict)
+        and isinstance(entry.get("shape"), list)
+        and isinstance(entry.get("dtype"), str)
+    ):
         raise FormatError(path, where, f"{entry!r}", expected)
     try:
         np.dtype(entry["dtype"])
@@ -488,8 +578,12 @@ def _parse_feature(path: Path, key: str, entry: Any) -> Feature:
 
 def _parse_episodes(path: Path, entries: list[Any], ends: npt.NDArray[np.int64]) -> list[EpisodeInfo]:
     if len(entries) != len(ends):
-        raise FormatError(path, f"{ATTRIBUTE}.episodes", f"{len(entries)} entries",
-                          f"{len(ends)}, one per {META}/{EPISODE_ENDS} value")
+        raise FormatError(
+            path,
+            f"{ATTRIBUTE}.episodes",
+            f"{len(entries)} entries",
+            f"{len(ends)}, one per {META}/{EPISODE_ENDS} value",
+        )
     episodes, checksums = [], {}
     for i, (entry, num_frames) in enumerate(zip(entries, np.diff(ends, prepend=0))):
         where = f"{ATTRIBUTE}.episodes.{i}"
@@ -497,27 +591,45 @@ def _parse_episodes(path: Path, entries: list[Any], ends: npt.NDArray[np.int64])
             found = sorted(entry) if isinstance(entry, dict) else entry
             raise FormatError(path, where, f"fields {found!r}", ", ".join(EPISODE_FIELDS))
         if entry["index"] != i or entry["num_frames"] != num_frames:
-            raise FormatError(path, where, f"index {entry['index']} with {entry['num_frames']} frames",
-                              f"index {i} with {int(num_frames)} frames (from {META}/{EPISODE_ENDS})")
-        info = EpisodeInfo(entry["source_session"], entry["task"], entry["success"], entry["source_checksum"],
-                           entry["extra"])
+            raise FormatError(
+                path,
+                where,
+                f"index {entry['index']} with {entry['num_frames']} frames",
+                f"index {i} with {int(num_frames)} frames (from {META}/{EPISODE_ENDS})",
+            )
+        info = EpisodeInfo(
+            entry["source_session"], entry["task"], entry["success"], entry["source_checksum"], entry["extra"]
+        )
         if checksums.setdefault(info.source_session, info.source_checksum) != info.source_checksum:
-            raise FormatError(path, f"{where}.source_checksum", f"{info.source_checksum!r}",
-                              f"{checksums[info.source_session]!r} as in earlier episodes of {info.source_session!r}")
+            raise FormatError(
+                path,
+                f"{where}.source_checksum",
+                f"{info.source_checksum!r}",
+                f"{checksums[info.source_session]!r} as in earlier episodes of {info.source_session!r}",
+            )
         episodes.append(info)
     return episodes
 
 
-def _check_stats(path: Path, stats: dict[str, Any], shape_meta: Mapping[str, Feature], num_frames: int) -> None:
+def _check_stats(
+    path: Path, stats: dict[str, Any], shape_meta: Mapping[str, Feature], num_frames: int
+) -> None:
     expected = list(shape_meta) if num_frames else []
     if sorted(stats) != expected:
         raise FormatError(path, f"{ATTRIBUTE}.stats", f"keys {sorted(stats)}", f"{expected}")
     for key, entry in stats.items():
         channels = shape_meta[key].num_channels
-        if (not isinstance(entry, dict) or sorted(entry) != sorted(STAT_NAMES)
-                or any(not isinstance(v, list) or len(v) != channels for v in entry.values())):
-            raise FormatError(path, f"{ATTRIBUTE}.stats.{key}", "malformed",
-                              f"{', '.join(STAT_NAMES)}, each {channels} values")
+        if (
+            not isinstance(entry, dict)
+            or sorted(entry) != sorted(STAT_NAMES)
+            or any(not isinstance(v, list) or len(v) != channels for v in entry.values())
+        ):
+            raise FormatError(
+                path,
+                f"{ATTRIBUTE}.stats.{key}",
+                "malformed",
+                f"{', '.join(STAT_NAMES)}, each {channels} values",
+            )
 
 
 # --- Writing helpers ------------------------------------------------------------------------------
@@ -541,8 +653,15 @@ def _feature_document(feature: Feature) -> dict[str, Any]:
 
 
 def _episode_document(index: int, info: EpisodeInfo, num_frames: int) -> dict[str, Any]:
-    return {"index": index, "source_session": info.source_session, "task": info.task, "success": bool(info.success),
-            "source_checksum": info.source_checksum, "num_frames": num_frames, "extra": dict(info.extra)}
+    return {
+        "index": index,
+        "source_session": info.source_session,
+        "task": info.task,
+        "success": bool(info.success),
+        "source_checksum": info.source_checksum,
+        "num_frames": num_frames,
+        "extra": dict(info.extra),
+    }
 
 
 def _array_stats(array: zarr.Array, feature: Feature) -> dict[str, list[float]]:
@@ -553,7 +672,7 @@ def _array_stats(array: zarr.Array, feature: Feature) -> dict[str, list[float]]:
     step = max(1, _STATS_BLOCK_BYTES // (frame_bytes * chunk)) * chunk
     stats = RunningStats(feature.num_channels)
     for start in range(0, array.shape[0], step):
-        stats.update(np.asarray(array[start:start + step]).reshape(-1, feature.num_channels))
+        stats.update(np.asarray(array[start : start + step]).reshape(-1, feature.num_channels))
     return stats_to_dict(stats)
 
 

@@ -21,7 +21,15 @@ from formats.errors import FormatError
 # numcodecs' blosc and lz4 raise; EOFError and struct.error are cut-off streams; KeyError and
 # IndexError are tables (zip members, bag connections, zarr chunk grids) that point past their end.
 DECODE_ERRORS: tuple[type[BaseException], ...] = (
-    OSError, EOFError, ValueError, RuntimeError, struct.error, zlib.error, KeyError, IndexError, TypeError,
+    OSError,
+    EOFError,
+    ValueError,
+    RuntimeError,
+    struct.error,
+    zlib.error,
+    KeyError,
+    IndexError,
+    TypeError,
 )
 _MESSAGE_CHARS = 160  # enough for a library's reason, short enough to stay one readable line
 
@@ -35,8 +43,12 @@ def describe(error: BaseException) -> str:
 
 
 @contextlib.contextmanager
-def decoding(path: str | Path, expected: str, field: str | None = None,
-             library_errors: tuple[type[BaseException], ...] = ()) -> Iterator[None]:
+def decoding(
+    path: str | Path,
+    expected: str,
+    field: str | None = None,
+    library_errors: tuple[type[BaseException], ...] = (),
+) -> Iterator[None]:
     """Turn a decoder's exception inside the block into ``FormatError(path, field, "cannot be decoded ...")``.
 
     ``library_errors``: a library's own exception types for damaged input, beside DECODE_ERRORS. A
@@ -47,7 +59,11 @@ def decoding(path: str | Path, expected: str, field: str | None = None,
     except FormatError:
         raise
     except DECODE_ERRORS + library_errors as error:
-        problem = "is a folder" if isinstance(error, IsADirectoryError) else f"cannot be decoded ({describe(error)})"
+        problem = (
+            "is a folder"
+            if isinstance(error, IsADirectoryError)
+            else f"cannot be decoded ({describe(error)})"
+        )
         raise FormatError(path, field, problem, expected) from None
 
 

@@ -34,7 +34,12 @@ logger = logging.getLogger(__name__)
 FRAME_COLUMN = "Frame"
 ELAPSED_MS_COLUMN = "Elapsed_Time_In_Milliseconds"
 TIME_OF_DAY_COLUMN = "Time"
-MANUS_CHANNELS: tuple[str, ...] = ("Thumb_CMC_Spread", "Thumb_CMC_Flex", "Thumb_PIP_Flex", "Thumb_DIP_Flex") + tuple(
+MANUS_CHANNELS: tuple[str, ...] = (
+    "Thumb_CMC_Spread",
+    "Thumb_CMC_Flex",
+    "Thumb_PIP_Flex",
+    "Thumb_DIP_Flex",
+) + tuple(
     f"{finger}_{joint}"
     for finger in ("Index", "Middle", "Ring", "Pinky")
     for joint in ("MCP_Spread", "MCP_Flex", "PIP_Flex", "DIP_Flex")
@@ -63,7 +68,9 @@ def write_manus_csv(path: str | Path, log: GloveLog) -> None:
         if np.shape(getattr(log, field)) != shape:
             raise FormatError(path, field, f"shape {np.shape(getattr(log, field))}", f"{shape}")
     elapsed_ms = np.asarray(log.t_s, dtype=np.float64) * 1000.0
-    check_finite(path, np.column_stack([elapsed_ms, log.values_deg]), (ELAPSED_MS_COLUMN,) + MANUS_CHANNELS, _frame)
+    check_finite(
+        path, np.column_stack([elapsed_ms, log.values_deg]), (ELAPSED_MS_COLUMN,) + MANUS_CHANNELS, _frame
+    )
     check_increasing(path, elapsed_ms, ELAPSED_MS_COLUMN, _frame)
     text = io.StringIO()
     writer = csv.writer(text, lineterminator="\r\n")

@@ -171,7 +171,9 @@ class SessionMcapWriter:
             columns += [rgb[:, 0], rgb[:, 1], rgb[:, 2], np.full(n, 255, np.uint8)]
         for name in sorted(scalars or {}):
             if not name or name in _CLOUD_FIELDS:
-                raise FormatError(self.path, f"{topic} scalars", f"name {name!r}", f"a name other than {_CLOUD_FIELDS}")
+                raise FormatError(
+                    self.path, f"{topic} scalars", f"name {name!r}", f"a name other than {_CLOUD_FIELDS}"
+                )
             _check_array(self.path, topic, f"scalars[{name!r}]", scalars[name], np.float32, (n,))
             names.append(name)
             formats.append("<f4")
@@ -183,12 +185,15 @@ class SessionMcapWriter:
         for name, column in zip(names, columns):
             packed[name] = column
         fields = [
-            PackedElementField(name=name, offset=layout.fields[name][1], type=kind) for name, kind in zip(names, types)
+            PackedElementField(name=name, offset=layout.fields[name][1], type=kind)
+            for name, kind in zip(names, types)
         ]
         message = PointCloud(
             timestamp=_timestamp(log_time_ns),
             frame_id=frame_id,
-            pose=Pose(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+            pose=Pose(
+                position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+            ),
             point_stride=layout.itemsize,
             fields=fields,
             data=packed.tobytes(),
@@ -204,7 +209,9 @@ class SessionMcapWriter:
         "32FC1" (H, W) float32. Foxglove has no 32FC3: use ``write_force_image`` for 3-channel floats.
         """
         if encoding not in _RAW_ENCODINGS:
-            raise FormatError(self.path, f"{topic} encoding", repr(encoding), f"one of {sorted(_RAW_ENCODINGS)}")
+            raise FormatError(
+                self.path, f"{topic} encoding", repr(encoding), f"one of {sorted(_RAW_ENCODINGS)}"
+            )
         dtype, channels = _RAW_ENCODINGS[encoding]
         shape: tuple[str | int, ...] = ("H", "W") if channels == 1 else ("H", "W", channels)
         _check_array(self.path, topic, "image", image, dtype, shape)
@@ -228,13 +235,21 @@ class SessionMcapWriter:
         for axis, name in enumerate(_FORCE_AXES):
             self.write_raw_image(f"{topic}/{name}", log_time_ns, frame_id, force_image[:, :, axis], "32FC1")
 
-    def write_compressed_image(self, topic: str, log_time_ns: int, frame_id: str, data: bytes, format: str) -> None:
+    def write_compressed_image(
+        self, topic: str, log_time_ns: int, frame_id: str, data: bytes, format: str
+    ) -> None:
         """Write a foxglove.CompressedImage holding PNG or JPEG bytes (``format`` "png" or "jpeg")."""
         if format not in _COMPRESSED_MAGIC:
-            raise FormatError(self.path, f"{topic} format", repr(format), f"one of {sorted(_COMPRESSED_MAGIC)}")
+            raise FormatError(
+                self.path, f"{topic} format", repr(format), f"one of {sorted(_COMPRESSED_MAGIC)}"
+            )
         if not bytes(data[:8]).startswith(_COMPRESSED_MAGIC[format]):
-            raise FormatError(self.path, f"{topic} data", f"does not start like a {format} file", f"{format} bytes")
-        message = CompressedImage(timestamp=_timestamp(log_time_ns), frame_id=frame_id, data=bytes(data), format=format)
+            raise FormatError(
+                self.path, f"{topic} data", f"does not start like a {format} file", f"{format} bytes"
+            )
+        message = CompressedImage(
+            timestamp=_timestamp(log_time_ns), frame_id=frame_id, data=bytes(data), format=format
+        )
         self._write_protobuf(topic, log_time_ns, message)
 
     def write_camera_calibration(
@@ -254,7 +269,10 @@ class SessionMcapWriter:
         """
         if distortion_model not in _DISTORTION_SIZES:
             raise FormatError(
-                self.path, f"{topic} distortion_model", repr(distortion_model), f"one of {sorted(_DISTORTION_SIZES)}"
+                self.path,
+                f"{topic} distortion_model",
+                repr(distortion_model),
+                f"one of {sorted(_DISTORTION_SIZES)}",
             )
         if width <= 0 or height <= 0:
             raise FormatError(self.path, f"{topic} size", f"{width}x{height}", "positive width and height")
@@ -291,7 +309,9 @@ class SessionMcapWriter:
             _check_array(self.path, topic, f"{where} quat_xyzw", quat_xyzw, np.floating, (4,))
             norm = float(np.linalg.norm(quat_xyzw))
             if abs(norm - 1.0) > 1e-3:
-                raise FormatError(self.path, f"{topic} {where} quat_xyzw", f"norm {norm:.6g}", "a unit quaternion")
+                raise FormatError(
+                    self.path, f"{topic} {where} quat_xyzw", f"norm {norm:.6g}", "a unit quaternion"
+                )
             tx, ty, tz = (float(v) for v in translation)
             qx, qy, qz, qw = (float(v) for v in quat_xyzw)
             items.append(
@@ -306,7 +326,12 @@ class SessionMcapWriter:
         self._write_protobuf(topic, log_time_ns, FrameTransforms(transforms=items))
 
     def write_json(
-        self, topic: str, log_time_ns: int, schema_name: str, schema: Mapping[str, Any], message: Mapping[str, Any]
+        self,
+        topic: str,
+        log_time_ns: int,
+        schema_name: str,
+        schema: Mapping[str, Any],
+        message: Mapping[str, Any],
     ) -> None:
         """Write ``message`` as JSON on a channel typed by the JSON Schema ``schema`` (draft 2020-12).
 
@@ -326,10 +351,14 @@ class SessionMcapWriter:
                 topic, schema_name, SchemaEncoding.JSONSchema, schema_data, MessageEncoding.JSON, validator
             )
         self._check_schema(topic, channel, schema_name, schema_data)
-        errors = sorted(channel.validator.iter_errors(message), key=lambda e: [str(p) for p in e.absolute_path])
+        errors = sorted(
+            channel.validator.iter_errors(message), key=lambda e: [str(p) for p in e.absolute_path]
+        )
         if errors:
             where = ".".join(str(p) for p in errors[0].absolute_path) or "(top level)"
-            raise FormatError(self.path, f"{topic} {where}", errors[0].message.splitlines()[0], f"a {schema_name}")
+            raise FormatError(
+                self.path, f"{topic} {where}", errors[0].message.splitlines()[0], f"a {schema_name}"
+            )
         self._add(topic, channel, log_time_ns, _canonical_json(self.path, f"{topic} message", message))
 
     def _write_protobuf(self, topic: str, log_time_ns: int, message: ProtobufMessage) -> None:
@@ -337,7 +366,9 @@ class SessionMcapWriter:
         channel = self._channels.get(topic)
         if channel is None:
             data = build_file_descriptor_set(type(message)).SerializeToString(deterministic=True)
-            channel = self._register(topic, name, SchemaEncoding.Protobuf, data, MessageEncoding.Protobuf, None)
+            channel = self._register(
+                topic, name, SchemaEncoding.Protobuf, data, MessageEncoding.Protobuf, None
+            )
         self._check_schema(topic, channel, name, channel.schema_data)
         self._add(topic, channel, log_time_ns, message.SerializeToString(deterministic=True))
 
@@ -429,24 +460,32 @@ def _summarize(path: Path, stream: Any, size: int) -> McapSummary:
     statistics = summary.statistics
     start_ns = min(start_ns, end_ns)  # 0, 0 without messages
     if (statistics.message_start_time, statistics.message_end_time) != (start_ns, end_ns):
-        raise FormatError(path, "statistics", "time range differs from the messages'", f"[{start_ns}, {end_ns}]")
+        raise FormatError(
+            path, "statistics", "time range differs from the messages'", f"[{start_ns}, {end_ns}]"
+        )
     channels = {}
     for channel_id, channel in sorted(summary.channels.items()):
         found, stated = counts.get(channel_id, 0), statistics.channel_message_counts.get(channel_id, 0)
         if found != stated:
-            raise FormatError(path, f"statistics {channel.topic}", f"{stated} messages stated", f"{found} as found")
+            raise FormatError(
+                path, f"statistics {channel.topic}", f"{stated} messages stated", f"{found} as found"
+            )
         schema = summary.schemas.get(channel.schema_id)
         channels[channel.topic] = (schema.name if schema else "", found)
     return McapSummary(channels=channels, start_ns=start_ns, end_ns=end_ns, metadata=tuple(metadata))
 
 
-def _checked_metadata(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> list[tuple[str, dict[str, str]]]:
+def _checked_metadata(
+    path: Path, metadata: Mapping[str, Mapping[str, str]]
+) -> list[tuple[str, dict[str, str]]]:
     records = []
     for name in sorted(metadata):
         values = metadata[name]
         for key in sorted(values):
             if not isinstance(key, str) or not isinstance(values[key], str):
-                raise FormatError(path, f"metadata {name}.{key}", type(values[key]).__name__, "str keys and values")
+                raise FormatError(
+                    path, f"metadata {name}.{key}", type(values[key]).__name__, "str keys and values"
+                )
         records.append((name, {key: values[key] for key in sorted(values)}))
     return records
 

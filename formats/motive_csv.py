@@ -89,7 +89,9 @@ class MotiveTake:
     rigid_body_markers: dict[str, npt.NDArray[np.float64]] = field(
         default_factory=dict
     )  # name -> (N, 3) m, where the solved rigid body puts each of its markers
-    warnings: tuple[str, ...] = ()  # what was read despite a fault (a frame count unlike the rows), one line each
+    warnings: tuple[
+        str, ...
+    ] = ()  # what was read despite a fault (a frame count unlike the rows), one line each
 
 
 @dataclass
@@ -108,7 +110,10 @@ def read_motive_csv(path: str | Path) -> MotiveTake:
     rows = read_csv_rows(path)
     if len(rows) <= HEADER_LINES:
         raise FormatError(
-            path, f"line {len(rows) + 1}", "file ends inside the header", f"{HEADER_LINES} header lines, then frames"
+            path,
+            f"line {len(rows) + 1}",
+            "file ends inside the header",
+            f"{HEADER_LINES} header lines, then frames",
         )
     info = _read_key_values(path, rows[0])
     version = info["Format Version"]
@@ -242,7 +247,9 @@ def write_motive_csv(path: str | Path, take: MotiveTake) -> None:
     writer.writerow(["Frame", "Time (Seconds)"] + [b[4] for b in blocks])
     data = np.column_stack([t_s] + [b[5] for b in blocks])
     for frame, row in zip(np.asarray(take.frame).tolist(), data.tolist(), strict=True):
-        text.write(",".join([str(frame)] + ["" if math.isnan(value) else repr(value) for value in row]) + "\r\n")
+        text.write(
+            ",".join([str(frame)] + ["" if math.isnan(value) else repr(value) for value in row]) + "\r\n"
+        )
     write_text_atomic(path, text.getvalue())
     logger.info("wrote %d frames to %s", n, path)
 
@@ -289,7 +296,9 @@ def _read_assets(path: Path, header: list[list[str]], first_column: int) -> list
     width = len(axes)
     for offset, row in enumerate(header[:4]):
         if len(row) != width:
-            raise FormatError(path, f"line {3 + offset}", f"{len(row)} fields", f"{width} fields as in line 7")
+            raise FormatError(
+                path, f"line {3 + offset}", f"{len(row)} fields", f"{width} fields as in line 7"
+            )
     assets: dict[tuple[str, str], _Asset] = {}
     for i in range(first_column, width):
         kind, name, quantity, axis = types[i], names[i], quantities[i], axes[i]
@@ -304,7 +313,9 @@ def _read_assets(path: Path, header: list[list[str]], first_column: int) -> list
         if quantity in SKIPPED_QUANTITIES:
             continue
         known = QUATERNION_AXES + POSITION_AXES if kind == RIGID_BODY else POSITION_AXES
-        if (quantity, axis) not in known and not (kind == RIGID_BODY and axis == "" and quantity in ERROR_QUANTITIES):
+        if (quantity, axis) not in known and not (
+            kind == RIGID_BODY and axis == "" and quantity in ERROR_QUANTITIES
+        ):
             raise FormatError(
                 path,
                 f"line 6, column {i + 1}",
@@ -324,7 +335,10 @@ def _read_assets(path: Path, header: list[list[str]], first_column: int) -> list
         for quantity, axis in QUATERNION_AXES + POSITION_AXES if asset.kind == RIGID_BODY else POSITION_AXES:
             if (quantity, axis) not in asset.columns:
                 raise FormatError(
-                    path, f'line 4, "{asset.name}"', f"missing column {quantity} {axis}", f"a complete {asset.kind}"
+                    path,
+                    f'line 4, "{asset.name}"',
+                    f"missing column {quantity} {axis}",
+                    f"a complete {asset.kind}",
                 )
     return list(assets.values())
 
@@ -371,7 +385,9 @@ def _header_int(path: Path, info: dict[str, str], key: str) -> int:
     try:
         return int(info[key])
     except ValueError:
-        raise FormatError(path, f'line 1, "{key}"', f'"{info[key]}" is not an integer', "an integer") from None
+        raise FormatError(
+            path, f'line 1, "{key}"', f'"{info[key]}" is not an integer', "an integer"
+        ) from None
 
 
 def _checked(path: Path, name: str, array: npt.ArrayLike, shape: tuple[int, ...]) -> npt.NDArray[np.float64]:

@@ -14,11 +14,23 @@ def confined_path(root: Path, relative: str, manifest: Path, field: str) -> Path
     """
     posix = PurePosixPath(relative)
     if not relative or posix.is_absolute() or Path(relative).is_absolute() or "\\" in relative:
-        raise FormatError(manifest, field, f"path {relative!r} is absolute or empty", "a path relative to the session folder")
+        raise FormatError(
+            manifest,
+            field,
+            f"path {relative!r} is absolute or empty",
+            "a path relative to the session folder",
+        )
     if ".." in posix.parts:
-        raise FormatError(manifest, field, f"path {relative!r} leaves the session folder", "no '..' components")
+        raise FormatError(
+            manifest, field, f"path {relative!r} leaves the session folder", "no '..' components"
+        )
     resolved_root = root.resolve()
     resolved = (root / posix).resolve()
     if resolved != resolved_root and resolved_root not in resolved.parents:
-        raise FormatError(manifest, field, f"path {relative!r} resolves outside the session folder (symlink)", "a file inside the session folder")
+        raise FormatError(
+            manifest,
+            field,
+            f"path {relative!r} resolves outside the session folder (symlink)",
+            "a file inside the session folder",
+        )
     return resolved

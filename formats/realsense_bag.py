@@ -71,7 +71,9 @@ _CHUNK_COMPRESSION = {"lz4": Writer.CompressionFormat.LZ4, "bz2": Writer.Compres
 class RealSenseBagWriter(AtomicWriter):
     """Writes depth and color frames to a RealSense-layout bag under a temporary name, renamed at close."""
 
-    def __init__(self, path: Path, intrinsics: CameraIntrinsics, stack: ExitStack, bag: Writer, typestore: Typestore):
+    def __init__(
+        self, path: Path, intrinsics: CameraIntrinsics, stack: ExitStack, bag: Writer, typestore: Typestore
+    ):
         self.path = path
         self.intrinsics = intrinsics
         self.frames = 0
@@ -125,13 +127,18 @@ class RealSenseBagWriter(AtomicWriter):
         if not (np.isfinite(t_s) and t_s >= 0):
             raise FormatError(self.path, f"{where}, t_s", f"{t_s!r}", "a finite time >= 0 s (ROS time)")
         if self._last_t_s is not None and not t_s > self._last_t_s:
-            raise FormatError(self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time")
+            raise FormatError(
+                self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time"
+            )
         for name, image, stream in (("depth_mm", depth_mm, DEPTH), ("color", color, COLOR)):
             expected = stream.shape(self.intrinsics)
             if np.shape(image) != expected or np.asarray(image).dtype != np.dtype(stream.dtype):
                 found = f"{np.asarray(image).dtype.name} {np.shape(image)}"
                 raise FormatError(
-                    self.path, f"{where}, {name}", found, f"{np.dtype(stream.dtype).name} {expected} (camera_info)"
+                    self.path,
+                    f"{where}, {name}",
+                    found,
+                    f"{np.dtype(stream.dtype).name} {expected} (camera_info)",
                 )
         stamp_ns = round(t_s * NS_PER_S)
         for image, stream in ((depth_mm, DEPTH), (color, COLOR)):
@@ -156,7 +163,9 @@ class RealSenseBagWriter(AtomicWriter):
     def _camera_info(self) -> object:
         k = self.intrinsics
         types = self._typestore.types
-        roi = types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        roi = types["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
         return types[INFO_TYPE](
             header=self._header(0, 0),
             height=k.height,
@@ -209,7 +218,9 @@ class RealSenseBag:
         self.depth_stamps_s = stamps[DEPTH.topic]  # (N,) s, camera clock
         self.color_stamps_s = stamps[COLOR.topic]  # (M,) s, camera clock
 
-    def iter_depth(self, indices: Iterable[int] | None = None) -> Iterator[tuple[float, npt.NDArray[np.uint16]]]:
+    def iter_depth(
+        self, indices: Iterable[int] | None = None
+    ) -> Iterator[tuple[float, npt.NDArray[np.uint16]]]:
         """Yield ``(t_s, depth)`` with depth (H, W) uint16 in depth units (x depth_scale_m for meters), read-only.
 
         With ``indices``, only those messages are deserialised; they come in stream order.
@@ -217,7 +228,9 @@ class RealSenseBag:
         for _, _, t_s, image in self.iter_images(indices, ()):
             yield t_s, image
 
-    def iter_color(self, indices: Iterable[int] | None = None) -> Iterator[tuple[float, npt.NDArray[np.uint8]]]:
+    def iter_color(
+        self, indices: Iterable[int] | None = None
+    ) -> Iterator[tuple[float, npt.NDArray[np.uint8]]]:
         """Yield ``(t_s, color)`` with color (H, W, 3) uint8 RGB, read-only; ``indices`` as in ``iter_depth``."""
         for _, _, t_s, image in self.iter_images((), indices):
             yield t_s, image
@@ -230,8 +243,10 @@ class RealSenseBag:
 
         Images are read-only views of the message bytes: nothing is deserialised or copied.
         """
-        streams = {DEPTH.topic: (DEPTH, self.intrinsics, self.depth_stamps_s, depth_indices),
-                   COLOR.topic: (COLOR, self.color_intrinsics, self.color_stamps_s, color_indices)}
+        streams = {
+            DEPTH.topic: (DEPTH, self.intrinsics, self.depth_stamps_s, depth_indices),
+            COLOR.topic: (COLOR, self.color_intrinsics, self.color_stamps_s, color_indices),
+        }
         wanted, last, counts = {}, {}, {topic: 0 for topic in streams}
         for topic, (_, _, stamps_s, indices) in streams.items():
             wanted[topic] = None if indices is None else _checked_indices(indices, len(stamps_s))
@@ -248,7 +263,9 @@ class RealSenseBag:
             if wanted[topic] is None or i in wanted[topic]:
                 stream, intrinsics, stamps_s, _ = streams[topic]
                 offset = _image_header(raw).data_offset
-                image = np.frombuffer(raw, dtype=stream.dtype, count=int(np.prod(stream.shape(intrinsics))), offset=offset)
+                image = np.frombuffer(
+                    raw, dtype=stream.dtype, count=int(np.prod(stream.shape(intrinsics))), offset=offset
+                )
                 yield stream.name, i, float(stamps_s[i]), image.reshape(stream.shape(intrinsics))
             if all(counts[t] > last[t] for t in streams):
                 return
@@ -265,7 +282,9 @@ class RealSenseBag:
         self.close()
 
     def _decoding(self, field: str | None = None) -> contextlib.AbstractContextManager[None]:
-        return decoding(self.path, "a ROS1 bag whose chunks decompress and messages parse", field, (ReaderError,))
+        return decoding(
+            self.path, "a ROS1 bag whose chunks decompress and messages parse", field, (ReaderError,)
+        )
 
     def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
         """The bag's messages in file order; damage inside a compressed chunk is a FormatError."""
@@ -295,8 +314,14 @@ class RealSenseBag:
         info = self._first(topic, INFO_TYPE)
         k = [float(v) for v in info.K]
         width, height = int(info.width), int(info.height)
-        checks = {"width": width >= 1, "height": height >= 1, "fx": np.isfinite(k[0]) and k[0] > 0,
-                  "fy": np.isfinite(k[4]) and k[4] > 0, "cx": np.isfinite(k[2]), "cy": np.isfinite(k[5])}
+        checks = {
+            "width": width >= 1,
+            "height": height >= 1,
+            "fx": np.isfinite(k[0]) and k[0] > 0,
+            "fy": np.isfinite(k[4]) and k[4] > 0,
+            "cx": np.isfinite(k[2]),
+            "cy": np.isfinite(k[5]),
+        }
         values = {"width": width, "height": height, "fx": k[0], "fy": k[4], "cx": k[2], "cy": k[5]}
         wrong = [name for name, ok in checks.items() if not ok]
         if wrong:  # only the faulty fields: a whole intrinsics repr hides which one it is
@@ -310,7 +335,10 @@ class RealSenseBag:
         scale = float(self._first(self._require_topic(DEPTH_UNITS_TOPIC, FLOAT_TYPE).topic, FLOAT_TYPE).data)
         if not (np.isfinite(scale) and scale > 0):
             raise FormatError(
-                self.path, f'topic "{DEPTH_UNITS_TOPIC}"', f"{scale!r}", "a positive number of meters per depth unit"
+                self.path,
+                f'topic "{DEPTH_UNITS_TOPIC}"',
+                f"{scale!r}",
+                "a positive number of meters per depth unit",
             )
         return scale
 
@@ -320,16 +348,28 @@ class RealSenseBag:
         checks = {}
         for stream, intrinsics in ((DEPTH, self.intrinsics), (COLOR, self.color_intrinsics)):
             step = intrinsics.width * stream.channels * np.dtype(stream.dtype).itemsize
-            checks[stream.topic] = (stream, (stream.encoding, intrinsics.height, intrinsics.width, step, step * intrinsics.height, 0))
+            checks[stream.topic] = (
+                stream,
+                (stream.encoding, intrinsics.height, intrinsics.width, step, step * intrinsics.height, 0),
+            )
         stamps_ns: dict[str, list[int]] = {topic: [] for topic in checks}
         for connection, _, raw in self._messages([self._connections[t] for t in checks]):
             stream, expected = checks[connection.topic]
             i = len(stamps_ns[connection.topic])
             with self._decoding(_message_locator(stream.topic)(i)):
                 header = _image_header(raw)
-            found = (header.encoding, header.height, header.width, header.step, header.data_length, header.is_bigendian)
+            found = (
+                header.encoding,
+                header.height,
+                header.width,
+                header.step,
+                header.data_length,
+                header.is_bigendian,
+            )
             if found[0] != expected[0]:
-                raise FormatError(self.path, _message_locator(stream.topic)(i), f'encoding "{found[0]}"', f'"{expected[0]}"')
+                raise FormatError(
+                    self.path, _message_locator(stream.topic)(i), f'encoding "{found[0]}"', f'"{expected[0]}"'
+                )
             if found != expected:
                 raise FormatError(
                     self.path,
@@ -371,7 +411,9 @@ def _image_header(raw: bytes | memoryview) -> _ImageHeader:
     encoding = bytes(raw[offset : offset + encoding_length]).decode("ascii", errors="replace")
     offset += encoding_length
     is_bigendian, step, data_length = struct.unpack_from("<BII", raw, offset)
-    return _ImageHeader(sec * NS_PER_S + nsec, height, width, encoding, is_bigendian, step, data_length, offset + 9)
+    return _ImageHeader(
+        sec * NS_PER_S + nsec, height, width, encoding, is_bigendian, step, data_length, offset + 9
+    )
 
 
 def open_realsense_bag(path: str | Path) -> RealSenseBag:
@@ -384,13 +426,17 @@ def open_realsense_bag(path: str | Path) -> RealSenseBag:
         with decoding(path, "an indexed ROS1 bag v2.0"):
             reader.open()
     except ReaderError as error:
-        raise FormatError(path, None, f"not a readable ROS1 bag ({error})", "an indexed ROS1 bag v2.0") from None
+        raise FormatError(
+            path, None, f"not a readable ROS1 bag ({error})", "an indexed ROS1 bag v2.0"
+        ) from None
     try:
         bag = RealSenseBag(path, reader, get_typestore(Stores.ROS1_NOETIC))
     except BaseException:
         reader.close()
         raise
-    logger.info("opened %s: %d depth, %d color frames", path, len(bag.depth_stamps_s), len(bag.color_stamps_s))
+    logger.info(
+        "opened %s: %d depth, %d color frames", path, len(bag.depth_stamps_s), len(bag.color_stamps_s)
+    )
     return bag
 
 

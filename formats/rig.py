@@ -289,7 +289,9 @@ def _hand(document: dict[str, Any], path: Path) -> HandSpec:
     generator = None
     if hand["urdf"] == GENERATED:
         if "generator" not in hand:
-            raise FormatError(path, "hand.generator", "missing", "a generator block when hand.urdf is 'generated'")
+            raise FormatError(
+                path, "hand.generator", "missing", "a generator block when hand.urdf is 'generated'"
+            )
         g = hand["generator"]
         fingers = tuple(
             FingerDimensions(
@@ -302,41 +304,73 @@ def _hand(document: dict[str, Any], path: Path) -> HandSpec:
         )
         names = tuple(f.finger for f in fingers)
         if names != FINGERS:
-            raise FormatError(path, "hand.generator.fingers", f"fingers {list(names)}", f"{list(FINGERS)} in order")
+            raise FormatError(
+                path, "hand.generator.fingers", f"fingers {list(names)}", f"{list(FINGERS)} in order"
+            )
         for i, finger in enumerate(fingers):
             expected = 3 if finger.finger == "thumb" else 2
             if len(finger.segment_lengths_m) != expected:
-                raise FormatError(path, f"hand.generator.fingers.{i}.segment_lengths_m",
-                                  f"{len(finger.segment_lengths_m)} lengths", f"{expected} for the {finger.finger}")
+                raise FormatError(
+                    path,
+                    f"hand.generator.fingers.{i}.segment_lengths_m",
+                    f"{len(finger.segment_lengths_m)} lengths",
+                    f"{expected} for the {finger.finger}",
+                )
         generator = HandGenerator(
-            np.array(g["palm_size_m"], dtype=np.float64), float(g["palm_mass_kg"]), float(g["segment_density_kg_m3"]),
-            float(g["pad_width_m"]), float(g["pad_proud_m"]), float(g["joint_effort_nm"]),
-            float(g["joint_velocity_rad_s"]), float(g["joint_damping"]), fingers,
+            np.array(g["palm_size_m"], dtype=np.float64),
+            float(g["palm_mass_kg"]),
+            float(g["segment_density_kg_m3"]),
+            float(g["pad_width_m"]),
+            float(g["pad_proud_m"]),
+            float(g["joint_effort_nm"]),
+            float(g["joint_velocity_rad_s"]),
+            float(g["joint_damping"]),
+            fingers,
         )
     elif "generator" in hand:
-        raise FormatError(path, "hand.generator", f"given for hand.urdf {hand['urdf']!r}", "no generator unless 'generated'")
+        raise FormatError(
+            path, "hand.generator", f"given for hand.urdf {hand['urdf']!r}", "no generator unless 'generated'"
+        )
     return HandSpec(hand["urdf"], hand["root_link"], mount, generator)
 
 
 def _tactile(document: dict[str, Any], path: Path) -> TactileLayout:
     tactile = document["tactile"]
     pads = tuple(
-        PadSpec(p["name"], p["finger"], p["kind"], p["link"], _pose(p["link_from_pad"], path, f"tactile.pads.{i}.link_from_pad"),
-                int(p["rows"]), int(p["cols"]), float(p["pitch_m"]), int(p["image_row"]), int(p["image_col"]))
+        PadSpec(
+            p["name"],
+            p["finger"],
+            p["kind"],
+            p["link"],
+            _pose(p["link_from_pad"], path, f"tactile.pads.{i}.link_from_pad"),
+            int(p["rows"]),
+            int(p["cols"]),
+            float(p["pitch_m"]),
+            int(p["image_row"]),
+            int(p["image_col"]),
+        )
         for i, p in enumerate(tactile["pads"])
     )
     occupied = np.full((FORCE_IMAGE_ROWS, FORCE_IMAGE_COLS), -1)
     for i, pad in enumerate(pads):
         field = f"tactile.pads.{i}"
         if pad.image_row + pad.rows > FORCE_IMAGE_ROWS or pad.image_col + pad.cols > FORCE_IMAGE_COLS:
-            raise FormatError(path, field, f"pad {pad.name!r} covers rows {pad.image_row}-{pad.image_row + pad.rows - 1}, "
-                              f"columns {pad.image_col}-{pad.image_col + pad.cols - 1}",
-                              f"a placement inside the {FORCE_IMAGE_ROWS}x{FORCE_IMAGE_COLS} force image")
-        block = occupied[pad.image_row:pad.image_row + pad.rows, pad.image_col:pad.image_col + pad.cols]
+            raise FormatError(
+                path,
+                field,
+                f"pad {pad.name!r} covers rows {pad.image_row}-{pad.image_row + pad.rows - 1}, "
+                f"columns {pad.image_col}-{pad.image_col + pad.cols - 1}",
+                f"a placement inside the {FORCE_IMAGE_ROWS}x{FORCE_IMAGE_COLS} force image",
+            )
+        block = occupied[pad.image_row : pad.image_row + pad.rows, pad.image_col : pad.image_col + pad.cols]
         if (block >= 0).any():
             other = pads[int(block[block >= 0][0])].name
-            raise FormatError(path, field, f"pad {pad.name!r} overlaps pad {other!r} in the force image",
-                              "pads on disjoint image pixels")
+            raise FormatError(
+                path,
+                field,
+                f"pad {pad.name!r} overlaps pad {other!r} in the force image",
+                "pads on disjoint image pixels",
+            )
         block[...] = i
     names = [pad.name for pad in pads]
     if len(set(names)) != len(names):
@@ -348,7 +382,9 @@ def _tactile(document: dict[str, Any], path: Path) -> TactileLayout:
     force_ranges = np.array([ranges["fx"], ranges["fy"], ranges["fz"]], dtype=np.float64)
     for axis, (low, high) in zip("xyz", force_ranges):
         if not low < high:
-            raise FormatError(path, f"tactile.force_ranges_n.f{axis}", f"[{low:g}, {high:g}]", "lower < upper")
+            raise FormatError(
+                path, f"tactile.force_ranges_n.f{axis}", f"[{low:g}, {high:g}]", "lower < upper"
+            )
     return TactileLayout(pads, force_ranges)
 
 
@@ -360,30 +396,52 @@ def _glove(document: dict[str, Any], joint_names: tuple[str, ...], path: Path) -
     joints, index, scale, offset = [], [], [], []
     for i, entry in enumerate(glove["mapping"]):
         if entry["joint"] not in joint_names:
-            raise FormatError(path, f"glove.mapping.{i}.joint", f"{entry['joint']!r} is not in joints", "a joint of q")
+            raise FormatError(
+                path, f"glove.mapping.{i}.joint", f"{entry['joint']!r} is not in joints", "a joint of q"
+            )
         if entry["joint"] in joints:
-            raise FormatError(path, f"glove.mapping.{i}.joint", f"{entry['joint']!r} is mapped twice", "one entry per joint")
+            raise FormatError(
+                path, f"glove.mapping.{i}.joint", f"{entry['joint']!r} is mapped twice", "one entry per joint"
+            )
         if entry["channel"] not in channels:
-            raise FormatError(path, f"glove.mapping.{i}.channel", f"{entry['channel']!r} is not in glove.channels",
-                              "one of the glove channels")
+            raise FormatError(
+                path,
+                f"glove.mapping.{i}.channel",
+                f"{entry['channel']!r} is not in glove.channels",
+                "one of the glove channels",
+            )
         joints.append(entry["joint"])
         index.append(channels.index(entry["channel"]))
         scale.append(entry["scale"])
         offset.append(entry["offset"])
-    return GloveMapping(channels, tuple(joints), np.array(index, dtype=np.int64),
-                        np.array(scale, dtype=np.float64), np.array(offset, dtype=np.float64))
+    return GloveMapping(
+        channels,
+        tuple(joints),
+        np.array(index, dtype=np.int64),
+        np.array(scale, dtype=np.float64),
+        np.array(offset, dtype=np.float64),
+    )
 
 
 def _build(document: dict[str, Any], path: Path) -> Rig:
     joints = document["joints"]
     if len(joints) != JOINT_COUNT:
-        raise FormatError(path, "joints", f"{len(joints)} joints", f"{JOINT_COUNT} ({ARM_JOINT_COUNT} arm + {HAND_JOINT_COUNT} hand)")
+        raise FormatError(
+            path,
+            "joints",
+            f"{len(joints)} joints",
+            f"{JOINT_COUNT} ({ARM_JOINT_COUNT} arm + {HAND_JOINT_COUNT} hand)",
+        )
     joint_names = tuple(j["name"] for j in joints)
     for i, joint in enumerate(joints):
         if joint_names.index(joint["name"]) != i:
-            raise FormatError(path, f"joints.{i}.name", f"{joint['name']!r} appears twice", "unique joint names")
+            raise FormatError(
+                path, f"joints.{i}.name", f"{joint['name']!r} appears twice", "unique joint names"
+            )
         if not joint["lower"] < joint["upper"]:
-            raise FormatError(path, f"joints.{i}", f"lower {joint['lower']:g} >= upper {joint['upper']:g}", "lower < upper")
+            raise FormatError(
+                path, f"joints.{i}", f"lower {joint['lower']:g} >= upper {joint['upper']:g}", "lower < upper"
+            )
     action = tuple(document["hand_action_joints"])
     if len(action) != HAND_JOINT_COUNT:
         raise FormatError(path, "hand_action_joints", f"{len(action)} joints", f"{HAND_JOINT_COUNT}")
@@ -391,19 +449,34 @@ def _build(document: dict[str, Any], path: Path) -> Rig:
         if name not in joint_names:
             raise FormatError(path, f"hand_action_joints.{i}", f"{name!r} is not in joints", "a joint of q")
         if action.index(name) != i:
-            raise FormatError(path, f"hand_action_joints.{i}", f"{name!r} appears twice", "16 distinct joints")
+            raise FormatError(
+                path, f"hand_action_joints.{i}", f"{name!r} appears twice", "16 distinct joints"
+            )
     camera_names = [c["name"] for c in document["cameras"]]
     if len(set(camera_names)) != len(camera_names):
         raise FormatError(path, "cameras", "duplicate camera names", "unique names")
     cameras = tuple(
-        CameraSpec(c["name"], c["parent"], _pose(c["parent_from_camera"], path, f"cameras.{i}.parent_from_camera"),
-                   CameraIntrinsics(int(c["width"]), int(c["height"]), float(c["fx"]), float(c["fy"]), float(c["cx"]),
-                                    float(c["cy"])),
-                   float(c["depth_scale_m"]), float(c["rate_hz"]))
+        CameraSpec(
+            c["name"],
+            c["parent"],
+            _pose(c["parent_from_camera"], path, f"cameras.{i}.parent_from_camera"),
+            CameraIntrinsics(
+                int(c["width"]),
+                int(c["height"]),
+                float(c["fx"]),
+                float(c["fy"]),
+                float(c["cx"]),
+                float(c["cy"]),
+            ),
+            float(c["depth_scale_m"]),
+            float(c["rate_hz"]),
+        )
         for i, c in enumerate(document["cameras"])
     )
     mocap = document["mocap"]
-    reference = _pose({"xyz": [0.0, 0.0, 0.0], "quat_xyzw": document["ee_reference"]["quat_xyzw"]}, path, "ee_reference")
+    reference = _pose(
+        {"xyz": [0.0, 0.0, 0.0], "quat_xyzw": document["ee_reference"]["quat_xyzw"]}, path, "ee_reference"
+    )
     return Rig(
         name=document["name"],
         arm=ArmSpec(document["arm"]["urdf"], document["arm"]["base_link"], document["arm"]["tip_link"]),
@@ -418,9 +491,12 @@ def _build(document: dict[str, Any], path: Path) -> Rig:
         tactile=_tactile(document, path),
         cameras=cameras,
         glove=_glove(document, joint_names, path),
-        mocap=MocapCalibration(mocap["rigid_body"], float(mocap["rate_hz"]),
-                               _pose(mocap["base_from_mocap"], path, "mocap.base_from_mocap"),
-                               _pose(mocap["rigid_body_from_ee"], path, "mocap.rigid_body_from_ee")),
+        mocap=MocapCalibration(
+            mocap["rigid_body"],
+            float(mocap["rate_hz"]),
+            _pose(mocap["base_from_mocap"], path, "mocap.base_from_mocap"),
+            _pose(mocap["rigid_body_from_ee"], path, "mocap.rigid_body_from_ee"),
+        ),
         robot_rate_hz=float(document["robot_rate_hz"]),
         tactile_rate_hz=float(document["tactile"]["rate_hz"]),
         source_path=path,

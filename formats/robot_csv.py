@@ -84,7 +84,9 @@ def read_robot_csv(
     joint_names, hand_joint_names = _parse_header(path, header)
     _check_names(path, header, JOINT_PREFIX, joint_names, expected_joint_names, first_column=1)
     first_hand = 1 + len(joint_names) + len(TARGET_EE_COLUMNS)
-    _check_names(path, header, HAND_PREFIX, hand_joint_names, expected_hand_joint_names, first_column=first_hand)
+    _check_names(
+        path, header, HAND_PREFIX, hand_joint_names, expected_hand_joint_names, first_column=first_hand
+    )
 
     locate = csv_line_locator(2)
     values, _ = parse_floats(path, cell_table(path, rows[1:], 2, len(header)), header, locate)
@@ -154,7 +156,11 @@ def _check_names(
         want = expected[k] if k < len(expected) else None
         if have != want:
             column = first_column + k + 1
-            where = f'line 1, column {column} "{prefix}{have}"' if have is not None else f"line 1, column {column}"
+            where = (
+                f'line 1, column {column} "{prefix}{have}"'
+                if have is not None
+                else f"line 1, column {column}"
+            )
             problem = f'joint "{have}"' if have is not None else "missing joint column"
             wanted = f'"{prefix}{want}"' if want is not None else f"no more {prefix}<joint> columns"
             raise FormatError(path, where, problem, wanted)
@@ -175,11 +181,15 @@ def _log_table(path: Path, log: RobotLog) -> npt.NDArray[np.float64]:
             raise FormatError(path, field, f"shape {found}", f"{shape}")
     if n == 0:
         raise FormatError(path, "t_s", "no steps", "at least one step")
-    table = np.column_stack([log.t_s, log.joint_positions, log.target_ee, log.hand_targets]).astype(np.float64)
+    table = np.column_stack([log.t_s, log.joint_positions, log.target_ee, log.hand_targets]).astype(
+        np.float64
+    )
     columns = header_columns(log.joint_names, log.hand_joint_names)
     for column in columns:
         if any(char in column for char in ',"\r\n'):
-            raise FormatError(path, f'column "{column}"', "name holds a comma, quote or newline", "a plain joint name")
+            raise FormatError(
+                path, f'column "{column}"', "name holds a comma, quote or newline", "a plain joint name"
+            )
     _parse_header(path, columns)
     check_finite(path, table, columns, _step)
     check_increasing(path, table[:, 0], TIME_COLUMN, _step)

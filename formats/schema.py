@@ -29,7 +29,9 @@ def validate(document: Any, schema_name: str, path: str | Path) -> None:
     that is not finite (YAML ``.inf``, JSON ``NaN``) or too large for a float64."""
     check_numbers(document, path)
     validator = jsonschema.Draft202012Validator(load_schema(schema_name))
-    errors = sorted(validator.iter_errors(document), key=lambda e: (list(map(str, e.absolute_path)), e.message))
+    errors = sorted(
+        validator.iter_errors(document), key=lambda e: (list(map(str, e.absolute_path)), e.message)
+    )
     if errors:
         error = errors[0]
         where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
@@ -46,6 +48,13 @@ def check_numbers(value: Any, path: str | Path, where: tuple[str, ...] = ()) -> 
         for i, item in enumerate(value):
             check_numbers(item, path, where + (str(i),))
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
-        if isinstance(value, int) and abs(value) > FLOAT64_MAX or isinstance(value, float) and not math.isfinite(value):
+        if (
+            isinstance(value, int)
+            and abs(value) > FLOAT64_MAX
+            or isinstance(value, float)
+            and not math.isfinite(value)
+        ):
             shown = f"an integer of {len(str(abs(value)))} digits" if isinstance(value, int) else repr(value)
-            raise FormatError(path, ".".join(where) or "(top level)", f"number {shown}", "a finite float64 number")
+            raise FormatError(
+                path, ".".join(where) or "(top level)", f"number {shown}", "a finite float64 number"
+            )

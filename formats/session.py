@@ -80,8 +80,14 @@ def read_session(root: str | Path) -> Session:
         document = json.loads(text)
     except json.JSONDecodeError as error:
         raise FormatError(manifest, f"line {error.lineno}", f"invalid JSON ({error.msg})") from None
-    if isinstance(document, dict) and document.get("format") == FORMAT_NAME and document.get("version") != FORMAT_VERSION:
-        raise FormatError(manifest, "version", f"unsupported version {document.get('version')!r}", f"{FORMAT_VERSION}")
+    if (
+        isinstance(document, dict)
+        and document.get("format") == FORMAT_NAME
+        and document.get("version") != FORMAT_VERSION
+    ):
+        raise FormatError(
+            manifest, "version", f"unsupported version {document.get('version')!r}", f"{FORMAT_VERSION}"
+        )
     validate(document, "session", manifest)
     _check_start_time(document["start_time"], manifest)
 
@@ -91,7 +97,9 @@ def read_session(root: str | Path) -> Session:
         field = f"streams.{name}"
         expected_kind = CAMERA_KIND if name.startswith("camera/") else KIND_OF_STREAM[name]
         if entry["kind"] != expected_kind:
-            raise FormatError(manifest, f"{field}.kind", f"{entry['kind']!r} for stream {name!r}", repr(expected_kind))
+            raise FormatError(
+                manifest, f"{field}.kind", f"{entry['kind']!r} for stream {name!r}", repr(expected_kind)
+            )
         path = confined_path(root, entry["path"], manifest, f"{field}.path")
         if not path.is_file():
             raise FormatError(manifest, f"{field}.path", f"file {entry['path']!r} does not exist")
@@ -123,7 +131,9 @@ def _check_start_time(value: str, manifest: Path) -> None:
     try:
         dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
     except ValueError:
-        raise FormatError(manifest, "start_time", f"{value!r} is not an ISO 8601 date-time", "e.g. 2026-01-31T12:00:00Z") from None
+        raise FormatError(
+            manifest, "start_time", f"{value!r} is not an ISO 8601 date-time", "e.g. 2026-01-31T12:00:00Z"
+        ) from None
 
 
 def manifest_document(
@@ -166,7 +176,9 @@ def session_checksum(session: Session) -> str:
     """SHA-256 over the manifest, the rig and every stream file (sorted by stream name): the identity
     of a session's content, stored with each converted episode so re-conversion can skip it."""
     digest = hashlib.sha256()
-    files = [session.manifest_path, session.rig_path] + [session.streams[name].path for name in sorted(session.streams)]
+    files = [session.manifest_path, session.rig_path] + [
+        session.streams[name].path for name in sorted(session.streams)
+    ]
     for path in files:
         digest.update(path.name.encode())
         with path.open("rb") as handle:

@@ -64,7 +64,12 @@ class TactileLogWriter(AtomicWriter):
     """
 
     def __init__(
-        self, path: Path, pad_names: tuple[str, ...], taxels_per_pad: tuple[int, ...], stack: ExitStack, file: BinaryIO
+        self,
+        path: Path,
+        pad_names: tuple[str, ...],
+        taxels_per_pad: tuple[int, ...],
+        stack: ExitStack,
+        file: BinaryIO,
     ):
         self.path = path
         self.pad_names = pad_names
@@ -76,7 +81,9 @@ class TactileLogWriter(AtomicWriter):
         self._file = file
 
     @classmethod
-    def create(cls, path: str | Path, pad_names: Sequence[str], taxels_per_pad: Sequence[int]) -> TactileLogWriter:
+    def create(
+        cls, path: str | Path, pad_names: Sequence[str], taxels_per_pad: Sequence[int]
+    ) -> TactileLogWriter:
         """Start a log at ``path`` for these pads (one taxel count per pad) and write its header."""
         path = Path(path)
         pad_names, taxels_per_pad = tuple(pad_names), tuple(int(n) for n in taxels_per_pad)
@@ -97,7 +104,9 @@ class TactileLogWriter(AtomicWriter):
         if not np.isfinite(t_s) or not np.isfinite(forces).all():
             raise FormatError(self.path, where, "NaN or inf in time or forces", "finite numbers")
         if self._last_t_s is not None and not t_s > self._last_t_s:
-            raise FormatError(self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time")
+            raise FormatError(
+                self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time"
+            )
         record = np.empty((), dtype=self._dtype)
         record["t_s"] = t_s
         record["forces"] = forces
@@ -138,7 +147,9 @@ def read_tactile_log(path: str | Path) -> TactileLog:
     with path.open("rb") as file:
         preamble = file.read(PREAMBLE.size)
         if len(preamble) < PREAMBLE.size:
-            raise FormatError(path, "header", f"file ends at byte {len(preamble)}", f"a {PREAMBLE.size}-byte preamble")
+            raise FormatError(
+                path, "header", f"file ends at byte {len(preamble)}", f"a {PREAMBLE.size}-byte preamble"
+            )
         magic, version, header_bytes = PREAMBLE.unpack(preamble)
         if magic != MAGIC:
             raise FormatError(path, "bytes 0-7", f"magic {magic!r}", f"{MAGIC!r} (a .tactile log)")
@@ -147,7 +158,10 @@ def read_tactile_log(path: str | Path) -> TactileLog:
         body = file.read(header_bytes)
     if len(body) < header_bytes:
         raise FormatError(
-            path, "header", f"file ends at byte {size} inside the {header_bytes}-byte JSON header", "a complete header"
+            path,
+            "header",
+            f"file ends at byte {size} inside the {header_bytes}-byte JSON header",
+            "a complete header",
         )
     pad_names, taxels_per_pad = _parse_header(path, body)
     dtype = record_dtype(sum(taxels_per_pad))
@@ -171,7 +185,9 @@ def read_tactile_log(path: str | Path) -> TactileLog:
     names = [f"forces[{taxel}, {axis}]" for taxel in range(forces.shape[1]) for axis in AXES]
     for start in range(0, records, CHECK_RECORDS):
         chunk = forces[start : start + CHECK_RECORDS]
-        check_finite(path, chunk.reshape(len(chunk), -1), names, _record_locator(offset, dtype.itemsize, start))
+        check_finite(
+            path, chunk.reshape(len(chunk), -1), names, _record_locator(offset, dtype.itemsize, start)
+        )
     return TactileLog(t_s=t_s, forces=forces, pad_names=pad_names, taxels_per_pad=taxels_per_pad)
 
 
@@ -214,5 +230,8 @@ def _check_layout(path: Path, pad_names: tuple[str, ...], taxels_per_pad: tuple[
         raise FormatError(path, "pad_names", f"{list(pad_names)}", "one or more unique pad names")
     if len(taxels_per_pad) != len(pad_names) or min(taxels_per_pad) < 1:
         raise FormatError(
-            path, "taxels_per_pad", f"{list(taxels_per_pad)}", f"{len(pad_names)} positive counts, one per pad"
+            path,
+            "taxels_per_pad",
+            f"{list(taxels_per_pad)}",
+            f"{len(pad_names)} positive counts, one per pad",
         )

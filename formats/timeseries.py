@@ -49,7 +49,9 @@ def read_csv_rows(path: Path) -> list[list[str]]:
     return rows
 
 
-def cell_table(path: Path, rows: Sequence[list[str]], first_line: int, n_fields: int) -> npt.NDArray[np.object_]:
+def cell_table(
+    path: Path, rows: Sequence[list[str]], first_line: int, n_fields: int
+) -> npt.NDArray[np.object_]:
     """Stack data rows into an (N, n_fields) object array of cell strings, rejecting rows of another width.
 
     ``first_line`` is the 1-based line of ``rows[0]``. A short last row is reported as a truncated file.
@@ -98,7 +100,9 @@ def parse_floats(
     return values, blank
 
 
-def parse_ints(path: Path, cells: npt.NDArray[np.object_], name: str, locate: Locate) -> npt.NDArray[np.int64]:
+def parse_ints(
+    path: Path, cells: npt.NDArray[np.object_], name: str, locate: Locate
+) -> npt.NDArray[np.int64]:
     """Parse an (N,) column of cell strings as int64, naming the first cell that is not an integer."""
     try:
         return cells.astype(np.int64)
@@ -111,8 +115,12 @@ def parse_ints(path: Path, cells: npt.NDArray[np.object_], name: str, locate: Lo
                     path, _where(locate, row, name), f'"{text}" is not an integer', "an integer"
                 ) from None
             if not INT64_MIN <= value <= INT64_MAX:
-                raise FormatError(path, _where(locate, row, name), f"{len(str(abs(value)))}-digit integer",
-                                  "an int64 integer") from None
+                raise FormatError(
+                    path,
+                    _where(locate, row, name),
+                    f"{len(str(abs(value)))}-digit integer",
+                    "an int64 integer",
+                ) from None
         raise
 
 
@@ -154,7 +162,9 @@ def require_columns(
     index: dict[str, int] = {}
     for i, name in enumerate(header):
         if name in index:
-            raise FormatError(path, f'{where}, column {i + 1} "{name}"', "duplicate column", "each column once")
+            raise FormatError(
+                path, f'{where}, column {i + 1} "{name}"', "duplicate column", "each column once"
+            )
         index[name] = i
     for name in required:
         if name not in index:
@@ -167,7 +177,9 @@ def require_choice(
 ) -> None:
     """Reject a header value (version, units, rotation type, ...) that is not one of ``choices``."""
     if value not in choices:
-        raise FormatError(path, field, f'{what} "{value}" is not supported', f"one of {_listing(list(choices))}")
+        raise FormatError(
+            path, field, f'{what} "{value}" is not supported', f"one of {_listing(list(choices))}"
+        )
 
 
 def _first_true(mask: npt.NDArray[np.bool_]) -> tuple[int, int]:

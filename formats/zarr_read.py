@@ -40,10 +40,13 @@ def check_metadata(path: Path, expected: str) -> None:
         try:
             json.loads(data.decode("utf-8"))
         except UnicodeDecodeError as error:
-            raise FormatError(path, where, f"byte {error.start} is not UTF-8", "UTF-8 JSON zarr metadata") from None
+            raise FormatError(
+                path, where, f"byte {error.start} is not UTF-8", "UTF-8 JSON zarr metadata"
+            ) from None
         except json.JSONDecodeError as error:
-            raise FormatError(path, f"{where}: line {error.lineno}", f"invalid JSON ({error.msg})",
-                              "zarr metadata") from None
+            raise FormatError(
+                path, f"{where}: line {error.lineno}", f"invalid JSON ({error.msg})", "zarr metadata"
+            ) from None
 
 
 def read_array(path: Path, array: Any, key: str, region: Any = slice(None)) -> np.ndarray:

@@ -28,7 +28,9 @@ def hold_dataset(tmp_path_factory: pytest.TempPathFactory, small_rig: Path) -> P
     from transdex.pipeline.convert import convert_sessions
 
     root = tmp_path_factory.mktemp("dataset")
-    sessions = [record_hold_session(root / f"hold-seed{seed}", small_rig, seed=seed, seconds=1.5) for seed in (0, 1)]
+    sessions = [
+        record_hold_session(root / f"hold-seed{seed}", small_rig, seed=seed, seconds=1.5) for seed in (0, 1)
+    ]
     convert_sessions(sessions, root / "hold.zarr", None, ConvertConfig())
     return root / "hold.zarr"
 

@@ -46,7 +46,7 @@ class Damage:
             damaged = bytearray(data)
             damaged[at] ^= 1 << (self.amount % 8)
         elif self.kind == "zero":
-            damaged = data[:at] + bytes(min(self.amount, len(data) - at)) + data[at + self.amount:]
+            damaged = data[:at] + bytes(min(self.amount, len(data) - at)) + data[at + self.amount :]
         elif self.kind == "non_utf8":
             damaged = data[:at] + b"\xff\xfe\xc3" + data[at:]
         elif self.kind == "nul":
@@ -58,11 +58,13 @@ class Damage:
                 damaged = data + HUGE_NUMBERS[0]
             else:
                 m = after[0]
-                damaged = data[: m.start()] + HUGE_NUMBERS[self.amount % len(HUGE_NUMBERS)] + data[m.end():]
+                damaged = data[: m.start()] + HUGE_NUMBERS[self.amount % len(HUGE_NUMBERS)] + data[m.end() :]
         file.write_bytes(bytes(damaged))
 
 
-damages = st.builds(Damage, st.sampled_from(DAMAGE_KINDS), st.floats(0.0, 1.0, exclude_max=True), st.integers(1, 64))
+damages = st.builds(
+    Damage, st.sampled_from(DAMAGE_KINDS), st.floats(0.0, 1.0, exclude_max=True), st.integers(1, 64)
+)
 
 
 @dataclass(frozen=True)
@@ -95,13 +97,27 @@ def targets(corpus: Path) -> list[Target]:
     corpus for the checkpoint commands."""
 
     def recon(member: str) -> Callable[[Path, Path], list[str]]:
-        return lambda copy, out: ["eval", "recon", "--checkpoint", str(copy / member), "--corpus", str(corpus),
-                                  "--max-samples", "1", "--no-sweep", "--json"]
+        return lambda copy, out: [
+            "eval",
+            "recon",
+            "--checkpoint",
+            str(copy / member),
+            "--corpus",
+            str(corpus),
+            "--max-samples",
+            "1",
+            "--no-sweep",
+            "--json",
+        ]
 
     session = [
-        ("session manifest (JSON)", "session.json"), ("rig profile (YAML)", "rig.yaml"),
-        ("robot CSV", "robot.csv"), ("Manus CSV", "glove.csv"), ("Motive CSV", "mocap.csv"),
-        ("tactile log", "tactile.tactile"), ("RealSense bag", "cameras/table.bag"),
+        ("session manifest (JSON)", "session.json"),
+        ("rig profile (YAML)", "rig.yaml"),
+        ("robot CSV", "robot.csv"),
+        ("Manus CSV", "glove.csv"),
+        ("Motive CSV", "mocap.csv"),
+        ("tactile log", "tactile.tactile"),
+        ("RealSense bag", "cameras/table.bag"),
     ]
     return [Target(name, "session", member, _convert) for name, member in session] + [
         Target("dataset attributes (zarr JSON)", "dataset.zarr", ".zattrs", _inspect),
@@ -128,7 +144,9 @@ def check(target: Target, fixtures: Path, damage: Damage, work: Path) -> str:
     before = _tree(copy)
     result = _runner.invoke(app, target.command(copy, out))
     if result.exception is not None and not isinstance(result.exception, SystemExit):
-        raise AssertionError(f"{target.name}, {damage}: {''.join(traceback.format_exception(result.exception))}")
+        raise AssertionError(
+            f"{target.name}, {damage}: {''.join(traceback.format_exception(result.exception))}"
+        )
     stderr = [line for line in result.stderr.splitlines() if line.strip()]
     assert "Traceback" not in result.output, (target.name, damage, result.output)
     if result.exit_code == 2 and damage.kind == "folder":

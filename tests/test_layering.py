@@ -21,11 +21,17 @@ def _imported(path: Path) -> set[str]:
     return names
 
 
-@pytest.mark.parametrize("package,forbidden", [
-    ("formats", {"torch", "pybullet", "transdex", "transdex_cli"}),
-    ("transdex", {"transdex_cli"}),
-])
+@pytest.mark.parametrize(
+    "package,forbidden",
+    [
+        ("formats", {"torch", "pybullet", "transdex", "transdex_cli"}),
+        ("transdex", {"transdex_cli"}),
+    ],
+)
 def test_no_module_imports_upwards(package: str, forbidden: set[str]):
-    offenders = {str(path.relative_to(ROOT)): sorted(_imported(path) & forbidden)
-                 for path in sorted((ROOT / package).rglob("*.py")) if _imported(path) & forbidden}
+    offenders = {
+        str(path.relative_to(ROOT)): sorted(_imported(path) & forbidden)
+        for path in sorted((ROOT / package).rglob("*.py"))
+        if _imported(path) & forbidden
+    }
     assert not offenders, offenders

@@ -34,8 +34,11 @@ def config_differences(found: Any, expected: Any) -> str:
     """The dotted fields where two configs of one type differ, as "field found X, expected Y; ..." (for errors
     that must not print two whole dataclass reprs)."""
     a, b = _flatten(config_to_dict(found)), _flatten(config_to_dict(expected))
-    return "; ".join(f"{key} {a.get(key)!r}, expected {b.get(key)!r}" for key in sorted(a.keys() | b.keys())
-                     if a.get(key) != b.get(key))
+    return "; ".join(
+        f"{key} {a.get(key)!r}, expected {b.get(key)!r}"
+        for key in sorted(a.keys() | b.keys())
+        if a.get(key) != b.get(key)
+    )
 
 
 def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -53,7 +56,9 @@ def _to_json(value: Any) -> Any:
     return value
 
 
-def config_from_dict(cls: type[T], data: Mapping[str, Any], *, prefix: str = "", require_all: bool = False) -> T:
+def config_from_dict(
+    cls: type[T], data: Mapping[str, Any], *, prefix: str = "", require_all: bool = False
+) -> T:
     """Build ``cls`` from a dict; unknown keys and wrongly typed values raise ``ConfigError``.
 
     Missing keys take the dataclass defaults, so a config file may name only what it changes; with
@@ -95,7 +100,9 @@ def _coerce(value: Any, tp: Any, field: str, require_all: bool = False) -> Any:
         raise last
     if origin is typing.Literal:
         if value not in args:
-            raise ConfigError(field, f"{value!r} is not allowed, expected one of {', '.join(map(repr, args))}")
+            raise ConfigError(
+                field, f"{value!r} is not allowed, expected one of {', '.join(map(repr, args))}"
+            )
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
@@ -134,7 +141,9 @@ def apply_overrides(config: T, overrides: Sequence[str]) -> T:
         key, sep, raw = override.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ConfigError(override, "override is not of the form field=value, expected e.g. optim.lr=1e-4")
+            raise ConfigError(
+                override, "override is not of the form field=value, expected e.g. optim.lr=1e-4"
+            )
         try:
             value = json.loads(raw)
         except json.JSONDecodeError:

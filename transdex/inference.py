@@ -53,7 +53,9 @@ class ActionChunk:
 def save_policy(path: str | Path, name: str, model: PolicyModel, step: int = 0) -> None:
     """Write a policy checkpoint: state_dict (normalizer statistics included) + registry name + config."""
     config = {"name": name, "policy": config_to_dict(model.config)}
-    save_checkpoint(path, Checkpoint(kind=POLICY_KIND, config=config, state_dict=model.state_dict(), step=step))
+    save_checkpoint(
+        path, Checkpoint(kind=POLICY_KIND, config=config, state_dict=model.state_dict(), step=step)
+    )
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[str, PolicyModel]:
@@ -69,8 +71,14 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[s
 class Policy:
     """A trained policy stepped one frame at a time; keeps the obs_T window and its encoded features."""
 
-    def __init__(self, model: PolicyModel, device: str | torch.device = "cpu", seed: int = 0,
-                 action_steps: int | None = None, cache: bool = True):
+    def __init__(
+        self,
+        model: PolicyModel,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        action_steps: int | None = None,
+        cache: bool = True,
+    ):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.seed = seed  # the sampling noise restarts from it at every reset
@@ -82,8 +90,14 @@ class Policy:
         self.reset()
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", seed: int = 0,
-                        action_steps: int | None = None, cache: bool = True) -> Policy:
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        action_steps: int | None = None,
+        cache: bool = True,
+    ) -> Policy:
         name, model = load_policy(path, device)
         logger.info("policy %s loaded from %s", name, path)
         return cls(model, device, seed, action_steps, cache)
@@ -101,7 +115,9 @@ class Policy:
         out = {}
         for key, value in frame.items():
             array = np.asarray(value)
-            tensor = torch.from_numpy(array if array.dtype == np.bool_ else array.astype(np.float32, copy=False))
+            tensor = torch.from_numpy(
+                array if array.dtype == np.bool_ else array.astype(np.float32, copy=False)
+            )
             out[key] = tensor.to(self.device)[None, None]
         return out
 
@@ -121,8 +137,10 @@ class Policy:
             if not due:
                 return None
             window = self._window(self.features)
-            features = FrameFeatures(tokens=torch.cat([f.tokens for f in window], dim=1),
-                                     state=torch.cat([f.state for f in window], dim=1))  # (1, obs_T, ...)
+            features = FrameFeatures(
+                tokens=torch.cat([f.tokens for f in window], dim=1),
+                state=torch.cat([f.state for f in window], dim=1),
+            )  # (1, obs_T, ...)
         else:
             self.first = tensors if self.first is None else self.first
             self.frames.append(tensors)
@@ -132,5 +150,9 @@ class Policy:
             obs = {key: torch.cat([f[key] for f in window], dim=1) for key in tensors}  # (1, obs_T, ...)
             features = self.model.encode_frames(obs)  # the whole window, re-encoded
         out = self.model.predict_from_features(features, self.generator)
-        return ActionChunk(arm_action=out.arm_action[0].cpu().numpy(), hand_action=out.hand_action[0].cpu().numpy(),
-                           action=out.action[0].cpu().numpy(), frame_index=self.frame_index)
+        return ActionChunk(
+            arm_action=out.arm_action[0].cpu().numpy(),
+            hand_action=out.hand_action[0].cpu().numpy(),
+            action=out.action[0].cpu().numpy(),
+            frame_index=self.frame_index,
+        )

@@ -95,7 +95,9 @@ def inspect_path(path: str | Path) -> InspectReport:
         rig = read_rig(path)
         facts = {"name": rig.name, "joints": len(rig.joint_names), "cameras": [c.name for c in rig.cameras]}
         return InspectReport("rig", path, facts)
-    raise FormatError(path, None, "not a session folder, zarr dataset or corpus, MCAP file or rig profile", "one of those")
+    raise FormatError(
+        path, None, "not a session folder, zarr dataset or corpus, MCAP file or rig profile", "one of those"
+    )
 
 
 def inspect_session(root: str | Path) -> InspectReport:
@@ -134,7 +136,9 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
         t, warnings = take.t_s, take.warnings
         body = take.rigid_bodies.get(rig.mocap.rigid_body)
         if body is None:
-            raise FormatError(entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body")
+            raise FormatError(
+                entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body"
+            )
         ranges["position_m"] = _range(body.position_m)
         ranges["visible_fraction"] = (float(np.isfinite(body.position_m[:, 0]).mean()),) * 2
     elif entry.kind == "tactile_log":
@@ -183,7 +187,10 @@ def _inspect_mcap(path: Path) -> InspectReport:
 
     summary = summarize_mcap(path)
     facts = {
-        "channels": {topic: {"schema": schema, "messages": count} for topic, (schema, count) in sorted(summary.channels.items())},
+        "channels": {
+            topic: {"schema": schema, "messages": count}
+            for topic, (schema, count) in sorted(summary.channels.items())
+        },
         "start_ns": summary.start_ns,
         "end_ns": summary.end_ns,
         "metadata": list(summary.metadata),
@@ -202,10 +209,15 @@ def _inspect_zarr(path: Path) -> InspectReport:
 
         info = validate_corpus(path)
         facts = {
-            "samples": info.layout.num_samples, "grasps": info.layout.num_grasps,
-            "variants_per_grasp": info.layout.variants_per_grasp, "input_points": info.layout.num_input_points,
-            "object_points": info.layout.num_object_points, "categories": list(info.categories),
-            "held_out_category": info.held_out_category, "seed": info.seed, "splits": info.splits,
+            "samples": info.layout.num_samples,
+            "grasps": info.layout.num_grasps,
+            "variants_per_grasp": info.layout.variants_per_grasp,
+            "input_points": info.layout.num_input_points,
+            "object_points": info.layout.num_object_points,
+            "categories": list(info.categories),
+            "held_out_category": info.held_out_category,
+            "seed": info.seed,
+            "splits": info.splits,
             "chunks_done": info.chunks_done,
         }
         return InspectReport("corpus", path, facts)
@@ -215,10 +227,15 @@ def _inspect_zarr(path: Path) -> InspectReport:
         "episodes": reader.num_episodes,
         "frames": reader.num_frames,
         "frames_per_episode": [int(lengths.min()), int(lengths.max())] if reader.num_episodes else [0, 0],
-        "tasks": {task: sum(e.task == task for e in reader.episodes) for task in sorted({e.task for e in reader.episodes})},
+        "tasks": {
+            task: sum(e.task == task for e in reader.episodes)
+            for task in sorted({e.task for e in reader.episodes})
+        },
         "successes": sum(e.success for e in reader.episodes),
         "sessions": sorted(reader.source_sessions()),
-        "keys": {key: {"shape": list(f.shape), "dtype": f.dtype} for key, f in sorted(reader.shape_meta.items())},
+        "keys": {
+            key: {"shape": list(f.shape), "dtype": f.dtype} for key, f in sorted(reader.shape_meta.items())
+        },
         "zarr_format": reader.zarr_format,
     }
     return InspectReport("dataset", path, facts)

@@ -31,7 +31,9 @@ def main_options(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
     ] = False,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log one line per stage on stderr.")] = False,
+    verbose: Annotated[
+        bool, typer.Option("--verbose", "-v", help="Log one line per stage on stderr.")
+    ] = False,
 ) -> None:
     """Visuo-tactile dexterous manipulation toolkit: recordings -> datasets -> TransDex models."""
     setup_logging(verbose)

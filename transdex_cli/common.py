@@ -114,7 +114,13 @@ def progress_bars(enabled: bool) -> Iterator[Callable[[str, float, float], None]
     if not enabled or not stderr.is_terminal:
         yield lambda name, done, total: None
         return
-    columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn()]
+    columns = [
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    ]
     with Progress(*columns, console=stderr, transient=False) as progress:
         tasks: dict[str, int] = {}
 

@@ -20,7 +20,9 @@ from transdex_cli.common import (
     usage_error,
 )
 
-app = typer.Typer(help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True)
+app = typer.Typer(
+    help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True
+)
 
 
 Device = Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1.")]
@@ -28,14 +30,26 @@ Device = Annotated[str, typer.Option(help="torch device: cpu, cuda, cuda:1.")]
 
 @app.command("recon")
 def recon(
-    checkpoint: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="checkpoint.pt of a pre-training run.")],
-    corpus: Annotated[Path, typer.Option(exists=True, file_okay=False, help="corpus.zarr from gen-pretrain.")],
-    split: Annotated[CorpusSplit, typer.Option(help="Corpus split (test: both unseen splits).")] = CorpusSplit("test"),
-    mask_ratio: Annotated[float | None, typer.Option(min=0.0, max=0.99,
-                                                     help="Patches masked; default: the model's 0.7.")] = None,
-    max_samples: Annotated[int | None, typer.Option(min=1, help="Score only the split's first N samples.")] = None,
-    sweep: Annotated[bool, typer.Option(help="Also sweep the mask ratio from 0 to 0.9 (table + plot).")] = True,
-    device: Device = "cpu", json_output: Json = False,
+    checkpoint: Annotated[
+        Path, typer.Option(exists=True, dir_okay=False, help="checkpoint.pt of a pre-training run.")
+    ],
+    corpus: Annotated[
+        Path, typer.Option(exists=True, file_okay=False, help="corpus.zarr from gen-pretrain.")
+    ],
+    split: Annotated[
+        CorpusSplit, typer.Option(help="Corpus split (test: both unseen splits).")
+    ] = CorpusSplit("test"),
+    mask_ratio: Annotated[
+        float | None, typer.Option(min=0.0, max=0.99, help="Patches masked; default: the model's 0.7.")
+    ] = None,
+    max_samples: Annotated[
+        int | None, typer.Option(min=1, help="Score only the split's first N samples.")
+    ] = None,
+    sweep: Annotated[
+        bool, typer.Option(help="Also sweep the mask ratio from 0 to 0.9 (table + plot).")
+    ] = True,
+    device: Device = "cpu",
+    json_output: Json = False,
 ) -> None:
     """Score reconstructions (CD-L2, F-score) of a corpus split; writes report.md beside the checkpoint.
 
@@ -48,30 +62,62 @@ def recon(
     from transdex.evaluation.recon import ReconEvalConfig, evaluate_recon
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        report = evaluate_recon(checkpoint, corpus, split.value, mask_ratio, config=ReconEvalConfig(max_samples=max_samples),
-                                sweep=sweep, device=device, progress=lambda done, total: bars(f"{split} samples", done, total))
+        report = evaluate_recon(
+            checkpoint,
+            corpus,
+            split.value,
+            mask_ratio,
+            config=ReconEvalConfig(max_samples=max_samples),
+            sweep=sweep,
+            device=device,
+            progress=lambda done, total: bars(f"{split} samples", done, total),
+        )
     if json_output:
         print_json(report.to_dict())
         return
-    stdout.print(f"{split}: CD-L2 {report.overall.cd_l2:.4g}, F-score {report.overall.f_score:.3f} over "
-                 f"{report.overall.count} samples at mask ratio {report.mask_ratio:.2f} -> {report.report_path}")
+    stdout.print(
+        f"{split}: CD-L2 {report.overall.cd_l2:.4g}, F-score {report.overall.f_score:.3f} over "
+        f"{report.overall.count} samples at mask ratio {report.mask_ratio:.2f} -> {report.report_path}"
+    )
 
 
 @app.command("policy")
 def policy(
     checkpoint: Annotated[Path, typer.Option(exists=True, dir_okay=False, help="policy.pt of a policy run.")],
-    dataset: Annotated[Path | None, typer.Option(exists=True, file_okay=False,
-                                                 help="Dataset zarr from convert; with --sim, default: the one trained on.")] = None,
-    split: Annotated[EpisodeSplit, typer.Option(help="Offline: val or train (the run's episodes), or all.")] = EpisodeSplit("val"),
-    sim: Annotated[Task | None, typer.Option("--sim", help="Closed loop in the simulated rig on this task.")] = None,
+    dataset: Annotated[
+        Path | None,
+        typer.Option(
+            exists=True,
+            file_okay=False,
+            help="Dataset zarr from convert; with --sim, default: the one trained on.",
+        ),
+    ] = None,
+    split: Annotated[
+        EpisodeSplit, typer.Option(help="Offline: val or train (the run's episodes), or all.")
+    ] = EpisodeSplit("val"),
+    sim: Annotated[
+        Task | None, typer.Option("--sim", help="Closed loop in the simulated rig on this task.")
+    ] = None,
     episodes: Annotated[int, typer.Option(min=1, help="--sim: episodes to run.")] = 10,
     seed: Annotated[int, typer.Option(help="--sim: seed of the first episode (episode i: seed + i).")] = 1000,
-    setting: Annotated[Setting, typer.Option(help="--sim: objects and sensing (docs/results.md).")] = Setting("seen"),
-    rrd_episodes: Annotated[int, typer.Option(min=0, help="--sim: write a Rerun recording of the first N episodes.")] = 1,
-    action_steps: Annotated[int | None, typer.Option(min=1, help="--sim: actions executed per chunk (default pred_T).")] = None,
-    time_limit: Annotated[float, typer.Option(min=1.0, help="--sim: episode length over the expert's own duration.")] = 1.5,
-    out: Annotated[Path | None, typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint).")] = None,
-    device: Device = "cpu", json_output: Json = False,
+    setting: Annotated[Setting, typer.Option(help="--sim: objects and sensing (docs/results.md).")] = Setting(
+        "seen"
+    ),
+    rrd_episodes: Annotated[
+        int, typer.Option(min=0, help="--sim: write a Rerun recording of the first N episodes.")
+    ] = 1,
+    action_steps: Annotated[
+        int | None, typer.Option(min=1, help="--sim: actions executed per chunk (default pred_T).")
+    ] = None,
+    time_limit: Annotated[
+        float, typer.Option(min=1.0, help="--sim: episode length over the expert's own duration.")
+    ] = 1.5,
+    out: Annotated[
+        Path | None,
+        typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint)."),
+    ] = None,
+    device: Device = "cpu",
+    json_output: Json = False,
 ) -> None:
     """Score a policy offline against the recorded actions, or closed loop in the simulated rig (--sim).
 
@@ -89,38 +135,83 @@ def policy(
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
     """
     if sim is not None:
-        _closed_loop(checkpoint, dataset, sim.value, episodes, seed, setting.value, rrd_episodes, action_steps, time_limit,
-                     out, device, json_output)
+        _closed_loop(
+            checkpoint,
+            dataset,
+            sim.value,
+            episodes,
+            seed,
+            setting.value,
+            rrd_episodes,
+            action_steps,
+            time_limit,
+            out,
+            device,
+            json_output,
+        )
         return
     if dataset is None:
         raise usage_error("--dataset", "required without --sim")
     from transdex.evaluation.policy_offline import evaluate_policy_offline
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        report = evaluate_policy_offline(checkpoint, dataset, split.value, device=device,
-                                         progress=lambda done, total: bars(f"{split} windows", done, total))
+        report = evaluate_policy_offline(
+            checkpoint,
+            dataset,
+            split.value,
+            device=device,
+            progress=lambda done, total: bars(f"{split} windows", done, total),
+        )
     if json_output:
         print_json(report.to_dict())
         return
     o = report.overall
-    stdout.print(f"{report.policy} on {split} ({report.num_samples} windows): arm {o.arm_position_mm:.1f} mm, "
-                 f"{o.arm_rotation_deg:.2f} deg; hand {o.hand_joint_deg:.2f} deg -> {report.report_path}")
+    stdout.print(
+        f"{report.policy} on {split} ({report.num_samples} windows): arm {o.arm_position_mm:.1f} mm, "
+        f"{o.arm_rotation_deg:.2f} deg; hand {o.hand_joint_deg:.2f} deg -> {report.report_path}"
+    )
 
 
-def _closed_loop(checkpoint: Path, dataset: Path | None, task: str, episodes: int, seed: int, setting: str,
-                 rrd_episodes: int, action_steps: int | None, time_limit: float, out: Path | None, device: str,
-                 json_output: bool) -> None:
+def _closed_loop(
+    checkpoint: Path,
+    dataset: Path | None,
+    task: str,
+    episodes: int,
+    seed: int,
+    setting: str,
+    rrd_episodes: int,
+    action_steps: int | None,
+    time_limit: float,
+    out: Path | None,
+    device: str,
+    json_output: bool,
+) -> None:
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        config = ClosedLoopConfig(task=task, episodes=episodes, seed=seed, setting=setting, rrd_episodes=rrd_episodes,
-                                  action_steps=action_steps, time_limit=time_limit)
-        report = evaluate_closed_loop(checkpoint, config, dataset, out, device=device,
-                                      progress=lambda done, total: bars(f"{task} episodes", done, total))
+        config = ClosedLoopConfig(
+            task=task,
+            episodes=episodes,
+            seed=seed,
+            setting=setting,
+            rrd_episodes=rrd_episodes,
+            action_steps=action_steps,
+            time_limit=time_limit,
+        )
+        report = evaluate_closed_loop(
+            checkpoint,
+            config,
+            dataset,
+            out,
+            device=device,
+            progress=lambda done, total: bars(f"{task} episodes", done, total),
+        )
     if json_output:
         print_json(report.to_dict())
         return
     low, high = report.success_ci95
     modes = ", ".join(f"{k} {v}" for k, v in report.failure_modes.items()) or "none"
-    stdout.print(f"{report.policy} on {task} ({setting}): {report.success_rate:.0%} success over {episodes} episodes "
-                 f"(95% CI {low:.0%}-{high:.0%}); failures: {modes}; {report.wall_s:.0f} s -> {report.report_path}")
+    stdout.print(
+        f"{report.policy} on {task} ({setting}): {report.success_rate:.0%} success over {episodes} episodes "
+        f"(95% CI {low:.0%}-{high:.0%}); failures: {modes}; {report.wall_s:.0f} s -> {report.report_path}"
+    )

@@ -12,7 +12,12 @@ from transdex_cli.common import Json, print_json, reported_errors, stdout
 
 
 def inspect(
-    path: Annotated[Path, typer.Argument(exists=True, help="A session folder, a dataset or corpus .zarr, an .mcap file or a rig .yaml.")],
+    path: Annotated[
+        Path,
+        typer.Argument(
+            exists=True, help="A session folder, a dataset or corpus .zarr, an .mcap file or a rig .yaml."
+        ),
+    ],
     json_output: Json = False,
 ) -> None:
     """Validate PATH and print a summary: per stream for a session (rate, duration, gaps, ranges).
@@ -38,8 +43,15 @@ def inspect(
     streams = Table("stream", "kind", "frames", "rate Hz (nominal)", "start s", "duration s", "gaps")
     ranges = Table("stream", "quantity", "min", "max")
     for s in report.streams:
-        streams.add_row(s.name, s.kind, str(s.frames), f"{s.rate_hz:.1f} ({s.nominal_rate_hz:g})", f"{s.start_s:.3f}",
-                        f"{s.duration_s:.2f}", str(len(s.gaps)))
+        streams.add_row(
+            s.name,
+            s.kind,
+            str(s.frames),
+            f"{s.rate_hz:.1f} ({s.nominal_rate_hz:g})",
+            f"{s.start_s:.3f}",
+            f"{s.duration_s:.2f}",
+            str(len(s.gaps)),
+        )
         for quantity, (lo, hi) in s.ranges.items():
             ranges.add_row(s.name, quantity, f"{lo:.4g}", f"{hi:.4g}")
     stdout.print(streams)

@@ -9,21 +9,39 @@ import typer
 
 from transdex_cli.common import Json, Task, print_json, progress_bars, reported_errors, stdout
 
-app = typer.Typer(help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True)
+app = typer.Typer(
+    help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True
+)
 
 
 @app.command("record")
 def record(
     task: Annotated[Task, typer.Option(help="The scripted expert's task.")],
-    out: Annotated[Path, typer.Option(file_okay=False, help="Session folder to write (replaced if it exists).")],
+    out: Annotated[
+        Path, typer.Option(file_okay=False, help="Session folder to write (replaced if it exists).")
+    ],
     seed: Annotated[int, typer.Option(help="Seed of the object, pose, timing and every sensor's noise.")] = 0,
-    seconds: Annotated[float | None, typer.Option(min=0.1, help="Sim time to record; default: the expert's duration.")] = None,
-    camera_rate: Annotated[float | None, typer.Option(min=0.1, help="Camera rate (Hz); default: the rig's 30 Hz.")] = None,
-    rig: Annotated[Path | None, typer.Option(exists=True, dir_okay=False, help="Rig profile; default: the shipped rig.")] = None,
-    bag_compression: Annotated[str, typer.Option(help="Camera bag chunk compression: lz4, bz2 or none.")] = "lz4",
-    perturb: Annotated[float, typer.Option(min=0.0, help="DART recoveries: std (m) of a smooth offset pushed onto the "
-                                                         "executed EE position; the expert's commands are recorded. "
-                                                         "Simulation only.")] = 0.0,
+    seconds: Annotated[
+        float | None, typer.Option(min=0.1, help="Sim time to record; default: the expert's duration.")
+    ] = None,
+    camera_rate: Annotated[
+        float | None, typer.Option(min=0.1, help="Camera rate (Hz); default: the rig's 30 Hz.")
+    ] = None,
+    rig: Annotated[
+        Path | None, typer.Option(exists=True, dir_okay=False, help="Rig profile; default: the shipped rig.")
+    ] = None,
+    bag_compression: Annotated[
+        str, typer.Option(help="Camera bag chunk compression: lz4, bz2 or none.")
+    ] = "lz4",
+    perturb: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="DART recoveries: std (m) of a smooth offset pushed onto the "
+            "executed EE position; the expert's commands are recorded. "
+            "Simulation only.",
+        ),
+    ] = 0.0,
     json_output: Json = False,
 ) -> None:
     """Record one session of a scripted expert in raw session format v1.
@@ -40,17 +58,28 @@ def record(
     from transdex.sim.recorder import RecordConfig, record_session
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        summary = record_session(task.value, out, seed, RecordConfig(
-            seconds=seconds, camera_rate_hz=camera_rate, bag_compression=None if bag_compression == "none" else bag_compression,
-            perturbation=PerturbationConfig(position_std_m=perturb) if perturb > 0 else None), rig,
-                                 progress=lambda t, total: progress(f"{task} seed {seed} (sim s)", round(t, 1), total))
+        summary = record_session(
+            task.value,
+            out,
+            seed,
+            RecordConfig(
+                seconds=seconds,
+                camera_rate_hz=camera_rate,
+                bag_compression=None if bag_compression == "none" else bag_compression,
+                perturbation=PerturbationConfig(position_std_m=perturb) if perturb > 0 else None,
+            ),
+            rig,
+            progress=lambda t, total: progress(f"{task} seed {seed} (sim s)", round(t, 1), total),
+        )
     result = summary.to_dict()
     if json_output:
         print_json(result)
         return
     verdict = "success" if summary.outcome.success else f"failure ({summary.outcome.reason})"
-    stdout.print(f"recorded {task} seed {seed} -> {summary.session_dir}: {verdict}, {summary.sim_seconds:.1f} sim s "
-                 f"in {summary.wall_seconds:.1f} s")
+    stdout.print(
+        f"recorded {task} seed {seed} -> {summary.session_dir}: {verdict}, {summary.sim_seconds:.1f} sim s "
+        f"in {summary.wall_seconds:.1f} s"
+    )
 
 
 @app.command("experts")
@@ -68,9 +97,14 @@ def experts(
     from transdex.sim.recorder import evaluate_experts
 
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
-        report = evaluate_experts(task.value, seeds, lambda done, total: progress(f"{task} seeds", done, total))
+        report = evaluate_experts(
+            task.value, seeds, lambda done, total: progress(f"{task} seeds", done, total)
+        )
     if json_output:
         print_json(report.to_dict())
         return
     reasons = sorted({o.reason for o in report.outcomes if not o.success})
-    stdout.print(f"{task}: {report.successes}/{seeds} successes" + (f" (failures: {', '.join(reasons)})" if reasons else ""))
+    stdout.print(
+        f"{task}: {report.successes}/{seeds} successes"
+        + (f" (failures: {', '.join(reasons)})" if reasons else "")
+    )

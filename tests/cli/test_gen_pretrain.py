@@ -14,7 +14,10 @@ runner = CliRunner()
 
 def test_gen_pretrain_then_inspect(tmp_path: Path):
     corpus = tmp_path / "corpus.zarr"
-    result = runner.invoke(app, ["gen-pretrain", "--out", str(corpus), "--num-grasps", "2", "--variants-per-grasp", "2", "--json"])
+    result = runner.invoke(
+        app,
+        ["gen-pretrain", "--out", str(corpus), "--num-grasps", "2", "--variants-per-grasp", "2", "--json"],
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
     assert summary["accepted_grasps"] == 2 and summary["samples_written"] == 4
@@ -33,7 +36,17 @@ def test_existing_shard_needs_resume(tmp_path: Path):
 
 def test_depth_view_corpus_validates(tmp_path: Path):
     corpus = tmp_path / "corpus.zarr"
-    args = ["gen-pretrain", "--out", str(corpus), "--num-grasps", "1", "--variants-per-grasp", "2", "--depth-view", "--json"]
+    args = [
+        "gen-pretrain",
+        "--out",
+        str(corpus),
+        "--num-grasps",
+        "1",
+        "--variants-per-grasp",
+        "2",
+        "--depth-view",
+        "--json",
+    ]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     assert json.loads(result.output)["samples_written"] == 2

@@ -86,9 +86,15 @@ def test_round_trip_of_a_written_episode(tmp_path: Path):
         (root / folder).mkdir(parents=True)
     joints = rng.uniform(-1, 1, (2, 7))
     hand = rng.uniform(0, 1, (2, 16))
-    np.savez(root / "meta.npz", timestamp=np.array([5.0, 5.1]), robot_arm_joint=joints, hand_joint=hand,
-             end_state_pose=rng.uniform(-1, 1, (2, 6)), end_target_pose=rng.uniform(-1, 1, (2, 6)),
-             success=np.array(False))
+    np.savez(
+        root / "meta.npz",
+        timestamp=np.array([5.0, 5.1]),
+        robot_arm_joint=joints,
+        hand_joint=hand,
+        end_state_pose=rng.uniform(-1, 1, (2, 6)),
+        end_target_pose=rng.uniform(-1, 1, (2, 6)),
+        success=np.array(False),
+    )
     forces = rng.uniform(FORCE_RANGES_N[:, 0], FORCE_RANGES_N[:, 1], (2, 22, 30, 3))
     clouds = rng.uniform(-1, 1, (2, 20, 3))
     for t in range(2):
@@ -113,33 +119,43 @@ def test_force_encoding_round_trips_within_half_a_level():
 
 def test_checksum_changes_with_any_frame_file(episode_dir: Path):
     before = authors_episode_checksum(episode_dir)
-    assert before == authors_episode_checksum(FIXTURE), "the checksum covers content and names, not the location"
+    assert before == authors_episode_checksum(FIXTURE), (
+        "the checksum covers content and names, not the location"
+    )
     _write_png(episode_dir / "tactile_image" / "0001.png", np.zeros((22, 30, 3), np.uint8))
     assert authors_episode_checksum(episode_dir) != before
 
 
 def test_rejects_a_folder_without_meta(tmp_path: Path):
     assert not is_authors_episode(tmp_path)
-    assert _message(tmp_path) == (f"{tmp_path.name}: no meta.npz, expected an authors' episode folder "
-                                  "(meta.npz, point_cloud/, point_cloud2/, tactile_image/)")
+    assert _message(tmp_path) == (
+        f"{tmp_path.name}: no meta.npz, expected an authors' episode folder "
+        "(meta.npz, point_cloud/, point_cloud2/, tactile_image/)"
+    )
 
 
 def test_rejects_a_missing_meta_key(episode_dir: Path):
     _rewrite_meta(episode_dir, end_target_pose=None)
-    assert _message(episode_dir) == ("meta.npz: end_target_pose: missing, expected keys timestamp, robot_arm_joint, "
-                                     "end_state_pose, end_target_pose")
+    assert _message(episode_dir) == (
+        "meta.npz: end_target_pose: missing, expected keys timestamp, robot_arm_joint, "
+        "end_state_pose, end_target_pose"
+    )
 
 
 def test_rejects_a_pose_of_the_wrong_shape(episode_dir: Path):
     _rewrite_meta(episode_dir, end_state_pose=np.zeros((3, 5)))
-    assert _message(episode_dir) == ("meta.npz: end_state_pose: shape (3, 5), expected (3, 6) position + rotation "
-                                     "vector or (3, 7) position + quaternion xyzw")
+    assert _message(episode_dir) == (
+        "meta.npz: end_state_pose: shape (3, 5), expected (3, 6) position + rotation "
+        "vector or (3, 7) position + quaternion xyzw"
+    )
 
 
 def test_rejects_arm_joints_without_hand_joints(episode_dir: Path):
     _rewrite_meta(episode_dir, robot_arm_joint=np.zeros((3, 7)))
-    assert _message(episode_dir) == ("meta.npz: robot_arm_joint: shape (3, 7) holds the arm joints only and there is no "
-                                     "'hand_joint' key, expected (3, 23) arm + hand joints, or a (3, 16) 'hand_joint' key")
+    assert _message(episode_dir) == (
+        "meta.npz: robot_arm_joint: shape (3, 7) holds the arm joints only and there is no "
+        "'hand_joint' key, expected (3, 23) arm + hand joints, or a (3, 16) 'hand_joint' key"
+    )
 
 
 def test_rejects_a_quaternion_that_is_not_unit(episode_dir: Path):
@@ -153,7 +169,10 @@ def test_rejects_nan(episode_dir: Path):
     joints = _meta(episode_dir)["robot_arm_joint"].copy()
     joints[1, 3] = np.nan
     _rewrite_meta(episode_dir, robot_arm_joint=joints)
-    assert _message(episode_dir) == "meta.npz: robot_arm_joint: non-finite value nan at index (1, 3), expected finite values"
+    assert (
+        _message(episode_dir)
+        == "meta.npz: robot_arm_joint: non-finite value nan at index (1, 3), expected finite values"
+    )
 
 
 def test_rejects_timestamps_out_of_order(episode_dir: Path):
@@ -163,25 +182,32 @@ def test_rejects_timestamps_out_of_order(episode_dir: Path):
 
 def test_rejects_pickled_arrays(episode_dir: Path):
     _rewrite_meta(episode_dir, timestamp=np.array([{"t": 0}, {"t": 1}, {"t": 2}], dtype=object))
-    assert _message(episode_dir) == ("meta.npz: cannot be read (Object arrays cannot be loaded when allow_pickle=False), "
-                                     "expected a numpy .npz archive without pickled objects")
+    assert _message(episode_dir) == (
+        "meta.npz: cannot be read (Object arrays cannot be loaded when allow_pickle=False), "
+        "expected a numpy .npz archive without pickled objects"
+    )
 
 
 def test_rejects_a_frame_count_mismatch(episode_dir: Path):
     (episode_dir / "point_cloud2" / "0002.pcd").unlink()
-    assert _message(episode_dir) == "ep000: point_cloud2/: 2 .pcd files, expected 3, one per meta.npz timestamp"
+    assert (
+        _message(episode_dir) == "ep000: point_cloud2/: 2 .pcd files, expected 3, one per meta.npz timestamp"
+    )
 
 
 def test_rejects_frame_numbers_that_differ_between_folders(episode_dir: Path):
     (episode_dir / "tactile_image" / "0002.png").rename(episode_dir / "tactile_image" / "0003.png")
-    assert _message(episode_dir) == ("ep000: tactile_image/0003.png: frame 3, expected frame 2 as in point_cloud/ "
-                                     "(the same frame numbers in every folder)")
+    assert _message(episode_dir) == (
+        "ep000: tactile_image/0003.png: frame 3, expected frame 2 as in point_cloud/ "
+        "(the same frame numbers in every folder)"
+    )
 
 
 def test_rejects_an_unreadable_pcd(episode_dir: Path):
     (episode_dir / "point_cloud" / "0001.pcd").write_text("not a point cloud\n")
-    assert _message(episode_dir) == ("ep000: point_cloud/0001.pcd: cannot be read as a PCD file, "
-                                     "expected a PCD point cloud (open3d)")
+    assert _message(episode_dir) == (
+        "ep000: point_cloud/0001.pcd: cannot be read as a PCD file, expected a PCD point cloud (open3d)"
+    )
 
 
 def test_rejects_an_empty_pcd(episode_dir: Path):
@@ -194,19 +220,24 @@ def test_rejects_an_empty_pcd(episode_dir: Path):
 
 def test_rejects_a_global_cloud_without_colours(episode_dir: Path):
     _write_cloud(episode_dir / "point_cloud" / "0002.pcd", np.zeros((4, 3)))
-    assert _message(episode_dir) == ("ep000: point_cloud/0002.pcd: no colours, expected xyz + rgb "
-                                     "(the tactile points coloured pure red)")
+    assert _message(episode_dir) == (
+        "ep000: point_cloud/0002.pcd: no colours, expected xyz + rgb (the tactile points coloured pure red)"
+    )
 
 
 def test_rejects_a_png_of_the_wrong_size(episode_dir: Path):
     _write_png(episode_dir / "tactile_image" / "0001.png", np.zeros((22, 31, 3), np.uint8))
-    assert _message(episode_dir) == ("ep000: tactile_image/0001.png: shape (22, 31, 3), expected (22, 30, 3) "
-                                     "(rows, columns, Fx Fy Fz)")
+    assert _message(episode_dir) == (
+        "ep000: tactile_image/0001.png: shape (22, 31, 3), expected (22, 30, 3) (rows, columns, Fx Fy Fz)"
+    )
 
 
 def test_rejects_mixed_png_depths(episode_dir: Path):
     _write_png(episode_dir / "tactile_image" / "0002.png", np.zeros((22, 30, 3), np.uint16))
-    assert _message(episode_dir) == "ep000: tactile_image/0002.png: 16-bit, expected 8-bit as tactile_image/0000.png"
+    assert (
+        _message(episode_dir)
+        == "ep000: tactile_image/0002.png: 16-bit, expected 8-bit as tactile_image/0000.png"
+    )
 
 
 @pytest.mark.parametrize("shape", ["column", "row"])
@@ -219,5 +250,7 @@ def test_accepts_a_timestamp_the_authors_loader_flattens(episode_dir: Path, shap
 def test_rejects_a_timestamp_of_two_long_axes(episode_dir: Path):
     timestamp = _meta(episode_dir)["timestamp"]
     _rewrite_meta(episode_dir, timestamp=np.stack([timestamp, timestamp], axis=1))
-    assert _message(episode_dir) == (f"meta.npz: timestamp: shape ({len(timestamp)}, 2), "
-                                     "expected (T,), (T, 1) or (1, T) with T >= 1, seconds")
+    assert _message(episode_dir) == (
+        f"meta.npz: timestamp: shape ({len(timestamp)}, 2), "
+        "expected (T,), (T, 1) or (1, T) with T >= 1, seconds"
+    )

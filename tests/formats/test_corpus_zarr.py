@@ -19,14 +19,26 @@ from formats.corpus_zarr import (
 )
 from formats.errors import FormatError
 
-LAYOUT = CorpusLayout(num_grasps=3, variants_per_grasp=2, chunk_grasps=2, num_input_points=8, num_object_points=4)
+LAYOUT = CorpusLayout(
+    num_grasps=3, variants_per_grasp=2, chunk_grasps=2, num_input_points=8, num_object_points=4
+)
 
 
 def _meta(**changes):
-    meta = {"format_version": 1, "categories": ["cup", "vase"], "held_out_category": "vase", "num_samples": 6,
-            "num_grasps": 3, "variants_per_grasp": 2, "chunk_grasps": 2, "num_input_points": 8,
-            "num_object_points": 4, "seed": 0, "config": {"a": 1},
-            "splits": {"train": 4, "val": 0, "test_unseen_shapes": 0, "test_unseen_category": 2}}
+    meta = {
+        "format_version": 1,
+        "categories": ["cup", "vase"],
+        "held_out_category": "vase",
+        "num_samples": 6,
+        "num_grasps": 3,
+        "variants_per_grasp": 2,
+        "chunk_grasps": 2,
+        "num_input_points": 8,
+        "num_object_points": 4,
+        "seed": 0,
+        "config": {"a": 1},
+        "splits": {"train": 4, "val": 0, "test_unseen_shapes": 0, "test_unseen_category": 2},
+    }
     meta.update(changes)
     return meta
 
@@ -37,10 +49,15 @@ def _chunk(chunk: int) -> dict[str, np.ndarray]:
     labels = np.zeros((rows, 8), bool)
     labels[:, :4] = True
     category = np.array([1 if g == 2 else 0 for g in grasps for _ in range(2)], np.int16)
-    return {"input_points": np.full((rows, 8, 3), 0.1 * chunk, np.float32), "input_is_object": labels,
-            "object_points": np.zeros((rows, 4, 3), np.float32), "category": category,
-            "shape_index": np.zeros(rows, np.int32), "split": np.where(category == 1, 3, 0).astype(np.uint8),
-            "grasp_index": np.repeat(np.array(list(grasps), np.int64), 2)}
+    return {
+        "input_points": np.full((rows, 8, 3), 0.1 * chunk, np.float32),
+        "input_is_object": labels,
+        "object_points": np.zeros((rows, 4, 3), np.float32),
+        "category": category,
+        "shape_index": np.zeros(rows, np.int32),
+        "split": np.where(category == 1, 3, 0).astype(np.uint8),
+        "grasp_index": np.repeat(np.array(list(grasps), np.int64), 2),
+    }
 
 
 @pytest.fixture
@@ -66,8 +83,10 @@ def test_joining_needs_the_same_metadata(corpus):
     assert create_corpus(corpus, LAYOUT, _meta()) is False
     with pytest.raises(FormatError) as error:
         create_corpus(corpus, LAYOUT, _meta(seed=1))
-    assert str(error.value) == ("corpus.zarr: attrs.transdex_corpus.seed: 0 differs from this run's, "
-                                "expected the same seed, grasp count and config to continue a corpus")
+    assert str(error.value) == (
+        "corpus.zarr: attrs.transdex_corpus.seed: 0 differs from this run's, "
+        "expected the same seed, grasp count and config to continue a corpus"
+    )
 
 
 def test_missing_chunks_are_reported(tmp_path):
@@ -77,8 +96,10 @@ def test_missing_chunks_are_reported(tmp_path):
     assert done_chunks(path, LAYOUT).tolist() == [True, False]
     with pytest.raises(FormatError) as error:
         validate_corpus(path)
-    assert str(error.value) == ("corpus.zarr: progress/chunk_done: 1 of 2 chunks not written (first missing grasps "
-                                "2-2), expected every chunk written (continue with --resume)")
+    assert str(error.value) == (
+        "corpus.zarr: progress/chunk_done: 1 of 2 chunks not written (first missing grasps "
+        "2-2), expected every chunk written (continue with --resume)"
+    )
     assert validate_corpus(path, require_complete=False).missing_grasps == ((2, 3),)
 
 
@@ -86,22 +107,38 @@ def _rewrite(path: Path, name: str, value) -> None:
     zarr.open_array(path / "samples" / name, mode="r+", zarr_format=2)[:] = value
 
 
-@pytest.mark.parametrize("fault, message", [
-    ("truncated", "corpus.zarr: samples/object_points: missing, expected a float32 array"),
-    ("nan", "corpus.zarr: samples/input_points: sample 1 is not finite, expected finite coordinates"),
-    ("labels", "corpus.zarr: samples/input_is_object: sample 0 has points of one kind only, "
-               "expected hand and object points in every sample"),
-    ("split", "corpus.zarr: samples/split: sample 0 split 3 for category 0, expected split 3 exactly on the "
-              "held-out category"),
-    ("grasp", "corpus.zarr: samples/grasp_index: sample 1 has grasp 1, expected 0 (sample // variants_per_grasp)"),
-    ("version", "corpus.zarr: attrs.transdex_corpus.format_version: 2, expected 1"),
-    ("count", "corpus.zarr: attrs.transdex_corpus.num_samples: 7, expected 6 (num_grasps x variants_per_grasp)"),
-    ("not_zarr", "corpus.zarr: not a zarr v2 group, expected a corpus.zarr folder"),
-])
+@pytest.mark.parametrize(
+    "fault, message",
+    [
+        ("truncated", "corpus.zarr: samples/object_points: missing, expected a float32 array"),
+        ("nan", "corpus.zarr: samples/input_points: sample 1 is not finite, expected finite coordinates"),
+        (
+            "labels",
+            "corpus.zarr: samples/input_is_object: sample 0 has points of one kind only, "
+            "expected hand and object points in every sample",
+        ),
+        (
+            "split",
+            "corpus.zarr: samples/split: sample 0 split 3 for category 0, expected split 3 exactly on the "
+            "held-out category",
+        ),
+        (
+            "grasp",
+            "corpus.zarr: samples/grasp_index: sample 1 has grasp 1, expected 0 (sample // variants_per_grasp)",
+        ),
+        ("version", "corpus.zarr: attrs.transdex_corpus.format_version: 2, expected 1"),
+        (
+            "count",
+            "corpus.zarr: attrs.transdex_corpus.num_samples: 7, expected 6 (num_grasps x variants_per_grasp)",
+        ),
+        ("not_zarr", "corpus.zarr: not a zarr v2 group, expected a corpus.zarr folder"),
+    ],
+)
 def test_each_fault_has_its_one_line_message(corpus, fault, message):
     root = zarr.open_group(corpus, mode="r+", zarr_format=2)
     if fault == "truncated":
         import shutil
+
         shutil.rmtree(corpus / "samples" / "object_points")
     elif fault == "nan":
         points = root["samples/input_points"][:]

@@ -28,15 +28,21 @@ CHUNK_FRAMES = 4
 
 def _episode(seed: int, num_frames: int) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
-    return {key: rng.normal(size=(num_frames, *shape)).astype(dtype) for key, (shape, dtype) in SHAPE_META.items()}
+    return {
+        key: rng.normal(size=(num_frames, *shape)).astype(dtype) for key, (shape, dtype) in SHAPE_META.items()
+    }
 
 
 def _info(index: int) -> EpisodeInfo:
-    return EpisodeInfo(f"session_{index:02d}", "pour", index % 2 == 0, f"sha256:{index:064x}", {"operator": "a"})
+    return EpisodeInfo(
+        f"session_{index:02d}", "pour", index % 2 == 0, f"sha256:{index:064x}", {"operator": "a"}
+    )
 
 
 def _write(path: Path, episodes: list[dict[str, np.ndarray]], zarr_format: int = 2) -> Path:
-    with DatasetWriter.create(path, SHAPE_META, RIG, zarr_format=zarr_format, chunk_frames=CHUNK_FRAMES) as writer:
+    with DatasetWriter.create(
+        path, SHAPE_META, RIG, zarr_format=zarr_format, chunk_frames=CHUNK_FRAMES
+    ) as writer:
         for index, episode in enumerate(episodes):
             writer.add_episode(episode, _info(index))
     return path
@@ -44,8 +50,11 @@ def _write(path: Path, episodes: list[dict[str, np.ndarray]], zarr_format: int =
 
 def _files(root: Path) -> dict[str, tuple[int, str]]:
     """Every file under ``root``: relative path -> (inode, sha256 of the bytes)."""
-    return {str(p.relative_to(root)): (p.stat().st_ino, hashlib.sha256(p.read_bytes()).hexdigest())
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.stat().st_ino, hashlib.sha256(p.read_bytes()).hexdigest())
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def _siblings(path: Path) -> list[str]:
@@ -79,7 +88,10 @@ def test_reader_exposes_metadata_and_episodes(tmp_path, two_episodes):
     assert reader.episodes == [_info(0), _info(1)]
     assert reader.rig_document == RIG
     assert reader.shape_meta[STATE] == Feature((22,), "float32")
-    assert reader.source_sessions() == {"session_00": _info(0).source_checksum, "session_01": _info(1).source_checksum}
+    assert reader.source_sessions() == {
+        "session_00": _info(0).source_checksum,
+        "session_01": _info(1).source_checksum,
+    }
     np.testing.assert_array_equal(reader.get_episode(1, keys=[STATE])[STATE], two_episodes[1][STATE])
     assert list(reader.get_episode(0)) == sorted(SHAPE_META)
     cloud = np.concatenate([e[GLOBAL_CLOUD_ZARR] for e in two_episodes]).reshape(-1, 6).astype(np.float64)
@@ -134,8 +146,9 @@ def test_append_adds_episodes_keeps_old_data_and_links_sealed_chunks(tmp_path, t
     assert _siblings(path) == []
     # Appending gives the very bytes of writing all three episodes at once.
     direct = _write(tmp_path / "direct" / "demo.zarr", [*two_episodes, _episode(2, 6)], zarr_format)
-    assert {name: digest for name, (_, digest) in _files(path).items()} == \
-        {name: digest for name, (_, digest) in _files(direct).items()}
+    assert {name: digest for name, (_, digest) in _files(path).items()} == {
+        name: digest for name, (_, digest) in _files(direct).items()
+    }
 
 
 def test_failed_append_leaves_the_original_identical(tmp_path, two_episodes):
@@ -178,7 +191,10 @@ def test_append_refuses_while_another_live_writer_stages(tmp_path, two_episodes)
     live.mkdir()
     with pytest.raises(FormatError) as error:
         DatasetWriter.append_to(path)
-    assert str(error.value) == f"demo.zarr: {live.name} belongs to running process {os.getppid()}, expected one writer at a time"
+    assert (
+        str(error.value)
+        == f"demo.zarr: {live.name} belongs to running process {os.getppid()}, expected one writer at a time"
+    )
     assert live.is_dir()
 
 
@@ -188,8 +204,10 @@ def test_an_interrupted_swap_is_reported_not_guessed(tmp_path, two_episodes):
     path.rename(tmp_path / f".demo.zarr.old-{dead_pid}")
     with pytest.raises(FormatError) as error:
         DatasetWriter.append_to(path)
-    assert str(error.value) == (f"demo.zarr: missing, but .demo.zarr.old-{dead_pid} holds it from before an "
-                                f"interrupted append, expected renaming .demo.zarr.old-{dead_pid} back to demo.zarr")
+    assert str(error.value) == (
+        f"demo.zarr: missing, but .demo.zarr.old-{dead_pid} holds it from before an "
+        f"interrupted append, expected renaming .demo.zarr.old-{dead_pid} back to demo.zarr"
+    )
 
 
 def test_units_and_frames_round_trip(tmp_path):
@@ -228,16 +246,28 @@ def _frame(**changes: np.ndarray) -> dict[str, np.ndarray]:
     return frame
 
 
-@pytest.mark.parametrize(("frame", "message"), [
-    ({k: v for k, v in _frame().items() if k != STATE},
-     "episode 0, frame 1: missing key 'state', expected the keys action, force_image, point_cloud, state"),
-    (_frame(img=np.zeros(3)),
-     "episode 0, frame 1: unknown key 'img', expected only the keys action, force_image, point_cloud, state"),
-    (_frame(state=np.zeros(21, np.float32)), "episode 0, frame 1, 'state': shape (21,), expected (22,)"),
-    (_frame(state=np.zeros(22, np.float64)), "episode 0, frame 1, 'state': dtype float64, expected float32"),
-    (_frame(point_cloud=np.where(np.eye(16, 6, k=2, dtype=bool), np.nan, 0).astype(np.float32)),
-     "episode 0, frame 1, 'point_cloud': non-finite value nan at index (0, 2), expected finite values"),
-])
+@pytest.mark.parametrize(
+    ("frame", "message"),
+    [
+        (
+            {k: v for k, v in _frame().items() if k != STATE},
+            "episode 0, frame 1: missing key 'state', expected the keys action, force_image, point_cloud, state",
+        ),
+        (
+            _frame(img=np.zeros(3)),
+            "episode 0, frame 1: unknown key 'img', expected only the keys action, force_image, point_cloud, state",
+        ),
+        (_frame(state=np.zeros(21, np.float32)), "episode 0, frame 1, 'state': shape (21,), expected (22,)"),
+        (
+            _frame(state=np.zeros(22, np.float64)),
+            "episode 0, frame 1, 'state': dtype float64, expected float32",
+        ),
+        (
+            _frame(point_cloud=np.where(np.eye(16, 6, k=2, dtype=bool), np.nan, 0).astype(np.float32)),
+            "episode 0, frame 1, 'point_cloud': non-finite value nan at index (0, 2), expected finite values",
+        ),
+    ],
+)
 def test_add_frame_rejects(tmp_path, frame, message):
     writer = DatasetWriter.create(tmp_path / "demo.zarr", SHAPE_META, RIG)
     writer.add_frame(_frame())
@@ -262,7 +292,10 @@ def test_finalize_rejects_unsaved_frames(tmp_path):
     writer.add_frame(_frame())
     with pytest.raises(FormatError) as error:
         writer.finalize()
-    assert str(error.value) == "demo.zarr: episode 0: 1 frames added but not saved, expected save_episode() before finalize()"
+    assert (
+        str(error.value)
+        == "demo.zarr: episode 0: 1 frames added but not saved, expected save_episode() before finalize()"
+    )
     writer.abort()
 
 
@@ -270,7 +303,10 @@ def test_create_rejects_an_existing_path(tmp_path, two_episodes):
     path = _write(tmp_path / "demo.zarr", two_episodes)
     with pytest.raises(FormatError) as error:
         DatasetWriter.create(path, SHAPE_META, RIG)
-    assert str(error.value) == "demo.zarr: already exists, expected a new path (DatasetWriter.append_to adds episodes)"
+    assert (
+        str(error.value)
+        == "demo.zarr: already exists, expected a new path (DatasetWriter.append_to adds episodes)"
+    )
 
 
 def _tamper_lengths(root: zarr.Group) -> None:
@@ -293,13 +329,19 @@ def _tamper_undeclared_array(root: zarr.Group) -> None:
     root["data"].create_array("img", shape=(12, 2), dtype="uint8")
 
 
-@pytest.mark.parametrize(("tamper", "message"), [
-    (_tamper_lengths, "data/state: length 11, expected 12 (the length of data/action)"),
-    (_tamper_ends_order, "meta/episode_ends: 3 at episode 1 after 7, expected strictly increasing ends"),
-    (_tamper_ends_total, "meta/episode_ends: last end 10, expected 12 (the length of every data array)"),
-    (_tamper_version, "transdex_dataset.format_version: unsupported version 2, expected 1"),
-    (_tamper_undeclared_array, "data/img: not declared in shape_meta, expected only action, force_image, point_cloud, state"),
-])
+@pytest.mark.parametrize(
+    ("tamper", "message"),
+    [
+        (_tamper_lengths, "data/state: length 11, expected 12 (the length of data/action)"),
+        (_tamper_ends_order, "meta/episode_ends: 3 at episode 1 after 7, expected strictly increasing ends"),
+        (_tamper_ends_total, "meta/episode_ends: last end 10, expected 12 (the length of every data array)"),
+        (_tamper_version, "transdex_dataset.format_version: unsupported version 2, expected 1"),
+        (
+            _tamper_undeclared_array,
+            "data/img: not declared in shape_meta, expected only action, force_image, point_cloud, state",
+        ),
+    ],
+)
 def test_reader_rejects(tmp_path, two_episodes, tamper, message):
     path = _write(tmp_path / "demo.zarr", two_episodes)
     tamper(zarr.open_group(path, mode="r+"))
@@ -312,6 +354,9 @@ def test_reader_rejects_a_folder_that_is_not_a_dataset(tmp_path):
     zarr.open_group(tmp_path / "plain.zarr", mode="w", zarr_format=2)
     with pytest.raises(FormatError) as error:
         DatasetReader.open(tmp_path / "plain.zarr")
-    assert str(error.value) == "plain.zarr: attributes: no 'transdex_dataset' entry, expected a dataset written by DatasetWriter"
+    assert (
+        str(error.value)
+        == "plain.zarr: attributes: no 'transdex_dataset' entry, expected a dataset written by DatasetWriter"
+    )
     with pytest.raises(FormatError, match="missing.zarr: not a folder, expected a zarr dataset folder"):
         DatasetReader.open(tmp_path / "missing.zarr")

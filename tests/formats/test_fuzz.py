@@ -38,13 +38,16 @@ def fixtures(tmp_path_factory: pytest.TempPathFactory, hold_session: Path, hold_
 def test_damaged_file_is_rejected_in_one_line_or_read(fixtures: Path, target):
     target = next(t for t in targets(fixtures / "corpus.zarr") if t.name == target.name)
 
-    @settings(max_examples=EXAMPLES.get(target.name, DEFAULT_EXAMPLES), deadline=None, database=None, derandomize=True,
-              suppress_health_check=[HealthCheck.too_slow])
+    @settings(
+        max_examples=EXAMPLES.get(target.name, DEFAULT_EXAMPLES),
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=[HealthCheck.too_slow],
+    )
     @given(damage=damages)
     def damaged(damage: Damage) -> None:
         with tempfile.TemporaryDirectory() as work:
             check(target, fixtures, damage, Path(work))
 
     damaged()
-
-

@@ -65,7 +65,9 @@ def test_reads_hand_written_fixture_in_any_column_order() -> None:
     assert log.values_deg.shape == (3, 20)
     values = dict(zip(MANUS_CHANNELS, log.values_deg[0]))
     assert (
-        values["Thumb_CMC_Spread"] == 20.0 and values["Index_MCP_Spread"] == -2.5 and values["Pinky_DIP_Flex"] == 11.0
+        values["Thumb_CMC_Spread"] == 20.0
+        and values["Index_MCP_Spread"] == -2.5
+        and values["Pinky_DIP_Flex"] == 11.0
     )
 
 
@@ -95,7 +97,10 @@ def test_rejects_wrong_header(tmp_path: Path) -> None:
 
 def test_rejects_duplicate_column(tmp_path: Path) -> None:
     text = "\n".join([HEADER + ",Frame", row("1", "0") + ",1"])
-    assert fault(tmp_path, text) == 'glove.csv: line 1, column 24 "Frame": duplicate column, expected each column once'
+    assert (
+        fault(tmp_path, text)
+        == 'glove.csv: line 1, column 24 "Frame": duplicate column, expected each column once'
+    )
 
 
 def test_rejects_time_going_back(tmp_path: Path) -> None:

@@ -24,7 +24,9 @@ T0_NS = 1_700_000_000_000_000_000
 FRAME_NS = 33_333_333
 JOINT_SCHEMA = {
     "type": "object",
-    "properties": {"positions_rad": {"type": "array", "items": {"type": "number"}, "minItems": 23, "maxItems": 23}},
+    "properties": {
+        "positions_rad": {"type": "array", "items": {"type": "number"}, "minItems": 23, "maxItems": 23}
+    },
     "required": ["positions_rad"],
     "additionalProperties": False,
 }
@@ -44,8 +46,11 @@ def _png_1x1() -> bytes:
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
     header = struct.pack(">IIBBBBB", 1, 1, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\x00\xff\x00\x00")) + chunk(
-        b"IEND", b""
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(b"\x00\xff\x00\x00"))
+        + chunk(b"IEND", b"")
     )
 
 
@@ -72,9 +77,13 @@ def _write_session(path: Path, frames: list[dict], compression: str = "zstd") ->
     with SessionMcapWriter.create(path, metadata=METADATA, compression=compression, chunk_size=4096) as mcap:
         for f in frames:
             t = f["t"]
-            mcap.write_raw_image("/camera/wrist/depth_mm", t + 2_000_000, "wrist_camera", f["depth_mm"], "16UC1")
+            mcap.write_raw_image(
+                "/camera/wrist/depth_mm", t + 2_000_000, "wrist_camera", f["depth_mm"], "16UC1"
+            )
             mcap.write_point_cloud(f"/{keys.GLOBAL_CLOUD}", t, "base", f["cloud"], rgb=f["rgb"])
-            mcap.write_point_cloud(f"/{keys.TACTILE_POINTS}", t, "base", f["tactile"], scalars={"fz": f["fz"]})
+            mcap.write_point_cloud(
+                f"/{keys.TACTILE_POINTS}", t, "base", f["tactile"], scalars={"fz": f["fz"]}
+            )
             mcap.write_raw_image("/camera/wrist/color", t - 1_000_000, "wrist_camera", f["color"], "rgb8")
             mcap.write_compressed_image("/camera/table/color", t, "table_camera", _png_1x1(), "png")
             mcap.write_camera_calibration("/camera/wrist/calibration", t, "wrist_camera", 6, 4, K, D)
@@ -86,7 +95,14 @@ def _write_session(path: Path, frames: list[dict], compression: str = "zstd") ->
             mcap.write_frame_transforms(
                 TF_TOPIC,
                 t,
-                [("base", "wrist_camera", np.array([0.1, 0.2, 0.5]), np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]))],
+                [
+                    (
+                        "base",
+                        "wrist_camera",
+                        np.array([0.1, 0.2, 0.5]),
+                        np.array([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]),
+                    )
+                ],
             )
     return path
 
@@ -110,7 +126,9 @@ def _decoded(path: Path) -> dict[str, list]:
     """Topic -> (message record, decoded message) in log-time order, read with mcap's own reader and CRC checks."""
     by_topic: dict[str, list] = {}
     with open(path, "rb") as stream:
-        reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory(), _JsonDecoderFactory()])
+        reader = make_reader(
+            stream, validate_crcs=True, decoder_factories=[DecoderFactory(), _JsonDecoderFactory()]
+        )
         for _, channel, message, decoded in reader.iter_decoded_messages():
             by_topic.setdefault(channel.topic, []).append((message, decoded))
     return by_topic
@@ -134,7 +152,13 @@ def test_point_clouds_round_trip_bytewise(session: Path, frames: list[dict]):
     decoded = _decoded(session)
     for (_, cloud), f in zip(decoded[f"/{keys.GLOBAL_CLOUD}"], frames):
         assert [(x.name, x.offset) for x in cloud.fields] == [
-            ("x", 0), ("y", 4), ("z", 8), ("red", 12), ("green", 13), ("blue", 14), ("alpha", 15)
+            ("x", 0),
+            ("y", 4),
+            ("z", 8),
+            ("red", 12),
+            ("green", 13),
+            ("blue", 14),
+            ("alpha", 15),
         ]
         assert cloud.point_stride == 16 and len(cloud.data) == 16 * 100 and cloud.frame_id == "base"
         columns = _cloud_columns(cloud)
@@ -186,8 +210,12 @@ def test_file_has_chunks_crcs_index_statistics_metadata_and_schemas(session: Pat
     assert len(summary.chunk_indexes) > 1  # 4 KiB chunks
     assert all(c.compression == "zstd" and c.message_index_length > 0 for c in summary.chunk_indexes)
     ranges = sorted((c.message_start_time, c.message_end_time) for c in summary.chunk_indexes)
-    assert any(later[0] < earlier[1] for earlier, later in zip(ranges, ranges[1:]))  # interleaved topics overlap
-    assert summary.statistics.message_count == 3 * 12 and summary.statistics.chunk_count == len(summary.chunk_indexes)
+    assert any(
+        later[0] < earlier[1] for earlier, later in zip(ranges, ranges[1:])
+    )  # interleaved topics overlap
+    assert summary.statistics.message_count == 3 * 12 and summary.statistics.chunk_count == len(
+        summary.chunk_indexes
+    )
     assert metadata == METADATA
     schemas = {s.name: s for s in summary.schemas.values()}
     assert schemas["foxglove.PointCloud"].encoding == "protobuf"  # a FileDescriptorSet, registered once
@@ -225,14 +253,23 @@ def test_lz4_compression(tmp_path: Path, frames: list[dict]):
 @pytest.mark.skipif(not RERUN.exists(), reason="the rerun CLI of rerun-sdk is not installed beside python")
 def test_rerun_mcap_check_and_convert(session: Path, tmp_path: Path):
     env = {**os.environ, "RERUN_ANALYTICS": "off"}
-    check = subprocess.run([RERUN, "mcap", "check", session], capture_output=True, text=True, env=env, timeout=60)
+    check = subprocess.run(
+        [RERUN, "mcap", "check", session], capture_output=True, text=True, env=env, timeout=60
+    )
     assert check.returncode == 0, check.stdout + check.stderr
-    rows = [line.split() for line in check.stdout.splitlines() if line.split()[:1] in (["ok"], ["warn"], ["error"])]
+    rows = [
+        line.split()
+        for line in check.stdout.splitlines()
+        if line.split()[:1] in (["ok"], ["warn"], ["error"])
+    ]
     assert len(rows) == 12 and all(row[0] == "ok" and row[-1] == "—" for row in rows), check.stdout
     rrd = tmp_path / "session.rrd"
     convert = [RERUN, "mcap", "convert", session, "-o", rrd, "--application-id", "transdex"]
     assert subprocess.run(convert, capture_output=True, env=env, timeout=60).returncode == 0
-    assert subprocess.run([RERUN, "rrd", "verify", rrd], capture_output=True, env=env, timeout=60).returncode == 0
+    assert (
+        subprocess.run([RERUN, "rrd", "verify", rrd], capture_output=True, env=env, timeout=60).returncode
+        == 0
+    )
 
 
 def test_same_inputs_give_same_bytes(tmp_path: Path, frames: list[dict]):
@@ -253,7 +290,9 @@ def test_truncated_file_is_one_line_format_error(session: Path):
     session.write_bytes(session.read_bytes()[:-100])
     with pytest.raises(FormatError) as error:
         summarize_mcap(session)
-    assert str(error.value) == "session.mcap: no closing MCAP magic (truncated?), expected a complete MCAP file"
+    assert (
+        str(error.value) == "session.mcap: no closing MCAP magic (truncated?), expected a complete MCAP file"
+    )
 
 
 def test_corrupt_chunk_is_one_line_format_error(session: Path):
@@ -294,7 +333,9 @@ REJECTIONS = [
         "/global_cloud rgb: shape (3, 3), expected (4, 3)",
     ),
     (
-        lambda m: m.write_point_cloud("/tactile_points", 0, "base", _cloud(), scalars={"red": np.zeros(4, np.float32)}),
+        lambda m: m.write_point_cloud(
+            "/tactile_points", 0, "base", _cloud(), scalars={"red": np.zeros(4, np.float32)}
+        ),
         "/tactile_points scalars: name 'red', expected a name other than "
         "('x', 'y', 'z', 'red', 'green', 'blue', 'alpha')",
     ),
@@ -303,7 +344,9 @@ REJECTIONS = [
         "/force_image encoding: '32FC3', expected one of ['16UC1', '32FC1', 'mono8', 'rgb8']",
     ),
     (
-        lambda m: m.write_raw_image("/camera/wrist/depth_mm", 0, "wrist", np.zeros((4, 6), np.int32), "16UC1"),
+        lambda m: m.write_raw_image(
+            "/camera/wrist/depth_mm", 0, "wrist", np.zeros((4, 6), np.int32), "16UC1"
+        ),
         "/camera/wrist/depth_mm image: dtype int32, expected uint16",
     ),
     (
@@ -315,7 +358,9 @@ REJECTIONS = [
         "/camera/wrist/calibration D: shape (4,), expected (5)",
     ),
     (
-        lambda m: m.write_frame_transforms(TF_TOPIC, 0, [("base", "wrist", np.zeros(3), np.array([0.0, 0, 0, 2]))]),
+        lambda m: m.write_frame_transforms(
+            TF_TOPIC, 0, [("base", "wrist", np.zeros(3), np.array([0.0, 0, 0, 2]))]
+        ),
         "/tf transforms[0] quat_xyzw: norm 2, expected a unit quaternion",
     ),
     (
@@ -327,11 +372,15 @@ REJECTIONS = [
         "/global_cloud log_time_ns: -1, expected an int in [0, 2**64)",
     ),
     (
-        lambda m: m.write_json("/joint_positions", 0, "transdex.JointPositions", JOINT_SCHEMA, {"positions_rad": [0]}),
+        lambda m: m.write_json(
+            "/joint_positions", 0, "transdex.JointPositions", JOINT_SCHEMA, {"positions_rad": [0]}
+        ),
         "/joint_positions positions_rad: [0] is too short, expected a transdex.JointPositions",
     ),
     (
-        lambda m: m.write_json("/glove", 0, "transdex.Glove", {"type": "object"}, {"angle_deg": float("nan")}),
+        lambda m: m.write_json(
+            "/glove", 0, "transdex.Glove", {"type": "object"}, {"angle_deg": float("nan")}
+        ),
         "/glove message: Out of range float values are not JSON compliant, expected JSON-serialisable values",
     ),
     (
@@ -339,7 +388,10 @@ REJECTIONS = [
         "/glove schema: 3 is not valid under any of the given schemas, expected a JSON Schema",
     ),
     (
-        lambda m: [m.write_json("/mocap", 0, "transdex.Mocap", s, {}) for s in ({"type": "object"}, {"type": "array"})],
+        lambda m: [
+            m.write_json("/mocap", 0, "transdex.Mocap", s, {})
+            for s in ({"type": "object"}, {"type": "array"})
+        ],
         "/mocap: schema transdex.Mocap differs from the first one, expected transdex.Mocap throughout",
     ),
     (
@@ -360,10 +412,14 @@ def test_rejected_input_is_one_line_format_error_and_leaves_no_file(tmp_path: Pa
 
 
 def test_rejected_settings(tmp_path: Path):
-    with pytest.raises(ConfigError, match=r"^config: compression: 'gzip', expected one of \['lz4', 'zstd'\]$"):
+    with pytest.raises(
+        ConfigError, match=r"^config: compression: 'gzip', expected one of \['lz4', 'zstd'\]$"
+    ):
         with SessionMcapWriter.create(tmp_path / "a.mcap", metadata={}, compression="gzip"):
             pass
-    with pytest.raises(FormatError, match=r"^a.mcap: metadata rig.serial: int, expected str keys and values$"):
+    with pytest.raises(
+        FormatError, match=r"^a.mcap: metadata rig.serial: int, expected str keys and values$"
+    ):
         with SessionMcapWriter.create(tmp_path / "a.mcap", metadata={"rig": {"serial": 3}}):
             pass
     assert not (tmp_path / "a.mcap").exists()

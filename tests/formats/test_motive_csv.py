@@ -56,7 +56,9 @@ def assert_same_take(a: MotiveTake, b: MotiveTake) -> None:
 
 def test_reads_real_121_export() -> None:
     take = read_motive_csv(CMU_121)
-    assert take.format_version == "1.21" and take.length_units == "Meters" and take.rotation_type == "Quaternion"
+    assert (
+        take.format_version == "1.21" and take.length_units == "Meters" and take.rotation_type == "Quaternion"
+    )
     assert take.capture_start_time == "2016-01-05 03.49.50.755 PM"
     assert take.capture_frame_rate == 120.0 and take.total_frames == 250
     assert len(take.frame) == 250 and take.t_s[1] == 0.008333 and take.t_s[-1] == 2.075
@@ -79,7 +81,8 @@ def test_reads_real_123_export() -> None:
     take = read_motive_csv(AOPY_123)
     assert take.format_version == "1.23" and take.length_units == "Meters"
     assert (
-        take.take_name == "Take 2021-04-06 11_47_54 (1312)" and take.capture_start_time == "2021-04-06 11.47.50.410 AM"
+        take.take_name == "Take 2021-04-06 11_47_54 (1312)"
+        and take.capture_start_time == "2021-04-06 11.47.50.410 AM"
     )
     assert len(take.frame) == 23480 == take.total_frames and take.export_frame_rate == 240.0
     assert take.markers == {} and list(take.rigid_bodies) == ["RigidBody"]
@@ -116,7 +119,9 @@ def test_reads_hand_written_124_with_timecode_in_centimeters() -> None:
     assert take.t_s.tolist() == [0.0, 0.01]
 
 
-@pytest.mark.parametrize("source", [CMU_121, AOPY_123, HAND_122], ids=["real-1.21", "real-1.23", "hand-1.22-mm"])
+@pytest.mark.parametrize(
+    "source", [CMU_121, AOPY_123, HAND_122], ids=["real-1.21", "real-1.23", "hand-1.22-mm"]
+)
 def test_round_trip_through_123(tmp_path: Path, source: Path) -> None:
     take = read_motive_csv(source)
     write_motive_csv(tmp_path / "out.csv", take)
@@ -144,7 +149,8 @@ def test_rejects_empty_file(tmp_path: Path) -> None:
 def test_rejects_file_ending_in_header(tmp_path: Path) -> None:
     text = "\r\n".join(hand_text().split("\r\n")[:4])
     assert (
-        fault(tmp_path, text) == "take.csv: line 5: file ends inside the header, expected 7 header lines, then frames"
+        fault(tmp_path, text)
+        == "take.csv: line 5: file ends inside the header, expected 7 header lines, then frames"
     )
 
 
@@ -175,7 +181,8 @@ def test_rejects_unknown_version(tmp_path: Path) -> None:
 def test_rejects_not_a_motive_header(tmp_path: Path) -> None:
     text = "time_s,q.a\r\n" * 9
     assert (
-        fault(tmp_path, text) == 'take.csv: line 1: missing key "Format Version", expected a Motive CSV export header'
+        fault(tmp_path, text)
+        == 'take.csv: line 1: missing key "Format Version", expected a Motive CSV export header'
     )
 
 
@@ -197,7 +204,10 @@ def test_rejects_unknown_units(tmp_path: Path) -> None:
 
 def test_rejects_time_going_back(tmp_path: Path) -> None:
     text = hand_text().replace("12,0.100000,", "12,0.090000,")
-    assert fault(tmp_path, text) == 'take.csv: line 10, "Time (Seconds)": 0.09 after 0.091667, expected increasing time'
+    assert (
+        fault(tmp_path, text)
+        == 'take.csv: line 10, "Time (Seconds)": 0.09 after 0.091667, expected increasing time'
+    )
 
 
 def test_rejects_duplicated_time(tmp_path: Path) -> None:
@@ -210,7 +220,9 @@ def test_rejects_duplicated_time(tmp_path: Path) -> None:
 
 def test_rejects_repeated_frame_number(tmp_path: Path) -> None:
     text = hand_text().replace("12,0.100000,", "11,0.100000,")
-    assert fault(tmp_path, text) == 'take.csv: line 10, "Frame": 11 after 11, expected increasing frame numbers'
+    assert (
+        fault(tmp_path, text) == 'take.csv: line 10, "Frame": 11 after 11, expected increasing frame numbers'
+    )
 
 
 def test_rejects_blank_time(tmp_path: Path) -> None:
@@ -221,7 +233,9 @@ def test_rejects_blank_time(tmp_path: Path) -> None:
 @pytest.mark.parametrize("cell", ["nan", "inf"])
 def test_rejects_written_non_finite(tmp_path: Path, cell: str) -> None:
     text = hand_text().replace("100.600000", cell)
-    assert fault(tmp_path, text) == f'take.csv: line 9, "Hand Base Position X": {cell}, expected a finite number'
+    assert (
+        fault(tmp_path, text) == f'take.csv: line 9, "Hand Base Position X": {cell}, expected a finite number'
+    )
 
 
 def test_rejects_missing_quaternion_column(tmp_path: Path) -> None:

@@ -47,7 +47,9 @@ def write_bag(path: Path, n: int = 6, compression: str | None = "lz4", depth_sca
 
 
 def raw_bag(
-    path: Path, images: list[tuple[str, int, str, int, int]], topics: tuple[str, ...] = (DEPTH_TOPIC, COLOR_TOPIC),
+    path: Path,
+    images: list[tuple[str, int, str, int, int]],
+    topics: tuple[str, ...] = (DEPTH_TOPIC, COLOR_TOPIC),
     fx: float = 4.0,
 ) -> None:
     """A bag written with bare rosbags: camera_info 4x3 on both streams, then ``(topic, stamp_ns, encoding, h, w)`` images."""
@@ -57,9 +59,15 @@ def raw_bag(
             topic: bag.add_connection(topic, "sensor_msgs/msg/CameraInfo", typestore=STORE)
             for topic in (DEPTH_INFO_TOPIC, COLOR_INFO_TOPIC)
         }
-        conns |= {topic: bag.add_connection(topic, "sensor_msgs/msg/Image", typestore=STORE) for topic in topics}
-        roi = t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-        zero = t["std_msgs/msg/Header"](seq=0, stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="")
+        conns |= {
+            topic: bag.add_connection(topic, "sensor_msgs/msg/Image", typestore=STORE) for topic in topics
+        }
+        roi = t["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
+        zero = t["std_msgs/msg/Header"](
+            seq=0, stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""
+        )
         for topic in (DEPTH_INFO_TOPIC, COLOR_INFO_TOPIC):
             info = t["sensor_msgs/msg/CameraInfo"](
                 header=zero,
@@ -96,7 +104,9 @@ def raw_bag(
 
 
 def good_images(stamps_ns: tuple[int, ...] = (10**9, 2 * 10**9)) -> list[tuple[str, int, str, int, int]]:
-    return [(DEPTH_TOPIC, s, "16UC1", 3, 4) for s in stamps_ns] + [(COLOR_TOPIC, s, "rgb8", 3, 4) for s in stamps_ns]
+    return [(DEPTH_TOPIC, s, "16UC1", 3, 4) for s in stamps_ns] + [
+        (COLOR_TOPIC, s, "rgb8", 3, 4) for s in stamps_ns
+    ]
 
 
 def fault(path: Path) -> str:
@@ -209,7 +219,10 @@ def test_rejects_wrong_encoding(tmp_path: Path) -> None:
     images = good_images()
     images[1] = (DEPTH_TOPIC, 2 * 10**9, "mono16", 3, 4)
     raw_bag(tmp_path / "cam.bag", images)
-    assert fault(tmp_path / "cam.bag") == f'cam.bag: "{DEPTH_TOPIC}" message 1: encoding "mono16", expected "16UC1"'
+    assert (
+        fault(tmp_path / "cam.bag")
+        == f'cam.bag: "{DEPTH_TOPIC}" message 1: encoding "mono16", expected "16UC1"'
+    )
 
 
 def test_rejects_image_shape_unlike_camera_info(tmp_path: Path) -> None:
@@ -222,7 +235,9 @@ def test_rejects_image_shape_unlike_camera_info(tmp_path: Path) -> None:
 
 def test_bad_intrinsics_name_only_the_faulty_field(tmp_path: Path) -> None:
     raw_bag(tmp_path / "cam.bag", good_images(), fx=0.0)
-    expected = f'cam.bag: topic "{DEPTH_INFO_TOPIC}": fx 0.0, expected a positive image size and focal lengths'
+    expected = (
+        f'cam.bag: topic "{DEPTH_INFO_TOPIC}": fx 0.0, expected a positive image size and focal lengths'
+    )
     assert fault(tmp_path / "cam.bag") == expected
 
 
@@ -247,7 +262,10 @@ def test_writer_rejects_wrong_image_shape(tmp_path: Path) -> None:
     with pytest.raises(FormatError) as error:
         with RealSenseBagWriter.create(tmp_path / "cam.bag", SMALL) as bag:
             bag.add_frame(t, depth[:, :10], color)
-    assert str(error.value) == "cam.bag: frame 0, depth_mm: uint16 (48, 10), expected uint16 (48, 64) (camera_info)"
+    assert (
+        str(error.value)
+        == "cam.bag: frame 0, depth_mm: uint16 (48, 10), expected uint16 (48, 64) (camera_info)"
+    )
     assert list(tmp_path.iterdir()) == []
 
 

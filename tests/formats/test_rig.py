@@ -104,12 +104,18 @@ def test_pad_outside_the_force_image(tmp_path: Path, document: dict[str, Any]) -
 
 def test_bad_pose_quaternion(tmp_path: Path, document: dict[str, Any]) -> None:
     document["hand"]["arm_tip_from_hand"]["quat_xyzw"] = [0.0, 0.0, 0.0, 2.0]
-    assert rejected(tmp_path, document) == "rig.yaml: hand.arm_tip_from_hand.quat_xyzw: norm 2, expected a unit quaternion"
+    assert (
+        rejected(tmp_path, document)
+        == "rig.yaml: hand.arm_tip_from_hand.quat_xyzw: norm 2, expected a unit quaternion"
+    )
 
 
 def test_glove_mapping_joint_not_in_joints(tmp_path: Path, document: dict[str, Any]) -> None:
     document["glove"]["mapping"][0]["joint"] = "wrist_roll"
-    assert rejected(tmp_path, document) == "rig.yaml: glove.mapping.0.joint: 'wrist_roll' is not in joints, expected a joint of q"
+    assert (
+        rejected(tmp_path, document)
+        == "rig.yaml: glove.mapping.0.joint: 'wrist_roll' is not in joints, expected a joint of q"
+    )
 
 
 def test_unreadable_yaml(tmp_path: Path) -> None:
@@ -137,7 +143,10 @@ def test_a_rig_kept_as_a_document_validates_like_its_file(document: dict[str, An
 def test_errors_cross_process_boundaries_intact() -> None:
     error = FormatError("/data/rig.yaml", "cameras", "missing", "two cameras")
     copy = pickle.loads(pickle.dumps(error))
-    assert type(copy) is FormatError and str(copy) == str(error) == "rig.yaml: cameras: missing, expected two cameras"
+    assert (
+        type(copy) is FormatError
+        and str(copy) == str(error) == "rig.yaml: cameras: missing, expected two cameras"
+    )
     config = pickle.loads(pickle.dumps(ConfigError("fps", "0, expected > 0")))
     assert str(config) == "config: fps: 0, expected > 0"
 
@@ -154,4 +163,7 @@ def test_rejects_a_rig_file_that_is_not_utf8(tmp_path: Path):
 
 def test_rejects_a_number_past_float64(tmp_path: Path, document: dict[str, Any]):
     document["table_top_z_m"] = 10**400
-    assert rejected(tmp_path, document) == "rig.yaml: table_top_z_m: number an integer of 401 digits, expected a finite float64 number"
+    assert (
+        rejected(tmp_path, document)
+        == "rig.yaml: table_top_z_m: number an integer of 401 digits, expected a finite float64 number"
+    )

@@ -11,7 +11,9 @@ from formats.errors import FormatError
 from formats.robot_csv import RobotLog, read_robot_csv, write_robot_csv
 
 FIXTURES = Path(__file__).parent / "fixtures"
-HEADER = "time_s,q.a,q.b,target_ee.x,target_ee.y,target_ee.z,target_ee.rx,target_ee.ry,target_ee.rz,target_hand.h"
+HEADER = (
+    "time_s,q.a,q.b,target_ee.x,target_ee.y,target_ee.z,target_ee.rx,target_ee.ry,target_ee.rz,target_hand.h"
+)
 
 
 def row(t: str, q_b: str = "0.2") -> str:
@@ -51,7 +53,11 @@ def test_reads_hand_written_fixture() -> None:
     log = read_robot_csv(FIXTURES / "robot_3steps.csv")
     assert log.joint_names == ("shoulder_pan", "elbow")
     assert log.hand_joint_names == ("index_mcp", "thumb_cmc")
-    assert log.joint_positions.shape == (3, 2) and log.target_ee.shape == (3, 6) and log.hand_targets.shape == (3, 2)
+    assert (
+        log.joint_positions.shape == (3, 2)
+        and log.target_ee.shape == (3, 6)
+        and log.hand_targets.shape == (3, 2)
+    )
     assert log.t_s[1] == 12.533333333
     assert log.target_ee[0, 4] == np.pi
     assert log.joint_positions.dtype == np.float64
@@ -62,7 +68,10 @@ def test_rejects_empty_file(tmp_path: Path) -> None:
 
 
 def test_rejects_header_without_rows(tmp_path: Path) -> None:
-    assert fault(tmp_path, HEADER + "\n") == "log.csv: line 2: no data rows, expected at least one row after the header"
+    assert (
+        fault(tmp_path, HEADER + "\n")
+        == "log.csv: line 2: no data rows, expected at least one row after the header"
+    )
 
 
 def test_rejects_truncated_last_line(tmp_path: Path) -> None:
@@ -83,13 +92,16 @@ def test_rejects_wrong_header(tmp_path: Path) -> None:
 
 def test_rejects_missing_column(tmp_path: Path) -> None:
     text = "\n".join([HEADER.replace("target_ee.rz,", ""), "0.0,0.1,0.2,0.3,0.4,0.5,0.0,0.1,0.9"])
-    assert fault(tmp_path, text) == 'log.csv: line 1, column 9: found "target_hand.h", expected "target_ee.rz"'
+    assert (
+        fault(tmp_path, text) == 'log.csv: line 1, column 9: found "target_hand.h", expected "target_ee.rz"'
+    )
 
 
 def test_rejects_unknown_column(tmp_path: Path) -> None:
     text = "\n".join([HEADER + ",gripper", row("0.0") + ",1"])
     assert (
-        fault(tmp_path, text) == 'log.csv: line 1, column 11: found "gripper", expected a "target_hand.<joint>" column'
+        fault(tmp_path, text)
+        == 'log.csv: line 1, column 11: found "gripper", expected a "target_hand.<joint>" column'
     )
 
 
@@ -134,7 +146,12 @@ def test_rejects_empty_cell(tmp_path: Path) -> None:
 def test_writer_rejects_wrong_shape(tmp_path: Path) -> None:
     log = make_log(np.random.default_rng(1), n=3)
     bad = RobotLog(
-        log.t_s, log.joint_names, log.joint_positions[:, :2], log.target_ee, log.hand_joint_names, log.hand_targets
+        log.t_s,
+        log.joint_names,
+        log.joint_positions[:, :2],
+        log.target_ee,
+        log.hand_joint_names,
+        log.hand_targets,
     )
     with pytest.raises(FormatError) as error:
         write_robot_csv(tmp_path / "out.csv", bad)

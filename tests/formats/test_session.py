@@ -20,10 +20,20 @@ def _make_session(root: Path, **overrides) -> Path:
     (root / "cameras" / "wrist.bag").write_bytes(b"bag")
     streams = {
         "robot": {"kind": "robot_csv", "path": "robot.csv", "clock_offset_s": 0.25, "rate_hz": 100.0},
-        "camera/wrist": {"kind": "realsense_bag", "path": "cameras/wrist.bag", "clock_offset_s": 0.0, "rate_hz": 30.0},
+        "camera/wrist": {
+            "kind": "realsense_bag",
+            "path": "cameras/wrist.bag",
+            "clock_offset_s": 0.0,
+            "rate_hz": 30.0,
+        },
     }
     document = manifest_document(
-        rig="rig.yaml", task="pour", operator="tester", success=True, start_time="2026-01-31T12:00:00Z", streams=streams
+        rig="rig.yaml",
+        task="pour",
+        operator="tester",
+        success=True,
+        start_time="2026-01-31T12:00:00Z",
+        streams=streams,
     )
     document.update(overrides)
     (root / "session.json").write_text(json.dumps(document))
@@ -87,7 +97,10 @@ def test_missing_field(tmp_path):
 
 def test_unknown_field(tmp_path):
     root = _make_session(tmp_path / "s", colour="blue")
-    assert _error(root) == "session.json: (top level): Additional properties are not allowed ('colour' was unexpected)"
+    assert (
+        _error(root)
+        == "session.json: (top level): Additional properties are not allowed ('colour' was unexpected)"
+    )
 
 
 def test_wrong_kind(tmp_path):
@@ -95,19 +108,31 @@ def test_wrong_kind(tmp_path):
     document = json.loads((root / "session.json").read_text())
     document["streams"]["robot"]["kind"] = "manus_csv"
     (root / "session.json").write_text(json.dumps(document))
-    assert _error(root) == "session.json: streams.robot.kind: 'manus_csv' for stream 'robot', expected 'robot_csv'"
+    assert (
+        _error(root)
+        == "session.json: streams.robot.kind: 'manus_csv' for stream 'robot', expected 'robot_csv'"
+    )
 
 
 def test_bad_start_time(tmp_path):
     root = _make_session(tmp_path / "s", start_time="yesterday")
-    assert _error(root) == "session.json: start_time: 'yesterday' is not an ISO 8601 date-time, expected e.g. 2026-01-31T12:00:00Z"
+    assert (
+        _error(root)
+        == "session.json: start_time: 'yesterday' is not an ISO 8601 date-time, expected e.g. 2026-01-31T12:00:00Z"
+    )
 
 
 @pytest.mark.parametrize(
     ("path", "message"),
     [
-        ("/etc/passwd", "session.json: streams.robot.path: path '/etc/passwd' is absolute or empty, expected a path relative to the session folder"),
-        ("../outside.csv", "session.json: streams.robot.path: path '../outside.csv' leaves the session folder, expected no '..' components"),
+        (
+            "/etc/passwd",
+            "session.json: streams.robot.path: path '/etc/passwd' is absolute or empty, expected a path relative to the session folder",
+        ),
+        (
+            "../outside.csv",
+            "session.json: streams.robot.path: path '../outside.csv' leaves the session folder, expected no '..' components",
+        ),
         ("missing.csv", "session.json: streams.robot.path: file 'missing.csv' does not exist"),
     ],
 )

@@ -112,7 +112,9 @@ def test_rejects_unknown_units(tmp_path: Path) -> None:
 
 def test_rejects_wrong_dtype(tmp_path: Path) -> None:
     message = fault(tmp_path, with_header(force_dtype="<f8"))
-    assert message == 'pads.tactile: header, "force_dtype": dtype "<f8" is not supported, expected one of "<f4"'
+    assert (
+        message == 'pads.tactile: header, "force_dtype": dtype "<f8" is not supported, expected one of "<f4"'
+    )
 
 
 def test_rejects_missing_header_key(tmp_path: Path) -> None:
@@ -122,7 +124,9 @@ def test_rejects_missing_header_key(tmp_path: Path) -> None:
 
 def test_rejects_time_going_back(tmp_path: Path) -> None:
     message = fault(tmp_path, with_time(2, 99.5))
-    assert message == 'pads.tactile: record 2 at byte 256, "t_s": 99.5 after 100.03125, expected increasing time'
+    assert (
+        message == 'pads.tactile: record 2 at byte 256, "t_s": 99.5 after 100.03125, expected increasing time'
+    )
 
 
 def test_rejects_duplicated_time(tmp_path: Path) -> None:

@@ -29,7 +29,11 @@ TASKS = ("pour", "shake", "rotate")
 
 
 def _digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_one_sample_per_task_and_small():
@@ -42,7 +46,14 @@ def test_one_sample_per_task_and_small():
 def test_sample_is_a_valid_successful_session(session: Path):
     report = inspect_session(session)
     assert report.facts["success"] is True and report.facts["task"] == session.name.split("-")[0]
-    assert {s.name for s in report.streams} == {"robot", "glove", "mocap", "tactile", "camera/wrist", "camera/table"}
+    assert {s.name for s in report.streams} == {
+        "robot",
+        "glove",
+        "mocap",
+        "tactile",
+        "camera/wrist",
+        "camera/table",
+    }
 
 
 def _csv_values(path: Path) -> np.ndarray:
@@ -58,12 +69,18 @@ def _assert_same_recording(new: Path, shipped: Path) -> None:
         assert (new / name).read_bytes() == (shipped / name).read_bytes(), name
     for name in ("robot.csv", "glove.csv"):
         a, b = _csv_values(new / name), _csv_values(shipped / name)
-        assert a.shape == b.shape and (new / name).read_text().splitlines()[0] == (shipped / name).read_text().splitlines()[0]
+        assert (
+            a.shape == b.shape
+            and (new / name).read_text().splitlines()[0] == (shipped / name).read_text().splitlines()[0]
+        )
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 if name == "glove.csv" else 1e-6, err_msg=name)
     new_take, shipped_take = read_motive_csv(new / "mocap.csv"), read_motive_csv(shipped / "mocap.csv")
     for name, body in shipped_take.rigid_bodies.items():
         np.testing.assert_allclose(new_take.rigid_bodies[name].position_m, body.position_m, rtol=0, atol=1e-6)
-    new_tactile, shipped_tactile = read_tactile_log(new / "tactile.tactile"), read_tactile_log(shipped / "tactile.tactile")
+    new_tactile, shipped_tactile = (
+        read_tactile_log(new / "tactile.tactile"),
+        read_tactile_log(shipped / "tactile.tactile"),
+    )
     np.testing.assert_array_equal(new_tactile.t_s, shipped_tactile.t_s)
     np.testing.assert_allclose(new_tactile.forces, shipped_tactile.forces, rtol=0, atol=1e-3)
     for bag in sorted((shipped / "cameras").glob("*.bag")):
@@ -75,15 +92,25 @@ def _assert_same_recording(new: Path, shipped: Path) -> None:
 
 def test_sample_regenerates(tmp_path: Path):
     # The shortest sample; samples/README.md gives the same command for all three.
-    record_session("shake", tmp_path / "shake-seed0", 0, RecordConfig(camera_rate_hz=5.0, bag_compression="bz2"),
-                   SAMPLES / "rig.yaml")
+    record_session(
+        "shake",
+        tmp_path / "shake-seed0",
+        0,
+        RecordConfig(camera_rate_hz=5.0, bag_compression="bz2"),
+        SAMPLES / "rig.yaml",
+    )
     _assert_same_recording(tmp_path / "shake-seed0", SAMPLES / "sessions" / "shake-seed0")
 
 
 def test_the_same_seed_gives_the_same_bytes(tmp_path: Path):
     for run in ("a", "b"):
-        record_session("shake", tmp_path / run, 0, RecordConfig(seconds=1.0, camera_rate_hz=5.0, bag_compression="bz2"),
-                       SAMPLES / "rig.yaml")
+        record_session(
+            "shake",
+            tmp_path / run,
+            0,
+            RecordConfig(seconds=1.0, camera_rate_hz=5.0, bag_compression="bz2"),
+            SAMPLES / "rig.yaml",
+        )
     assert _digest(tmp_path / "a") == _digest(tmp_path / "b")
 
 
@@ -101,7 +128,9 @@ def test_samples_convert(samples_dataset: Path):
     reader = DatasetReader.open(samples_dataset)
     assert sorted(e.task for e in reader.episodes) == sorted(TASKS)
     assert all(e.success for e in reader.episodes) and reader.num_frames > 150
-    assert reader.get_episode(0)["tactile_points_mask"].any(), "the experts' grasps register on the tactile pads"
+    assert reader.get_episode(0)["tactile_points_mask"].any(), (
+        "the experts' grasps register on the tactile pads"
+    )
 
 
 def test_the_vision_only_crop_holds_no_tactile_point(samples_dataset: Path):
@@ -121,6 +150,12 @@ def test_the_vision_only_crop_holds_no_tactile_point(samples_dataset: Path):
 @pytest.mark.parametrize("policy", sorted(set(POLICIES) - {"privileged"}))
 def test_every_policy_trains_and_evaluates_on_the_samples(tmp_path: Path, samples_dataset: Path, policy: str):
     run = tmp_path / policy
-    train_policy(tiny_run_config(policy, tiny_encoder(tmp_path / "encoder.pt"), total_steps=2), samples_dataset, run)
+    train_policy(
+        tiny_run_config(policy, tiny_encoder(tmp_path / "encoder.pt"), total_steps=2), samples_dataset, run
+    )
     report = evaluate_policy_offline(run / "policy.pt", samples_dataset, "all", max_samples=8)
-    assert report.num_samples > 0 and np.isfinite(report.overall.arm_position_mm) and set(report.per_task) <= set(TASKS)
+    assert (
+        report.num_samples > 0
+        and np.isfinite(report.overall.arm_position_mm)
+        and set(report.per_task) <= set(TASKS)
+    )

@@ -25,8 +25,15 @@ def test_config_round_trips_through_json_and_rejects_unknown_keys(tmp_path):
 
 
 def test_overrides_are_typed_and_name_the_field():
-    config = apply_overrides(tiny_pretrain_config(), ["optim.lr=1e-4", "model.contrastive=moco",
-                                             "model.mask_ratio_range=[0.1, 0.5]", "model.mask_ratio=null"])
+    config = apply_overrides(
+        tiny_pretrain_config(),
+        [
+            "optim.lr=1e-4",
+            "model.contrastive=moco",
+            "model.mask_ratio_range=[0.1, 0.5]",
+            "model.mask_ratio=null",
+        ],
+    )
     assert config.optim.lr == 1e-4 and config.model.contrastive == "moco"
     assert config.model.mask_ratio_range == (0.1, 0.5) and config.model.mask_ratio is None
     with pytest.raises(ConfigError, match=r"^config: optim\.lrr: unknown key"):

@@ -63,11 +63,23 @@ class DepthViewer:
         # corrupt_depth scales its pixel sizes by width / 640; undo that for a window of the full frame.
         scale = FULL_WIDTH_PX / size
         c = config.corruption
-        self.corruption = replace(c, blob_sigma_px=c.blob_sigma_px * scale, edge_width_px=c.edge_width_px * scale,
-                                  refraction_shift_px=c.refraction_shift_px * scale)
+        self.corruption = replace(
+            c,
+            blob_sigma_px=c.blob_sigma_px * scale,
+            edge_width_px=c.edge_width_px * scale,
+            refraction_shift_px=c.refraction_shift_px * scale,
+        )
 
-    def object_points(self, client: int, glass_body: int, centre: FloatArray, count: int,
-                      distance_m: tuple[float, float], jitter_m: float, rng: np.random.Generator) -> FloatArray:
+    def object_points(
+        self,
+        client: int,
+        glass_body: int,
+        centre: FloatArray,
+        count: int,
+        distance_m: tuple[float, float],
+        jitter_m: float,
+        rng: np.random.Generator,
+    ) -> FloatArray:
         """``count`` object points (count, 3) m, palm (world) frame, seen by a corrupted depth view.
 
         The camera looks at ``centre`` (3,) from a distance drawn in ``distance_m``, from the side of
@@ -87,8 +99,14 @@ class DepthViewer:
             if glass.sum() < self.config.min_object_pixels:
                 continue
             background = render_camera(client, k, palm_from_camera, hidden_bodies=[glass_body])
-            depth_m = corrupt_depth(render.depth_m, glass, k.fx, rng, corruption=self.corruption,
-                                    background_depth_m=background.depth_m)
+            depth_m = corrupt_depth(
+                render.depth_m,
+                glass,
+                k.fx,
+                rng,
+                corruption=self.corruption,
+                background_depth_m=background.depth_m,
+            )
             depth_mm = np.rint(depth_m / DEPTH_UNIT_M).astype(np.uint16)
             points, pixels = self.backproject(depth_mm, DEPTH_UNIT_M)
             points = points[glass.reshape(-1)[pixels]]
@@ -97,5 +115,8 @@ class DepthViewer:
                 if len(points) >= count:
                     return points[rng.choice(len(points), size=count, replace=False)]
                 return refill(points, count, jitter_m, rng)
-        raise ConfigError("depth_view.max_views", f"no view of {self.config.max_views} saw "
-                          f"{self.config.min_object_pixels} glass points, expected a visible glass")
+        raise ConfigError(
+            "depth_view.max_views",
+            f"no view of {self.config.max_views} saw "
+            f"{self.config.min_object_pixels} glass points, expected a visible glass",
+        )

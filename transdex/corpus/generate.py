@@ -84,14 +84,21 @@ class CorpusConfig:
         if unknown or not self.categories:
             raise ConfigError("categories", f"{unknown or 'none'}, expected some of {', '.join(CATEGORIES)}")
         if self.held_out_category not in self.categories:
-            raise ConfigError("held_out_category", f"{self.held_out_category!r}, expected one of the categories")
+            raise ConfigError(
+                "held_out_category", f"{self.held_out_category!r}, expected one of the categories"
+            )
         if self.shape_modulo < 3 or self.shapes_per_category % self.shape_modulo:
-            raise ConfigError("shapes_per_category", f"{self.shapes_per_category} shapes with modulo {self.shape_modulo}, "
-                              "expected modulo >= 3 and a multiple of it")
+            raise ConfigError(
+                "shapes_per_category",
+                f"{self.shapes_per_category} shapes with modulo {self.shape_modulo}, "
+                "expected modulo >= 3 and a multiple of it",
+            )
         if self.object_redraws < 0:
             raise ConfigError("object_redraws", f"{self.object_redraws}, expected >= 0")
         if self.hand_pool_points < self.num_hand_points:
-            raise ConfigError("hand_pool_points", f"{self.hand_pool_points}, expected >= {self.num_hand_points}")
+            raise ConfigError(
+                "hand_pool_points", f"{self.hand_pool_points}, expected >= {self.num_hand_points}"
+            )
 
     @property
     def num_object_input_points(self) -> int:
@@ -105,8 +112,13 @@ class CorpusConfig:
 
     def layout(self, num_grasps: int) -> CorpusLayout:
         """The on-disk layout of a corpus of ``num_grasps`` grasps."""
-        return CorpusLayout(num_grasps, self.variants_per_grasp, self.chunk_grasps, self.num_input_points,
-                            self.num_object_points)
+        return CorpusLayout(
+            num_grasps,
+            self.variants_per_grasp,
+            self.chunk_grasps,
+            self.num_input_points,
+            self.num_object_points,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``from_dict`` inverts it."""
@@ -169,11 +181,18 @@ def corpus_meta(config: CorpusConfig, num_grasps: int, seed: int) -> dict[str, A
         counts[split_code(config, *grasp_object(config, seed, g))] += config.variants_per_grasp
     layout = config.layout(num_grasps)
     return {
-        "format_version": FORMAT_VERSION, "categories": list(config.categories),
-        "held_out_category": config.held_out_category, "num_samples": layout.num_samples, "num_grasps": num_grasps,
-        "variants_per_grasp": config.variants_per_grasp, "chunk_grasps": config.chunk_grasps,
-        "num_input_points": config.num_input_points, "num_object_points": config.num_object_points, "seed": seed,
-        "config": config.to_dict(), "splits": {name: int(c) for name, c in zip(SPLITS, counts)},
+        "format_version": FORMAT_VERSION,
+        "categories": list(config.categories),
+        "held_out_category": config.held_out_category,
+        "num_samples": layout.num_samples,
+        "num_grasps": num_grasps,
+        "variants_per_grasp": config.variants_per_grasp,
+        "chunk_grasps": config.chunk_grasps,
+        "num_input_points": config.num_input_points,
+        "num_object_points": config.num_object_points,
+        "seed": seed,
+        "config": config.to_dict(),
+        "splits": {name: int(c) for name, c in zip(SPLITS, counts)},
     }
 
 
@@ -209,15 +228,28 @@ class ChunkGenerator:
             self.meshes[key] = SurfaceMesh.from_trimesh(glass_mesh(spec))
         return self.meshes[key]
 
-    def _noisy_object(self, palm_from_object: npt.NDArray[np.float64], mesh: SurfaceMesh, centre: npt.NDArray[np.float64],
-                      count: int, rng: np.random.Generator) -> npt.NDArray[np.float64]:
+    def _noisy_object(
+        self,
+        palm_from_object: npt.NDArray[np.float64],
+        mesh: SurfaceMesh,
+        centre: npt.NDArray[np.float64],
+        count: int,
+        rng: np.random.Generator,
+    ) -> npt.NDArray[np.float64]:
         """The noisy object part (count, 3) of one variant, palm frame: the point noise model on fresh
         surface samples, or, with ``depth_view``, the points of a rendered and corrupted depth view
         of the world as the accepted grasp left it."""
         noise = self.config.noise
         if self.viewer is not None:
-            return self.viewer.object_points(self.sim.client, self.sim.object_body, centre, count,
-                                             noise.view_distance_m, noise.refill_jitter_m, rng)
+            return self.viewer.object_points(
+                self.sim.client,
+                self.sim.object_body,
+                centre,
+                count,
+                noise.view_distance_m,
+                noise.refill_jitter_m,
+                rng,
+            )
         points = transform_points(palm_from_object, mesh.sample(count, rng)[0])
         return apply_noise(points, draw_noise(noise, points.mean(axis=0), rng), noise, rng)
 
@@ -228,9 +260,12 @@ class ChunkGenerator:
         count = len(grasps) * variants
         n, m, k = config.num_input_points, config.num_object_points, config.num_object_input_points
         out = {
-            "input_points": np.zeros((count, n, 3), np.float32), "input_is_object": np.zeros((count, n), bool),
-            "object_points": np.zeros((count, m, 3), np.float32), "category": np.zeros(count, np.int16),
-            "shape_index": np.zeros(count, np.int32), "split": np.zeros(count, np.uint8),
+            "input_points": np.zeros((count, n, 3), np.float32),
+            "input_is_object": np.zeros((count, n), bool),
+            "object_points": np.zeros((count, m, 3), np.float32),
+            "category": np.zeros(count, np.int16),
+            "shape_index": np.zeros(count, np.int32),
+            "split": np.zeros(count, np.uint8),
             "grasp_index": np.zeros(count, np.int64),
         }
         stats = AttemptStats()
@@ -267,13 +302,15 @@ class ChunkGenerator:
                 order = rng.permutation(n)
                 cloud = np.concatenate([hand_points, object_points])[order]
                 out["input_points"][row * variants + v] = cloud.astype(np.float32)
-                out["input_is_object"][row * variants + v] = (order >= n - k)
+                out["input_is_object"][row * variants + v] = order >= n - k
             seconds["sampling"] += time.perf_counter() - began
         seconds["sampling"] -= seconds["noise"]
         return out, stats, seconds
 
 
-def _process_chunks(out: Path, config: CorpusConfig, num_grasps: int, seed: int, chunks: Any, report: Any) -> None:
+def _process_chunks(
+    out: Path, config: CorpusConfig, num_grasps: int, seed: int, chunks: Any, report: Any
+) -> None:
     """Generate and write the chunks it takes from ``chunks`` (a queue or a list), reporting each."""
     layout = config.layout(num_grasps)
     with ChunkGenerator(config, num_grasps, seed) as generator:
@@ -285,7 +322,9 @@ def _process_chunks(out: Path, config: CorpusConfig, num_grasps: int, seed: int,
             report((chunk, len(layout.chunk_grasp_range(chunk)), stats, seconds))
 
 
-def _worker(out: Path, config_dict: dict[str, Any], num_grasps: int, seed: int, tasks: Any, results: Any) -> None:
+def _worker(
+    out: Path, config_dict: dict[str, Any], num_grasps: int, seed: int, tasks: Any, results: Any
+) -> None:
     try:
         _process_chunks(out, CorpusConfig.from_dict(config_dict), num_grasps, seed, tasks, results.put)
     except Exception as error:  # noqa: BLE001 - forwarded to the parent, which re-raises it
@@ -293,9 +332,17 @@ def _worker(out: Path, config_dict: dict[str, Any], num_grasps: int, seed: int, 
         raise
 
 
-def generate_corpus(out: Path, config: CorpusConfig, num_grasps: int, seed: int = 0, workers: int = 1,
-                    shard_index: int = 0, num_shards: int = 1, resume: bool = False,
-                    progress: Callable[[int], None] | None = None) -> CorpusSummary:
+def generate_corpus(
+    out: Path,
+    config: CorpusConfig,
+    num_grasps: int,
+    seed: int = 0,
+    workers: int = 1,
+    shard_index: int = 0,
+    num_shards: int = 1,
+    resume: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> CorpusSummary:
     """Generate this shard's chunks of the corpus at ``out`` (created, or joined when it exists).
 
     ``progress`` is called with the number of grasps each finished chunk added. Without ``resume``
@@ -308,18 +355,30 @@ def generate_corpus(out: Path, config: CorpusConfig, num_grasps: int, seed: int 
     if workers < 1:
         raise ConfigError("workers", f"{workers}, expected >= 1")
     if num_shards < 1 or not 0 <= shard_index < num_shards:
-        raise ConfigError("shard_index", f"{shard_index} of {num_shards} shards, expected 0 <= index < shards")
+        raise ConfigError(
+            "shard_index", f"{shard_index} of {num_shards} shards, expected 0 <= index < shards"
+        )
     layout = config.layout(num_grasps)
     create_corpus(out, layout, corpus_meta(config, num_grasps, seed))
     done = done_chunks(out, layout)
     mine = [c for c in range(layout.num_chunks) if c % num_shards == shard_index]
     already = [c for c in mine if done[c]]
     if already and not resume:
-        raise ConfigError("resume", f"{out.name} already holds {len(already)} of this shard's {len(mine)} chunks, "
-                          "expected --resume to continue it")
+        raise ConfigError(
+            "resume",
+            f"{out.name} already holds {len(already)} of this shard's {len(mine)} chunks, "
+            "expected --resume to continue it",
+        )
     todo = [c for c in mine if not done[c]]
-    logger.info("corpus %s: shard %d/%d, %d chunks to write, %d done, %d workers", out, shard_index, num_shards,
-                len(todo), len(already), workers)
+    logger.info(
+        "corpus %s: shard %d/%d, %d chunks to write, %d done, %d workers",
+        out,
+        shard_index,
+        num_shards,
+        len(todo),
+        len(already),
+        workers,
+    )
     total = AttemptStats()
     seconds = {"sampling": 0.0, "noise": 0.0, "writing": 0.0}
     written = 0
@@ -346,8 +405,12 @@ def generate_corpus(out: Path, config: CorpusConfig, num_grasps: int, seed: int 
             tasks.put(chunk)
         for _ in range(processes):
             tasks.put(None)
-        pool = [context.Process(target=_worker, args=(out, config.to_dict(), num_grasps, seed, tasks, results),
-                                daemon=True) for _ in range(processes)]
+        pool = [
+            context.Process(
+                target=_worker, args=(out, config.to_dict(), num_grasps, seed, tasks, results), daemon=True
+            )
+            for _ in range(processes)
+        ]
         for process in pool:
             process.start()
         try:
@@ -367,12 +430,26 @@ def generate_corpus(out: Path, config: CorpusConfig, num_grasps: int, seed: int 
                 if process.is_alive():
                     process.terminate()
     summary = CorpusSummary(
-        accepted_grasps=total.accepted, attempts=total.attempts,
+        accepted_grasps=total.accepted,
+        attempts=total.attempts,
         acceptance_rate=total.accepted / total.attempts if total.attempts else 0.0,
-        samples_written=written, chunks_written=len(todo), chunks_skipped=len(already),
+        samples_written=written,
+        chunks_written=len(todo),
+        chunks_skipped=len(already),
         rejected={reason: total.rejected[reason] for reason in REJECTIONS},
-        physics_s=total.physics_s, sampling_s=seconds["sampling"], noise_s=seconds["noise"],
-        writing_s=seconds["writing"], total_s=time.perf_counter() - began)
-    logger.info("corpus %s: %d grasps accepted of %d attempts (%.1f%%), %d samples in %.1f s", out,
-                summary.accepted_grasps, summary.attempts, 100 * summary.acceptance_rate, written, summary.total_s)
+        physics_s=total.physics_s,
+        sampling_s=seconds["sampling"],
+        noise_s=seconds["noise"],
+        writing_s=seconds["writing"],
+        total_s=time.perf_counter() - began,
+    )
+    logger.info(
+        "corpus %s: %d grasps accepted of %d attempts (%.1f%%), %d samples in %.1f s",
+        out,
+        summary.accepted_grasps,
+        summary.attempts,
+        100 * summary.acceptance_rate,
+        written,
+        summary.total_s,
+    )
     return summary

@@ -53,8 +53,16 @@ from transdex.sim.glassware import GlassSpec, closed_profile, glass_mesh, rim_he
 
 FloatArray = npt.NDArray[np.float64]
 PALM = "palm"
-REJECTIONS = ("start_collision", "few_fingers_closing", "pushed", "moved", "slipping", "few_contacts", "few_fingers",
-              "penetration")
+REJECTIONS = (
+    "start_collision",
+    "few_fingers_closing",
+    "pushed",
+    "moved",
+    "slipping",
+    "few_contacts",
+    "few_fingers",
+    "penetration",
+)
 # Spheres along each finger segment's axis for the analytic closing (the capsule ends included).
 _AXIS_SPHERES = 8
 # Palmar face sample grid (along y, along z) standing in for the palm box in the analytic sweep.
@@ -82,7 +90,10 @@ class GraspConfig:
     finger_axis_offset_m: tuple[float, float] = (0.05, 0.09)  # side: object axis position along palm z
     top_rim_offset_m: tuple[float, float] = (0.06, 0.10)  # top: rim centre position along palm z
     lateral_offset_m: tuple[float, float] = (-0.015, 0.015)  # along palm y (side) / palm y (top)
-    hand_gap_m: tuple[float, float] = (0.0, 0.012)  # clearance between the open hand and the glass before closing
+    hand_gap_m: tuple[float, float] = (
+        0.0,
+        0.012,
+    )  # clearance between the open hand and the glass before closing
     tilt_rad: float = 0.25  # largest tilt of the glass axis away from the nominal approach axis
     thumb_open_spread_rad: tuple[float, float] = (0.0, 0.4)  # the open thumb lies near the palm plane
     thumb_spread_rad: tuple[float, float] = (1.3, 1.75)  # opposition the closing thumb swings to
@@ -93,7 +104,9 @@ class GraspConfig:
     closing_speed_rad_s: float = 1.5  # joint speed limit while settling (1 mm per step at a fingertip)
     grip_damping: float = 1.0  # pybullet damping of the glass while the fingers close (1: strongest)
     hand_friction: float = 1.0  # silicone skin of the fingers and palm
-    grip_torque_nm: float = 0.4  # motor torque limit while settling: holds a 0.3 kg glass, no crushing through its 3 mm walls
+    grip_torque_nm: float = (
+        0.4  # motor torque limit while settling: holds a 0.3 kg glass, no crushing through its 3 mm walls
+    )
     time_step_s: float = 1.0 / 120.0  # physics settling step; stable at 120 Hz with 20 solver iterations
     grip_steps: int = 24  # steps without gravity to build the grip, as a hand closes before lifting
     max_settle_steps: int = 96  # then at most this many steps with gravity (0.8 s at 120 Hz) ...
@@ -114,13 +127,25 @@ class GraspConfig:
         for name in ("top_grasp_probability", "thumb_up_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"grasp.{name}", f"{getattr(self, name)}, expected in [0, 1]")
-        for name in ("height_fraction", "finger_axis_offset_m", "top_rim_offset_m", "lateral_offset_m", "hand_gap_m",
-                     "thumb_open_spread_rad", "thumb_spread_rad", "close_scale", "palm_up_angle_rad", "top_tilt_rad"):
+        for name in (
+            "height_fraction",
+            "finger_axis_offset_m",
+            "top_rim_offset_m",
+            "lateral_offset_m",
+            "hand_gap_m",
+            "thumb_open_spread_rad",
+            "thumb_spread_rad",
+            "close_scale",
+            "palm_up_angle_rad",
+            "top_tilt_rad",
+        ):
             low, high = getattr(self, name)
             if not low <= high:
                 raise ConfigError(f"grasp.{name}", f"{[low, high]}, expected low <= high")
         if self.sweep_steps < 2 or self.max_settle_steps < 1 or self.solver_iterations < 1:
-            raise ConfigError("grasp.sweep_steps", "sweep_steps >= 2, max_settle_steps >= 1, solver_iterations >= 1")
+            raise ConfigError(
+                "grasp.sweep_steps", "sweep_steps >= 2, max_settle_steps >= 1, solver_iterations >= 1"
+            )
         if self.time_step_s <= 0 or self.time_step_s > 0.02:
             raise ConfigError("grasp.time_step_s", f"{self.time_step_s}, expected in (0, 0.02] s")
         if self.min_fingers < 1 or self.min_fingers > len(FINGERS):
@@ -158,8 +183,12 @@ class HandModel:
         tree = _hand_tree(model)
         lower = np.array([limits[name][0] for name in HAND_JOINT_NAMES])
         upper = np.array([limits[name][1] for name in HAND_JOINT_NAMES])
-        finger_of = {link: finger for finger in FINGERS for link in (*segment_links(finger), f"{finger}_knuckle")}
-        return cls(text, model, tree, lower, upper, tuple(finger_of.get(name, PALM) for name in tree.link_names))
+        finger_of = {
+            link: finger for finger in FINGERS for link in (*segment_links(finger), f"{finger}_knuckle")
+        }
+        return cls(
+            text, model, tree, lower, upper, tuple(finger_of.get(name, PALM) for name in tree.link_names)
+        )
 
     def link_poses(self, q: npt.ArrayLike) -> FloatArray:
         """Palm-frame poses (F, L, 4, 4) of the hand's links for q (F, 16) rad."""
@@ -194,13 +223,17 @@ class ClearanceSpheres:
                 radii.append(np.full(len(z), dims.radius_m + generator.pad_proud_m))
                 fingers.append(np.full(len(z), f))
         thickness, width, length = (float(v) for v in generator.palm_size_m)
-        y, z = np.meshgrid(np.linspace(-width / 2, width / 2, _PALM_GRID[0]), np.linspace(0, length, _PALM_GRID[1]))
+        y, z = np.meshgrid(
+            np.linspace(-width / 2, width / 2, _PALM_GRID[0]), np.linspace(0, length, _PALM_GRID[1])
+        )
         palm = np.stack([np.full(y.size, thickness / 2), y.ravel(), z.ravel()], axis=1)
         centres.append(palm)
         links.append(np.full(len(palm), hand.tree.link_index(PALM)))
         radii.append(np.zeros(len(palm)))
         fingers.append(np.full(len(palm), -1))
-        return cls(np.concatenate(centres), np.concatenate(links), np.concatenate(radii), np.concatenate(fingers))
+        return cls(
+            np.concatenate(centres), np.concatenate(links), np.concatenate(radii), np.concatenate(fingers)
+        )
 
     def subset(self, mask: npt.NDArray[np.bool_]) -> ClearanceSpheres:
         """The spheres selected by ``mask`` (K,)."""
@@ -271,7 +304,9 @@ def _random_rotation_about(axis: FloatArray, angle: float) -> FloatArray:
     return matrix_from_axis_angle(axis, np.array([angle]))[0]
 
 
-def sample_approach(spec: GlassSpec, hand: HandModel, config: GraspConfig, rng: np.random.Generator) -> Approach:
+def sample_approach(
+    spec: GlassSpec, hand: HandModel, config: GraspConfig, rng: np.random.Generator
+) -> Approach:
     """Draw an approach pose and synergy (before the gap is enforced, see ``place_against_hand``)."""
     height = rim_height(spec)
     top = bool(rng.uniform() < config.top_grasp_probability)
@@ -282,7 +317,9 @@ def sample_approach(spec: GlassSpec, hand: HandModel, config: GraspConfig, rng: 
     else:
         sign = 1.0 if rng.uniform() < config.thumb_up_probability else -1.0
         axis = np.array([0.0, sign, 0.0])
-        centre = np.array([0.0, rng.uniform(*config.lateral_offset_m), rng.uniform(*config.finger_axis_offset_m)])
+        centre = np.array(
+            [0.0, rng.uniform(*config.lateral_offset_m), rng.uniform(*config.finger_axis_offset_m)]
+        )
         anchor_z = rng.uniform(*config.height_fraction) * height
     # Tilt the axis by up to tilt_rad about a random direction perpendicular to it, then spin the
     # glass about its own axis (its facets and collision boxes are not exactly round).
@@ -320,8 +357,9 @@ def sample_approach(spec: GlassSpec, hand: HandModel, config: GraspConfig, rng: 
     return Approach("top" if top else "side", pose, q_open, np.clip(q_close, hand.lower, hand.upper))
 
 
-def _clearance(spheres: ClearanceSpheres, poses: FloatArray, object_from_palm: FloatArray,
-               distance: ProfileDistance) -> FloatArray:
+def _clearance(
+    spheres: ClearanceSpheres, poses: FloatArray, object_from_palm: FloatArray, distance: ProfileDistance
+) -> FloatArray:
     """Clearance (F, K) m of every sphere to the glass for link poses (F, L, 4, 4).
 
     Exact up to ``_EXACT_MARGIN_M``; beyond it a lower bound, which is all a sweep needs there.
@@ -334,8 +372,9 @@ def _clearance(spheres: ClearanceSpheres, poses: FloatArray, object_from_palm: F
     return distance(local, exact_within).reshape(frames, -1) - spheres.radius
 
 
-def place_against_hand(approach: Approach, hand: HandModel, spheres: ClearanceSpheres, distance: ProfileDistance,
-                       gap_m: float) -> Approach:
+def place_against_hand(
+    approach: Approach, hand: HandModel, spheres: ClearanceSpheres, distance: ProfileDistance, gap_m: float
+) -> Approach:
     """Slide the glass along the palm normal until the open hand (palm and fingers) clears it by ``gap_m``.
 
     Clearing the palm alone left a third of the attempts with a slightly flexed open finger already
@@ -346,8 +385,13 @@ def place_against_hand(approach: Approach, hand: HandModel, spheres: ClearanceSp
     # Start beyond the hand's highest point along x by the glass's reach, then slide back by the
     # clearance minus the gap: moving by less than the distance never penetrates, so the iteration
     # approaches the gap from outside.
-    top = float((np.einsum("kij,kj->ki", poses[0, spheres.link, :3, :3], spheres.centres)[:, 0]
-                 + poses[0, spheres.link, 0, 3] + spheres.radius).max())
+    top = float(
+        (
+            np.einsum("kij,kj->ki", poses[0, spheres.link, :3, :3], spheres.centres)[:, 0]
+            + poses[0, spheres.link, 0, 3]
+            + spheres.radius
+        ).max()
+    )
     pose[0, 3] = top + distance.reach + gap_m
     for _ in range(8):
         clearance = float(_clearance(spheres, poses, invert_pose(pose), distance).min())
@@ -355,8 +399,13 @@ def place_against_hand(approach: Approach, hand: HandModel, spheres: ClearanceSp
     return Approach(approach.kind, pose, approach.q_open, approach.q_close)
 
 
-def close_fingers(approach: Approach, hand: HandModel, spheres: ClearanceSpheres, distance: ProfileDistance,
-                  config: GraspConfig) -> tuple[FloatArray, npt.NDArray[np.bool_]] | None:
+def close_fingers(
+    approach: Approach,
+    hand: HandModel,
+    spheres: ClearanceSpheres,
+    distance: ProfileDistance,
+    config: GraspConfig,
+) -> tuple[FloatArray, npt.NDArray[np.bool_]] | None:
     """Close each finger along the synergy until its first contact.
 
     Returns the synergy parameter (5,) in [0, 1] per finger and which fingers touched, or None when
@@ -470,20 +519,28 @@ class GraspSimulator:
         c = self.client
         pybullet.resetSimulation(physicsClientId=c)
         # Deterministic pair order: with it the same calls give the same bytes in any process.
-        pybullet.setPhysicsEngineParameter(fixedTimeStep=self.config.time_step_s,
-                                           numSolverIterations=self.config.solver_iterations,
-                                           deterministicOverlappingPairs=1, physicsClientId=c)
-        self.hand_body = pybullet.loadURDF(str(Path(self._folder.name) / "hand.urdf"), useFixedBase=True,
-                                           physicsClientId=c)
-        names = [pybullet.getJointInfo(self.hand_body, j, physicsClientId=c)[1].decode()
-                 for j in range(pybullet.getNumJoints(self.hand_body, physicsClientId=c))]
+        pybullet.setPhysicsEngineParameter(
+            fixedTimeStep=self.config.time_step_s,
+            numSolverIterations=self.config.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        self.hand_body = pybullet.loadURDF(
+            str(Path(self._folder.name) / "hand.urdf"), useFixedBase=True, physicsClientId=c
+        )
+        names = [
+            pybullet.getJointInfo(self.hand_body, j, physicsClientId=c)[1].decode()
+            for j in range(pybullet.getNumJoints(self.hand_body, physicsClientId=c))
+        ]
         self.joint_index = np.array([names.index(name) for name in HAND_JOINT_NAMES], dtype=np.int64)
         self.link_finger = {-1: PALM}
         for j in range(len(names)):
             link = pybullet.getJointInfo(self.hand_body, j, physicsClientId=c)[12].decode()
             self.link_finger[j] = self.hand.link_finger[self.hand.tree.link_index(link)]
         for link in range(-1, len(names)):
-            pybullet.changeDynamics(self.hand_body, link, lateralFriction=self.config.hand_friction, physicsClientId=c)
+            pybullet.changeDynamics(
+                self.hand_body, link, lateralFriction=self.config.hand_friction, physicsClientId=c
+            )
         self.object_body = -1
 
     def glass_urdf_path(self, spec: GlassSpec) -> Path:
@@ -510,11 +567,19 @@ class GraspSimulator:
         if self.object_body >= 0:
             pybullet.removeBody(self.object_body, physicsClientId=c)
         self.object_body = pybullet.loadURDF(
-            str(self.glass_urdf_path(spec)), basePosition=[0.0, 0.0, 10.0],
-            flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER, physicsClientId=c)
-        pybullet.changeDynamics(self.object_body, -1, lateralFriction=GLASS_LATERAL_FRICTION,
-                                spinningFriction=GLASS_SPINNING_FRICTION, rollingFriction=GLASS_ROLLING_FRICTION,
-                                physicsClientId=c)
+            str(self.glass_urdf_path(spec)),
+            basePosition=[0.0, 0.0, 10.0],
+            flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER,
+            physicsClientId=c,
+        )
+        pybullet.changeDynamics(
+            self.object_body,
+            -1,
+            lateralFriction=GLASS_LATERAL_FRICTION,
+            spinningFriction=GLASS_SPINNING_FRICTION,
+            rollingFriction=GLASS_ROLLING_FRICTION,
+            physicsClientId=c,
+        )
         position, orientation = pybullet.getDynamicsInfo(self.object_body, -1, physicsClientId=c)[3:5]
         self._object_from_com = pose_matrix(position, orientation)
 
@@ -523,8 +588,12 @@ class GraspSimulator:
         on a glass, 2.5 ms of URDF loading saved per attempt."""
         c = self.client
         palm_from_com = palm_from_object @ self._object_from_com
-        pybullet.resetBasePositionAndOrientation(self.object_body, list(palm_from_com[:3, 3]),
-                                                 list(quat_from_matrix(palm_from_com[:3, :3])), physicsClientId=c)
+        pybullet.resetBasePositionAndOrientation(
+            self.object_body,
+            list(palm_from_com[:3, 3]),
+            list(quat_from_matrix(palm_from_com[:3, :3])),
+            physicsClientId=c,
+        )
         pybullet.resetBaseVelocity(self.object_body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=c)
 
     def set_hand(self, q: FloatArray, target: FloatArray) -> None:
@@ -535,13 +604,22 @@ class GraspSimulator:
         for j, value in zip(self.joint_index, target):
             # A speed limit keeps a closing finger under a millimetre per step, so it cannot tunnel
             # through the glass's 3 mm collision wall.
-            pybullet.setJointMotorControl2(self.hand_body, int(j), pybullet.POSITION_CONTROL, targetPosition=float(value),
-                                           force=self.config.grip_torque_nm, positionGain=self.config.position_gain,
-                                           maxVelocity=self.config.closing_speed_rad_s, physicsClientId=c)
+            pybullet.setJointMotorControl2(
+                self.hand_body,
+                int(j),
+                pybullet.POSITION_CONTROL,
+                targetPosition=float(value),
+                force=self.config.grip_torque_nm,
+                positionGain=self.config.position_gain,
+                maxVelocity=self.config.closing_speed_rad_s,
+                physicsClientId=c,
+            )
 
     def hand_joints(self) -> FloatArray:
         """Current hand joint angles (16,) rad."""
-        states = pybullet.getJointStates(self.hand_body, [int(j) for j in self.joint_index], physicsClientId=self.client)
+        states = pybullet.getJointStates(
+            self.hand_body, [int(j) for j in self.joint_index], physicsClientId=self.client
+        )
         return np.array([s[0] for s in states])
 
     def object_pose(self) -> FloatArray:
@@ -555,8 +633,14 @@ class GraspSimulator:
         depth = max([0.0] + [-p[8] for p in points])
         return len(points), parts, depth
 
-    def settle(self, palm_from_object: FloatArray, q_start: FloatArray, q_target: FloatArray,
-               gravity: FloatArray, early_exit: bool = True) -> tuple[FloatArray, FloatArray, bool]:
+    def settle(
+        self,
+        palm_from_object: FloatArray,
+        q_start: FloatArray,
+        q_target: FloatArray,
+        gravity: FloatArray,
+        early_exit: bool = True,
+    ) -> tuple[FloatArray, FloatArray, bool]:
         """Pose the loaded glass and the hand, close for ``grip_steps`` without gravity, then step under
         ``gravity`` (3,) m/s^2 until the glass is at rest, lost (moved beyond ``max_translation_m``) or
         ``max_settle_steps`` ran out (always, without ``early_exit``). Returns the gripped and final
@@ -567,13 +651,20 @@ class GraspSimulator:
         pybullet.setGravity(0.0, 0.0, 0.0, physicsClientId=c)
         # While the fingers close the glass is heavily damped, so they conform around it instead of
         # squeezing it out like a pip; the damping is lifted before gravity is switched on.
-        pybullet.changeDynamics(self.object_body, -1, linearDamping=config.grip_damping,
-                                angularDamping=config.grip_damping, physicsClientId=c)
+        pybullet.changeDynamics(
+            self.object_body,
+            -1,
+            linearDamping=config.grip_damping,
+            angularDamping=config.grip_damping,
+            physicsClientId=c,
+        )
         for _ in range(config.grip_steps):
             pybullet.stepSimulation(physicsClientId=c)
         gripped = self.object_pose()
         start = np.array(pybullet.getBasePositionAndOrientation(self.object_body, physicsClientId=c)[0])
-        pybullet.changeDynamics(self.object_body, -1, linearDamping=0.04, angularDamping=0.04, physicsClientId=c)
+        pybullet.changeDynamics(
+            self.object_body, -1, linearDamping=0.04, angularDamping=0.04, physicsClientId=c
+        )
         pybullet.setGravity(*[float(v) for v in gravity], physicsClientId=c)
         calm = 0
         for step in range(1, config.max_settle_steps + 1):
@@ -592,8 +683,14 @@ class GraspSimulator:
         return gripped, self.object_pose(), calm > 0
 
 
-def judge(sim: GraspSimulator, start_pose: FloatArray, gripped_pose: FloatArray, final_pose: FloatArray,
-          at_rest: bool, config: GraspConfig) -> tuple[str | None, tuple[int, tuple[str, ...], float, float]]:
+def judge(
+    sim: GraspSimulator,
+    start_pose: FloatArray,
+    gripped_pose: FloatArray,
+    final_pose: FloatArray,
+    at_rest: bool,
+    config: GraspConfig,
+) -> tuple[str | None, tuple[int, tuple[str, ...], float, float]]:
     """The rejection reason (None: accepted) and (contacts, parts, penetration, translation) of a settled grasp.
 
     Closing may push the glass (up to ``max_push_m``); under gravity it must then come to rest: the
@@ -641,8 +738,16 @@ def attempt_rng(seed: int, grasp_index: int, attempt: int, redraw: int = 0) -> n
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(grasp_index, 1, redraw, attempt)))
 
 
-def synthesize_grasp(sim: GraspSimulator, spheres: ClearanceSpheres, spec: GlassSpec, seed: int, grasp_index: int,
-                     stats: AttemptStats | None = None, stepping: bool = False, redraw: int = 0) -> Grasp:
+def synthesize_grasp(
+    sim: GraspSimulator,
+    spheres: ClearanceSpheres,
+    spec: GlassSpec,
+    seed: int,
+    grasp_index: int,
+    stats: AttemptStats | None = None,
+    stepping: bool = False,
+    redraw: int = 0,
+) -> Grasp:
     """The first accepted attempt of grasp ``grasp_index`` on ``spec``; a function of (seed, index, spec).
 
     ``stepping`` closes the fingers with physics steps (``close_by_stepping``), the slow reference;
@@ -681,30 +786,42 @@ def synthesize_grasp(sim: GraspSimulator, spheres: ClearanceSpheres, spec: Glass
         q_start = synergy_joints(approach, stop)
         q_target = synergy_joints(approach, np.minimum(stop + config.squeeze, 1.0))
         # The reference runs every settling step, the "full settling" the fast path cuts short.
-        gripped, final, at_rest = sim.settle(approach.palm_from_object, q_start, q_target, gravity,
-                                             early_exit=not stepping)
-        reason, (contacts, parts, depth, translation) = judge(sim, approach.palm_from_object, gripped, final, at_rest,
-                                                              config)
+        gripped, final, at_rest = sim.settle(
+            approach.palm_from_object, q_start, q_target, gravity, early_exit=not stepping
+        )
+        reason, (contacts, parts, depth, translation) = judge(
+            sim, approach.palm_from_object, gripped, final, at_rest, config
+        )
         q_final = sim.hand_joints()
         stats.physics_s += time.perf_counter() - began
         if reason is not None:
             stats.rejected[reason] += 1
             continue
         stats.accepted += 1
-        return Grasp(spec, approach.kind, q_final, final, gravity, contacts, parts, depth, translation, attempt + 1)
-    raise ConfigError("grasp.max_attempts", f"grasp {grasp_index} on {spec.object_id}: no accepted grasp in "
-                      f"{config.max_attempts} attempts")
+        return Grasp(
+            spec, approach.kind, q_final, final, gravity, contacts, parts, depth, translation, attempt + 1
+        )
+    raise ConfigError(
+        "grasp.max_attempts",
+        f"grasp {grasp_index} on {spec.object_id}: no accepted grasp in {config.max_attempts} attempts",
+    )
 
 
-def close_by_stepping(sim: GraspSimulator, approach: Approach,
-                      steps: int = 240) -> tuple[FloatArray, npt.NDArray[np.bool_]] | None:
+def close_by_stepping(
+    sim: GraspSimulator, approach: Approach, steps: int = 240
+) -> tuple[FloatArray, npt.NDArray[np.bool_]] | None:
     """Reference closing with physics: the synergy target advances every step, without gravity, and
     a finger stops (holds its current target) at its first contact. Same output as ``close_fingers``."""
     c = sim.client
     sim.pose_object(approach.palm_from_object)
     pybullet.setGravity(0.0, 0.0, 0.0, physicsClientId=c)
-    pybullet.changeDynamics(sim.object_body, -1, linearDamping=sim.config.grip_damping,
-                            angularDamping=sim.config.grip_damping, physicsClientId=c)
+    pybullet.changeDynamics(
+        sim.object_body,
+        -1,
+        linearDamping=sim.config.grip_damping,
+        angularDamping=sim.config.grip_damping,
+        physicsClientId=c,
+    )
     sim.set_hand(approach.q_open, approach.q_open)
     pybullet.performCollisionDetection(physicsClientId=c)
     if pybullet.getContactPoints(sim.hand_body, sim.object_body, physicsClientId=c):
@@ -715,9 +832,14 @@ def close_by_stepping(sim: GraspSimulator, approach: Approach,
     for step in range(1, steps + 1):
         stop = np.where(touched, stop, step / steps)
         q_target = approach.q_open + stop[joint_finger] * (approach.q_close - approach.q_open)
-        pybullet.setJointMotorControlArray(sim.hand_body, [int(j) for j in sim.joint_index], pybullet.POSITION_CONTROL,
-                                           targetPositions=[float(v) for v in q_target],
-                                           forces=[sim.config.grip_torque_nm] * len(q_target), physicsClientId=c)
+        pybullet.setJointMotorControlArray(
+            sim.hand_body,
+            [int(j) for j in sim.joint_index],
+            pybullet.POSITION_CONTROL,
+            targetPositions=[float(v) for v in q_target],
+            forces=[sim.config.grip_torque_nm] * len(q_target),
+            physicsClientId=c,
+        )
         pybullet.stepSimulation(physicsClientId=c)
         for point in pybullet.getContactPoints(sim.hand_body, sim.object_body, physicsClientId=c):
             part = sim.link_finger[point[3]]

@@ -93,8 +93,9 @@ def draw_noise(config: NoiseConfig, centre: FloatArray, rng: np.random.Generator
     )
 
 
-def missing_regions(points: FloatArray, fraction: float, blobs: int, jitter_m: float,
-                    rng: np.random.Generator) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+def missing_regions(
+    points: FloatArray, fraction: float, blobs: int, jitter_m: float, rng: np.random.Generator
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
     """Drop ``fraction`` of ``points`` (k, 3) in ``blobs`` holes and refill to k points.
 
     Returns the new points (k, 3) and ``dropped`` (k,), True for the input points that fell in a hole.
@@ -106,7 +107,9 @@ def missing_regions(points: FloatArray, fraction: float, blobs: int, jitter_m: f
         return points.copy(), dropped
     lost = min(lost, count - 1)
     # Split the lost points among the holes; each hole takes the points nearest its centre.
-    sizes = np.diff(np.round(np.concatenate([[0.0], np.cumsum(rng.dirichlet(np.ones(blobs)))]) * lost)).astype(int)
+    sizes = np.diff(
+        np.round(np.concatenate([[0.0], np.cumsum(rng.dirichlet(np.ones(blobs)))]) * lost)
+    ).astype(int)
     tree = cKDTree(points)
     for size in sizes[sizes > 0]:
         centre = points[rng.integers(count)]
@@ -124,9 +127,15 @@ def refill(points: FloatArray, count: int, jitter_m: float, rng: np.random.Gener
     return np.concatenate([points, copies])
 
 
-def view_ray_offsets(points: FloatArray, viewpoint: FloatArray, fraction: float, scale_m: float,
-                     behind_probability: float, rng: np.random.Generator,
-                     sensor: D435NoiseConfig = D435NoiseConfig()) -> FloatArray:
+def view_ray_offsets(
+    points: FloatArray,
+    viewpoint: FloatArray,
+    fraction: float,
+    scale_m: float,
+    behind_probability: float,
+    rng: np.random.Generator,
+    sensor: D435NoiseConfig = D435NoiseConfig(),
+) -> FloatArray:
     """Move ``fraction`` of ``points`` (k, 3) along their rays from ``viewpoint`` by up to ``scale_m``,
     and every point by the D435 axial noise at its range; returns (k, 3)."""
     rays = points - viewpoint
@@ -135,11 +144,15 @@ def view_ray_offsets(points: FloatArray, viewpoint: FloatArray, fraction: float,
     chosen = rng.uniform(size=len(points)) < fraction
     sign = np.where(rng.uniform(size=len(points)) < behind_probability, 1.0, -1.0)
     offset = chosen * sign * rng.uniform(0.0, scale_m, len(points))
-    offset = offset + axial_noise_std_m(distance[:, 0], D435_FOCAL_PX, sensor) * rng.standard_normal(len(points))
+    offset = offset + axial_noise_std_m(distance[:, 0], D435_FOCAL_PX, sensor) * rng.standard_normal(
+        len(points)
+    )
     return points + rays * offset[:, None]
 
 
-def scatter_outliers(points: FloatArray, fraction: float, padding_m: float, rng: np.random.Generator) -> FloatArray:
+def scatter_outliers(
+    points: FloatArray, fraction: float, padding_m: float, rng: np.random.Generator
+) -> FloatArray:
     """Replace ``fraction`` of ``points`` (k, 3) by uniform points in their padded bounding box."""
     out = points.copy()
     count = int(round(fraction * len(points)))
@@ -151,9 +164,12 @@ def scatter_outliers(points: FloatArray, fraction: float, padding_m: float, rng:
     return out
 
 
-def apply_noise(points: FloatArray, draw: NoiseDraw, config: NoiseConfig, rng: np.random.Generator) -> FloatArray:
+def apply_noise(
+    points: FloatArray, draw: NoiseDraw, config: NoiseConfig, rng: np.random.Generator
+) -> FloatArray:
     """The noisy object points (k, 3) of one variant: holes, then ray offsets, then outliers."""
     noisy, _ = missing_regions(points, draw.missing_fraction, draw.missing_blobs, config.refill_jitter_m, rng)
-    noisy = view_ray_offsets(noisy, draw.viewpoint, draw.offset_fraction, draw.offset_scale_m,
-                             config.behind_probability, rng)
+    noisy = view_ray_offsets(
+        noisy, draw.viewpoint, draw.offset_fraction, draw.offset_scale_m, config.behind_probability, rng
+    )
     return scatter_outliers(noisy, draw.outlier_fraction, config.outlier_padding_m, rng)

@@ -46,7 +46,9 @@ class QueryConfig:
 
     def __post_init__(self) -> None:
         if self.num_positive < 2:
-            raise ConfigError("num_positive", f"{self.num_positive}, expected >= 2 (the rule needs a spacing)")
+            raise ConfigError(
+                "num_positive", f"{self.num_positive}, expected >= 2 (the rule needs a spacing)"
+            )
         if self.num_negative < 0:
             raise ConfigError("num_negative", f"{self.num_negative}, expected >= 0")
         if self.box_padding < 0:
@@ -67,14 +69,18 @@ class Queries:
     labels: npt.NDArray[np.int8]
 
 
-def padded_box(points: npt.NDArray[np.floating], padding: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def padded_box(
+    points: npt.NDArray[np.floating], padding: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(low, high), each (3,): the axis-aligned box of ``points`` (N, 3) grown by ``padding`` x extent per side."""
     low, high = points.min(axis=0).astype(np.float64), points.max(axis=0).astype(np.float64)
     grow = padding * (high - low)
     return low - grow, high + grow
 
 
-def uniform_in_box(low: npt.NDArray[np.float64], high: npt.NDArray[np.float64], n: int, rng: np.random.Generator) -> npt.NDArray[np.float32]:
+def uniform_in_box(
+    low: npt.NDArray[np.float64], high: npt.NDArray[np.float64], n: int, rng: np.random.Generator
+) -> npt.NDArray[np.float32]:
     """(n, 3) float32 points uniform in the box [low, high]."""
     return rng.uniform(low, high, size=(n, 3)).astype(np.float32)
 
@@ -130,9 +136,11 @@ def make_queries(
     positives = object_points[farthest_point_sample(object_points, config.num_positive, start_index=start)]
     low, high = padded_box(np.concatenate([input_points, object_points]), config.box_padding)
     negatives = uniform_in_box(low, high, config.num_negative, rng)
-    labels = np.concatenate([
-        np.full(config.num_positive, POSITIVE, dtype=np.int8),
-        label_negatives(negatives, positives, object_points, config),
-    ])
+    labels = np.concatenate(
+        [
+            np.full(config.num_positive, POSITIVE, dtype=np.int8),
+            label_negatives(negatives, positives, object_points, config),
+        ]
+    )
     points = np.concatenate([positives.astype(np.float32), negatives])
     return Queries(points=points, labels=labels)

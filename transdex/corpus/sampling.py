@@ -59,8 +59,13 @@ def triangle_areas(vertices: FloatArray, faces: npt.NDArray[np.int64]) -> FloatA
     return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
-def sample_triangles(vertices: FloatArray, faces: npt.NDArray[np.int64], cumulative_area: FloatArray, count: int,
-                     rng: np.random.Generator) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+def sample_triangles(
+    vertices: FloatArray,
+    faces: npt.NDArray[np.int64],
+    cumulative_area: FloatArray,
+    count: int,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     """Exactly ``count`` area-weighted uniform surface points (count, 3) and their faces (count,)."""
     face = np.searchsorted(cumulative_area, rng.uniform(0.0, cumulative_area[-1], count), side="right")
     face = np.minimum(face, len(faces) - 1)
@@ -77,11 +82,14 @@ def primitive_mesh(geometry: Geometry) -> trimesh.Trimesh:
     if geometry.kind == "box":
         mesh = trimesh.creation.box(extents=geometry.size)
     elif geometry.kind == "cylinder":
-        mesh = trimesh.creation.cylinder(radius=geometry.size[0], height=geometry.size[1], sections=PRIMITIVE_SECTIONS)
+        mesh = trimesh.creation.cylinder(
+            radius=geometry.size[0], height=geometry.size[1], sections=PRIMITIVE_SECTIONS
+        )
     elif geometry.kind == "capsule":
         # URDF and trimesh agree: length is the straight part, the caps add a radius at each end.
-        mesh = trimesh.creation.capsule(height=geometry.size[1], radius=geometry.size[0],
-                                        count=[PRIMITIVE_SECTIONS, PRIMITIVE_SECTIONS])
+        mesh = trimesh.creation.capsule(
+            height=geometry.size[1], radius=geometry.size[0], count=[PRIMITIVE_SECTIONS, PRIMITIVE_SECTIONS]
+        )
     elif geometry.kind == "sphere":
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=geometry.size[0])
     else:
@@ -123,7 +131,9 @@ class LinkSurfacePool:
         return transform_by_link(frame_from_links, self.link_index[chosen], self.points[chosen])
 
 
-def transform_by_link(frame_from_links: FloatArray, link_index: npt.NDArray[np.int64], points: FloatArray) -> FloatArray:
+def transform_by_link(
+    frame_from_links: FloatArray, link_index: npt.NDArray[np.int64], points: FloatArray
+) -> FloatArray:
     """Points (P, 3) given in the frames of their links -> the common frame, with poses (L, 4, 4)."""
     poses = frame_from_links[link_index]  # (P, 4, 4)
     return np.einsum("pij,pj->pi", poses[:, :3, :3], points) + poses[:, :3, 3]

@@ -75,7 +75,9 @@ logger = logging.getLogger(__name__)
 # glass pixel fully corrupted with a wider lost silhouette and larger refraction shifts.
 STRONG_DEPTH = SensorConfig(
     depth_noise=D435NoiseConfig(subpixel=0.24),
-    corruption=TransparentCorruptionConfig(severity_range=(0.9, 1.0), edge_width_px=6.0, refraction_shift_px=12.0),
+    corruption=TransparentCorruptionConfig(
+        severity_range=(0.9, 1.0), edge_width_px=6.0, refraction_shift_px=12.0
+    ),
 )
 Z_95 = 1.959963984540054  # two-sided 95% normal quantile
 TIME_LIMIT = 1.5  # an episode's length over the expert's own duration for the seed, by default
@@ -99,11 +101,15 @@ class ClosedLoopConfig:
         if self.task not in TASKS:
             raise ConfigError("task", f"{self.task!r}, expected one of {', '.join(TASKS)}")
         if self.setting not in names.CLOSED_LOOP_SETTINGS:
-            raise ConfigError("setting", f"{self.setting!r}, expected one of {', '.join(names.CLOSED_LOOP_SETTINGS)}")
+            raise ConfigError(
+                "setting", f"{self.setting!r}, expected one of {', '.join(names.CLOSED_LOOP_SETTINGS)}"
+            )
         if self.time_limit < 1.0:
             raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
         if self.episodes < 1 or self.rrd_episodes < 0:
-            raise ConfigError("episodes", f"{self.episodes} episodes, {self.rrd_episodes} recorded, expected >= 1 and >= 0")
+            raise ConfigError(
+                "episodes", f"{self.episodes} episodes, {self.rrd_episodes} recorded, expected >= 1 and >= 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -163,13 +169,23 @@ def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float
 
 def dataset_conversion(reader: DatasetReader) -> ConvertConfig:
     """The conversion settings a dataset was made with (recorded per episode by ``transdex convert``)."""
-    documents = {json.dumps(e.extra["conversion"], sort_keys=True) for e in reader.episodes if "conversion" in e.extra}
+    documents = {
+        json.dumps(e.extra["conversion"], sort_keys=True) for e in reader.episodes if "conversion" in e.extra
+    }
     if not documents:
-        raise FormatError(reader.path, "episodes.extra.conversion", "missing",
-                          "a dataset written by transdex convert (it records its conversion settings)")
+        raise FormatError(
+            reader.path,
+            "episodes.extra.conversion",
+            "missing",
+            "a dataset written by transdex convert (it records its conversion settings)",
+        )
     if len(documents) > 1:
-        raise FormatError(reader.path, "episodes.extra.conversion", "episodes converted with different settings",
-                          "one conversion setting per dataset")
+        raise FormatError(
+            reader.path,
+            "episodes.extra.conversion",
+            "episodes converted with different settings",
+            "one conversion setting per dataset",
+        )
     return ConvertConfig.from_dict(json.loads(documents.pop()))
 
 
@@ -179,8 +195,16 @@ class PolicyController:
     Follows the ``Controller`` protocol of ``transdex.sim.rollout``.
     """
 
-    def __init__(self, policy: Policy, judge: Expert, sensors: RigSensors, robot: RobotModel,
-                 convert: ConvertConfig, keys_read: tuple[str, ...], log: dict[str, list] | None = None):
+    def __init__(
+        self,
+        policy: Policy,
+        judge: Expert,
+        sensors: RigSensors,
+        robot: RobotModel,
+        convert: ConvertConfig,
+        keys_read: tuple[str, ...],
+        log: dict[str, list] | None = None,
+    ):
         self.policy = policy
         self.judge = judge
         self.sensors = sensors
@@ -193,12 +217,16 @@ class PolicyController:
         self.frame = -1
         self.chunk: ActionChunk | None = None
         self.chunks = 0
-        self.start = self.target = np.zeros(6 + len(self.rig.hand_action_joints), dtype=np.float32)  # set at frame 0
+        self.start = self.target = np.zeros(
+            6 + len(self.rig.hand_action_joints), dtype=np.float32
+        )  # set at frame 0
         self.privileged = {}  # the privileged-state policy's object pose, from what the recorder writes of the scene
         if keys.OBJECT_POSE in keys_read:
             pose = object_pose(objects_source(judge.objects))
             if pose is None:
-                raise ConfigError("policy", f"reads {keys.OBJECT_POSE}, which the {judge.task} scene does not record")
+                raise ConfigError(
+                    "policy", f"reads {keys.OBJECT_POSE}, which the {judge.task} scene does not record"
+                )
             self.privileged[keys.OBJECT_POSE] = pose
         self.policy.reset()
 
@@ -221,18 +249,27 @@ class PolicyController:
         taxel_positions, _ = robot.taxel_model.taxels(link_poses)
         forces = self.sensors.tactile_forces(link_poses[0], taxel_positions[0])
         frame: dict[str, Any] = {}
-        if self.log is not None or CAMERA_KEYS & set(self.keys_read):  # render only for a reader of the clouds
+        if self.log is not None or CAMERA_KEYS & set(
+            self.keys_read
+        ):  # render only for a reader of the clouds
             images = [CameraFrame(c.name, *self.sensors.camera_frame(c)) for c in rig.cameras]
             cloud = self.builder.clouds(images, link_poses[0], taxel_positions[0], forces)
-            frame |= {keys.GLOBAL_CLOUD_ZARR: cloud.global_cloud, keys.HAND_OBJECT_CLOUD: cloud.hand_object_cloud,
-                      keys.HAND_OBJECT_CLOUD_VISION: cloud.hand_object_cloud_vision}
+            frame |= {
+                keys.GLOBAL_CLOUD_ZARR: cloud.global_cloud,
+                keys.HAND_OBJECT_CLOUD: cloud.hand_object_cloud,
+                keys.HAND_OBJECT_CLOUD_VISION: cloud.hand_object_cloud_vision,
+            }
             tactile = cloud.tactile_points, cloud.tactile_points_mask, cloud.tactile_point_forces
         else:
             tactile = self.builder.tactile_points(taxel_positions[0], forces)
         frame |= {
-            keys.TACTILE_POINTS: tactile[0], keys.TACTILE_POINTS_MASK: tactile[1], keys.TACTILE_POINT_FORCES: tactile[2],
-            keys.TACTILE_FORCES: forces, keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),
-            keys.FORCE_IMAGE: force_images(rig, forces[None])[0], keys.STATE: states(rig, robot, q[None])[0],
+            keys.TACTILE_POINTS: tactile[0],
+            keys.TACTILE_POINTS_MASK: tactile[1],
+            keys.TACTILE_POINT_FORCES: tactile[2],
+            keys.TACTILE_FORCES: forces,
+            keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),
+            keys.FORCE_IMAGE: force_images(rig, forces[None])[0],
+            keys.STATE: states(rig, robot, q[None])[0],
         } | self.privileged
         chunk = self.policy.step({key: frame[key] for key in self.keys_read})
         if chunk is not None:
@@ -240,8 +277,13 @@ class PolicyController:
             self.chunks += 1
         if self.log is not None:
             action = self._action(self.frame)
-            for key, value in {**frame, keys.JOINT_POSITIONS: q.astype(np.float32), keys.TIMESTAMP: t_s,
-                               keys.ARM_ACTION: action[:6], keys.HAND_ACTION: action[6:]}.items():
+            for key, value in {
+                **frame,
+                keys.JOINT_POSITIONS: q.astype(np.float32),
+                keys.TIMESTAMP: t_s,
+                keys.ARM_ACTION: action[:6],
+                keys.HAND_ACTION: action[6:],
+            }.items():
                 self.log.setdefault(key, []).append(np.asarray(value))
 
     def _action(self, frame: int) -> npt.NDArray[np.float32]:
@@ -264,8 +306,11 @@ class PolicyController:
 
 
 def evaluate_closed_loop(
-    checkpoint: str | Path, config: ClosedLoopConfig, dataset: str | Path | None = None,
-    out_dir: str | Path | None = None, device: str = "cpu",
+    checkpoint: str | Path,
+    config: ClosedLoopConfig,
+    dataset: str | Path | None = None,
+    out_dir: str | Path | None = None,
+    device: str = "cpu",
     progress: Callable[[int, int], None] | None = None,
 ) -> ClosedLoopReport:
     """Run ``config.episodes`` closed-loop episodes of the policy at ``checkpoint`` and write the report.
@@ -281,7 +326,11 @@ def evaluate_closed_loop(
     robot = RobotModel.from_rig(rig)
     policy = Policy(model, device, seed=config.seed, action_steps=config.action_steps)
     keys_read = observation_keys(model.config)
-    out_dir = Path(out_dir) if out_dir is not None else checkpoint.parent / "closed_loop" / f"{config.task}-{config.setting}"
+    out_dir = (
+        Path(out_dir)
+        if out_dir is not None
+        else checkpoint.parent / "closed_loop" / f"{config.task}-{config.setting}"
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     sensor_config = STRONG_DEPTH if config.setting == "strong_depth" else SensorConfig()
     categories = UNSEEN_CATEGORIES[config.task] if config.setting == "unseen_objects" else None
@@ -290,21 +339,44 @@ def evaluate_closed_loop(
     for i in range(config.episodes):
         seed = config.seed + i
         rrd = out_dir / f"rollout_{seed}.rrd" if i < config.rrd_episodes else None
-        results.append(_episode(policy, make_expert(config.task, categories), rig, robot, convert, keys_read,
-                                sensor_config, seed, rrd, config.time_limit))
+        results.append(
+            _episode(
+                policy,
+                make_expert(config.task, categories),
+                rig,
+                robot,
+                convert,
+                keys_read,
+                sensor_config,
+                seed,
+                rrd,
+                config.time_limit,
+            )
+        )
         logger.info("%s %s seed %d: %s", config.task, config.setting, seed, results[-1].reason)
         if progress is not None:
             progress(i + 1, config.episodes)
 
     successes = sum(r.success for r in results)
     report = ClosedLoopReport(
-        checkpoint=str(checkpoint), policy=name, task=config.task, setting=config.setting, episodes=results,
-        success_rate=successes / len(results), success_ci95=wilson_interval(successes, len(results)),
+        checkpoint=str(checkpoint),
+        policy=name,
+        task=config.task,
+        setting=config.setting,
+        episodes=results,
+        success_rate=successes / len(results),
+        success_ci95=wilson_interval(successes, len(results)),
         mean_score=float(np.mean([r.score for r in results])),
         failure_modes=dict(sorted(Counter(r.reason for r in results if not r.success).items())),
         wall_s=time.perf_counter() - started,
-        extra={"dataset": str(reader.path), "fps": convert.fps, "seed": config.seed,
-               "action_steps": policy.action_steps, "time_limit": config.time_limit, "device": device},
+        extra={
+            "dataset": str(reader.path),
+            "fps": convert.fps,
+            "seed": config.seed,
+            "action_steps": policy.action_steps,
+            "time_limit": config.time_limit,
+            "device": device,
+        },
     )
     report_path, json_path = out_dir / "report.md", out_dir / "report.json"
     report = replace(report, report_path=str(report_path), json_path=str(json_path))
@@ -316,14 +388,27 @@ def evaluate_closed_loop(
 def _trained_on(checkpoint: Path) -> Path:
     training = load_checkpoint(checkpoint, kind=POLICY_KIND).config.get("training")
     if not isinstance(training, dict) or not isinstance(training.get("dataset"), str):
-        raise FormatError(checkpoint, "config.training.dataset", "missing",
-                          "a policy.pt from transdex train policy, or --dataset")
+        raise FormatError(
+            checkpoint,
+            "config.training.dataset",
+            "missing",
+            "a policy.pt from transdex train policy, or --dataset",
+        )
     return Path(training["dataset"])
 
 
-def _episode(policy: Policy, judge: Expert, rig: Rig, robot: RobotModel, convert: ConvertConfig,
-             keys_read: tuple[str, ...], sensor_config: SensorConfig, seed: int, rrd: Path | None,
-             time_limit: float = TIME_LIMIT) -> EpisodeResult:
+def _episode(
+    policy: Policy,
+    judge: Expert,
+    rig: Rig,
+    robot: RobotModel,
+    convert: ConvertConfig,
+    keys_read: tuple[str, ...],
+    sensor_config: SensorConfig,
+    seed: int,
+    rrd: Path | None,
+    time_limit: float = TIME_LIMIT,
+) -> EpisodeResult:
     started = time.perf_counter()
     rngs = seed_streams(seed)
     policy.seed = seed  # the policy's sampling noise restarts from the episode's seed (reset below)
@@ -341,23 +426,36 @@ def _episode(policy: Policy, judge: Expert, rig: Rig, robot: RobotModel, convert
         from transdex.viz.rollout_view import write_rollout_view
 
         write_rollout_view({k: np.stack(v) for k, v in log.items()}, rig, rrd, f"{seed}-{outcome.reason}")
-    return EpisodeResult(seed=seed, success=outcome.success, score=outcome.score, reason=outcome.reason,
-                         object_id=str(glass.description.get("object_id", "")), metrics=dict(outcome.metrics),
-                         sim_s=duration_s, wall_s=time.perf_counter() - started, chunks=controller.chunks,
-                         rrd=None if rrd is None else str(rrd))
+    return EpisodeResult(
+        seed=seed,
+        success=outcome.success,
+        score=outcome.score,
+        reason=outcome.reason,
+        object_id=str(glass.description.get("object_id", "")),
+        metrics=dict(outcome.metrics),
+        sim_s=duration_s,
+        wall_s=time.perf_counter() - started,
+        chunks=controller.chunks,
+        rrd=None if rrd is None else str(rrd),
+    )
 
 
 def _markdown(report: ClosedLoopReport) -> str:
     low, high = report.success_ci95
     lines = [
-        f"# Closed-loop evaluation: {report.policy} on {report.task} ({report.setting})", "",
+        f"# Closed-loop evaluation: {report.policy} on {report.task} ({report.setting})",
+        "",
         f"- checkpoint: `{report.checkpoint}`",
         f"- dataset: `{report.extra['dataset']}` (frames at {report.extra['fps']:g} Hz)",
         f"- episodes: {len(report.episodes)}, seeds {report.extra['seed']}..{report.extra['seed'] + len(report.episodes) - 1}",
         f"- success: {report.success_rate:.0%} (95% CI {low:.0%}-{high:.0%}), mean score {report.mean_score:.2f}",
         f"- failure modes: {', '.join(f'{k} {v}' for k, v in report.failure_modes.items()) or 'none'}",
-        "", "| seed | object | outcome | score | chunks | rollout |", "|---|---|---|---|---|---|",
+        "",
+        "| seed | object | outcome | score | chunks | rollout |",
+        "|---|---|---|---|---|---|",
     ]
-    lines += [f"| {e.seed} | {e.object_id} | {e.reason} | {e.score:g} | {e.chunks} | {Path(e.rrd).name if e.rrd else ''} |"
-              for e in report.episodes]
+    lines += [
+        f"| {e.seed} | {e.object_id} | {e.reason} | {e.score:g} | {e.chunks} | {Path(e.rrd).name if e.rrd else ''} |"
+        for e in report.episodes
+    ]
     return "\n".join(lines) + "\n"

@@ -14,9 +14,13 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 
-def nearest_distances(source: npt.NDArray[np.floating], target: npt.NDArray[np.floating]) -> npt.NDArray[np.float64]:
+def nearest_distances(
+    source: npt.NDArray[np.floating], target: npt.NDArray[np.floating]
+) -> npt.NDArray[np.float64]:
     """(N,) distance from each of ``source`` (N, 3) to its nearest point of ``target`` (M, 3)."""
-    distance, _ = cKDTree(np.asarray(target, dtype=np.float64)).query(np.asarray(source, dtype=np.float64), k=1)
+    distance, _ = cKDTree(np.asarray(target, dtype=np.float64)).query(
+        np.asarray(source, dtype=np.float64), k=1
+    )
     return distance
 
 

@@ -78,7 +78,9 @@ class OfflineReport:
     report_path: Path | None = None
     json_path: Path | None = None
     plot_path: Path | None = None
-    errors: dict[str, npt.NDArray[np.float64]] = field(default_factory=dict, repr=False)  # (N, pred_T) per metric
+    errors: dict[str, npt.NDArray[np.float64]] = field(
+        default_factory=dict, repr=False
+    )  # (N, pred_T) per metric
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -95,25 +97,32 @@ def ee_reference(reader: DatasetReader) -> npt.NDArray[np.float64]:
     return matrix_from_quat(quat)
 
 
-def action_errors(predicted: npt.ArrayLike, recorded: npt.ArrayLike, reference: npt.ArrayLike,
-                  arm_dim: int = 6) -> dict[str, npt.NDArray[np.float64]]:
+def action_errors(
+    predicted: npt.ArrayLike, recorded: npt.ArrayLike, reference: npt.ArrayLike, arm_dim: int = 6
+) -> dict[str, npt.NDArray[np.float64]]:
     """Per-step errors (...) between actions (..., 22): arm position mm, arm rotation deg, hand joints deg."""
     p, r = np.asarray(predicted, dtype=np.float64), np.asarray(recorded, dtype=np.float64)
     rotation_p = matrix_from_pose6(p[..., :arm_dim], reference)[..., :3, :3]
     rotation_r = matrix_from_pose6(r[..., :arm_dim], reference)[..., :3, :3]
-    return {"arm_position_mm": 1000 * np.linalg.norm(p[..., :3] - r[..., :3], axis=-1),
-            "arm_rotation_deg": np.degrees(rotation_angle_between(rotation_p, rotation_r)),
-            "hand_joint_deg": np.degrees(np.abs(p[..., arm_dim:] - r[..., arm_dim:]).mean(axis=-1))}
+    return {
+        "arm_position_mm": 1000 * np.linalg.norm(p[..., :3] - r[..., :3], axis=-1),
+        "arm_rotation_deg": np.degrees(rotation_angle_between(rotation_p, rotation_r)),
+        "hand_joint_deg": np.degrees(np.abs(p[..., arm_dim:] - r[..., arm_dim:]).mean(axis=-1)),
+    }
 
 
 def _summary(errors: dict[str, np.ndarray], where: np.ndarray) -> ErrorSummary:
     values = {name: errors[name][where] for name in METRICS}  # (n, pred_T) each
-    return ErrorSummary(count=int(where.sum()), **{name: float(v.mean()) for name, v in values.items()},
-                        **{f"{name}_per_step": v.mean(axis=0).tolist() for name, v in values.items()})
+    return ErrorSummary(
+        count=int(where.sum()),
+        **{name: float(v.mean()) for name, v in values.items()},
+        **{f"{name}_per_step": v.mean(axis=0).tolist() for name, v in values.items()},
+    )
 
 
-def _episode_mask(split: str, training: dict[str, Any] | None, reader: DatasetReader,
-                  checkpoint: Path) -> npt.NDArray[np.bool_]:
+def _episode_mask(
+    split: str, training: dict[str, Any] | None, reader: DatasetReader, checkpoint: Path
+) -> npt.NDArray[np.bool_]:
     if split not in EPISODE_SPLITS:
         raise ConfigError("split", f"{split!r}, expected one of {', '.join(EPISODE_SPLITS)}")
     mask = np.zeros(reader.num_episodes, dtype=bool)
@@ -123,18 +132,32 @@ def _episode_mask(split: str, training: dict[str, Any] | None, reader: DatasetRe
         raise ConfigError("split", f"{split!r}: {checkpoint.name} records no training split, expected 'all'")
     sessions = [info.source_session for info in reader.episodes]
     if sessions != training["episode_sessions"]:
-        raise FormatError(reader.path, "episodes", "not the episodes the policy was trained on",
-                          f"the training dataset ({training['dataset']}) or --split all")
+        raise FormatError(
+            reader.path,
+            "episodes",
+            "not the episodes the policy was trained on",
+            f"the training dataset ({training['dataset']}) or --split all",
+        )
     mask[training[f"{split}_episodes"]] = True
     if not mask.any():
-        raise ConfigError("split", f"{split!r} has no episodes in this run (data.val_ratio 0?), expected 'train' or 'all'")
+        raise ConfigError(
+            "split", f"{split!r} has no episodes in this run (data.val_ratio 0?), expected 'train' or 'all'"
+        )
     return mask
 
 
-def evaluate_policy_offline(checkpoint: str | Path, dataset_path: str | Path, split: str = "val", *,
-                            batch_size: int = 32, seed: int = 0, max_samples: int | None = None,
-                            out_dir: str | Path | None = None, progress: Callable[[int, int], None] | None = None,
-                            device: str = "cpu") -> OfflineReport:
+def evaluate_policy_offline(
+    checkpoint: str | Path,
+    dataset_path: str | Path,
+    split: str = "val",
+    *,
+    batch_size: int = 32,
+    seed: int = 0,
+    max_samples: int | None = None,
+    out_dir: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    device: str = "cpu",
+) -> OfflineReport:
     """Score the action chunks of the policy in ``checkpoint`` (``policy.pt``) on the windows of ``split``.
 
     The diffusion heads sample from one ``torch.Generator`` seeded with ``seed``, batch after batch, so the
@@ -149,8 +172,13 @@ def evaluate_policy_offline(checkpoint: str | Path, dataset_path: str | Path, sp
     reference = ee_reference(reader)
     mask = _episode_mask(split, stored.config.get("training"), reader, checkpoint)
     config = model.config
-    windows = PolicyWindows.build(reader, open_arrays(reader, observation_keys(config)), WindowSpec.for_policy(config),
-                                  mask, config.arm_dim)
+    windows = PolicyWindows.build(
+        reader,
+        open_arrays(reader, observation_keys(config)),
+        WindowSpec.for_policy(config),
+        mask,
+        config.arm_dim,
+    )
     samples = windows.evenly_spaced(max_samples)
     logger.info("evaluating %s on %d windows of %d %s episodes", name, len(samples), int(mask.sum()), split)
     generator = torch.Generator(device).manual_seed(seed)
@@ -158,9 +186,12 @@ def evaluate_policy_offline(checkpoint: str | Path, dataset_path: str | Path, sp
     chunks: dict[str, list[np.ndarray]] = {metric: [] for metric in METRICS}
     with torch.inference_mode():
         for first in range(0, len(samples), batch_size):
-            batch = {key: value.to(device) for key, value in windows.batch(samples[first: first + batch_size]).items()}
+            batch = {
+                key: value.to(device)
+                for key, value in windows.batch(samples[first : first + batch_size]).items()
+            }
             predicted = model.predict_action(batch, generator).action.cpu().numpy()  # (B, pred_T, 22)
-            recorded = batch[keys.ACTION][:, offset: offset + pred_T].cpu().numpy()
+            recorded = batch[keys.ACTION][:, offset : offset + pred_T].cpu().numpy()
             for metric, value in action_errors(predicted, recorded, reference, config.arm_dim).items():
                 chunks[metric].append(value)
             if progress is not None:
@@ -168,45 +199,80 @@ def evaluate_policy_offline(checkpoint: str | Path, dataset_path: str | Path, sp
     errors = {metric: np.concatenate(values) for metric, values in chunks.items()}  # (N, pred_T)
     tasks = np.array([reader.episodes[e].task for e in windows.sample_episodes[samples]])
     report = OfflineReport(
-        checkpoint=checkpoint, dataset=reader.path, policy=name, split=split, steps_trained=stored.step,
-        pred_T=pred_T, episodes=np.flatnonzero(mask).tolist(), num_samples=len(samples),
+        checkpoint=checkpoint,
+        dataset=reader.path,
+        policy=name,
+        split=split,
+        steps_trained=stored.step,
+        pred_T=pred_T,
+        episodes=np.flatnonzero(mask).tolist(),
+        num_samples=len(samples),
         overall=_summary(errors, np.ones(len(samples), dtype=bool)),
-        per_task={task: _summary(errors, tasks == task) for task in sorted(set(tasks.tolist()))}, errors=errors)
+        per_task={task: _summary(errors, tasks == task) for task in sorted(set(tasks.tolist()))},
+        errors=errors,
+    )
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"offline_{split}"
     out.mkdir(parents=True, exist_ok=True)
-    report = replace(report, report_path=out / "report.md", json_path=out / "report.json", plot_path=out / "per_step.png")
+    report = replace(
+        report, report_path=out / "report.md", json_path=out / "report.json", plot_path=out / "per_step.png"
+    )
     write_bytes_atomic(report.plot_path, _per_step_png(report))
     write_text_atomic(report.report_path, render_markdown(report))
     write_text_atomic(report.json_path, json.dumps(report.to_dict(), indent=2) + "\n")
-    logger.info("arm %.1f mm / %.2f deg, hand %.2f deg over %d windows", report.overall.arm_position_mm,
-                report.overall.arm_rotation_deg, report.overall.hand_joint_deg, len(samples))
+    logger.info(
+        "arm %.1f mm / %.2f deg, hand %.2f deg over %d windows",
+        report.overall.arm_position_mm,
+        report.overall.arm_rotation_deg,
+        report.overall.hand_joint_deg,
+        len(samples),
+    )
     return report
 
 
 def render_markdown(report: OfflineReport) -> str:
     """The Markdown report: overall and per-task means, then the per-step table and plot."""
+
     def row(name: str, s: ErrorSummary) -> str:
         return f"| {name} | {s.count} | {s.arm_position_mm:.1f} | {s.arm_rotation_deg:.2f} | {s.hand_joint_deg:.2f} |"
-    lines = [f"# Offline evaluation: {report.policy}, {report.split} split", "",
-             f"Checkpoint `{report.checkpoint}` ({report.steps_trained} steps), dataset `{report.dataset}`, "
-             f"episodes {report.episodes}, {report.num_samples} windows, {report.pred_T} predicted steps each.", "",
-             "| group | windows | arm position (mm) | arm rotation (deg) | hand joints (deg) |", "|---|---|---|---|---|",
-             row("all", report.overall)]
+
+    lines = [
+        f"# Offline evaluation: {report.policy}, {report.split} split",
+        "",
+        f"Checkpoint `{report.checkpoint}` ({report.steps_trained} steps), dataset `{report.dataset}`, "
+        f"episodes {report.episodes}, {report.num_samples} windows, {report.pred_T} predicted steps each.",
+        "",
+        "| group | windows | arm position (mm) | arm rotation (deg) | hand joints (deg) |",
+        "|---|---|---|---|---|",
+        row("all", report.overall),
+    ]
     lines += [row(task, s) for task, s in report.per_task.items()]
-    lines += ["", "## Per prediction step (all windows)", "",
-              "| step | arm position (mm) | arm rotation (deg) | hand joints (deg) |", "|---|---|---|---|"]
+    lines += [
+        "",
+        "## Per prediction step (all windows)",
+        "",
+        "| step | arm position (mm) | arm rotation (deg) | hand joints (deg) |",
+        "|---|---|---|---|",
+    ]
     o = report.overall
-    lines += [f"| {k} | {o.arm_position_mm_per_step[k]:.1f} | {o.arm_rotation_deg_per_step[k]:.2f} | "
-              f"{o.hand_joint_deg_per_step[k]:.2f} |" for k in range(report.pred_T)]
+    lines += [
+        f"| {k} | {o.arm_position_mm_per_step[k]:.1f} | {o.arm_rotation_deg_per_step[k]:.2f} | "
+        f"{o.hand_joint_deg_per_step[k]:.2f} |"
+        for k in range(report.pred_T)
+    ]
     lines += ["", "![errors per prediction step](per_step.png)"]
     return "\n".join(lines) + "\n"
 
 
 def _per_step_png(report: OfflineReport) -> bytes:
     figure = new_figure(12, 3)
-    titles = {"arm_position_mm": "arm position (mm)", "arm_rotation_deg": "arm rotation (deg)",
-              "hand_joint_deg": "hand joints (deg)"}
-    groups = {"all": report.overall, **report.per_task} if len(report.per_task) > 1 else {"all": report.overall}
+    titles = {
+        "arm_position_mm": "arm position (mm)",
+        "arm_rotation_deg": "arm rotation (deg)",
+        "hand_joint_deg": "hand joints (deg)",
+    }
+    groups = (
+        {"all": report.overall, **report.per_task} if len(report.per_task) > 1 else {"all": report.overall}
+    )
     for i, metric in enumerate(METRICS):
         axis = figure.add_subplot(1, 3, i + 1)
         for group, summary in groups.items():

@@ -49,8 +49,12 @@ class ReconEvalConfig:
     num_queries: int = 100_000  # authors: 100k uniform queries
     threshold: float = 0.45  # authors: keep sigmoid > 0.45
     num_points: int = 1000  # authors: FPS of the kept queries to 1000 points
-    fscore_threshold: float = 0.05  # normalised units: about one point spacing of 1000 points on these objects
-    box_padding: float = 0.1  # of the input's extent, per side (the object may stick out of the visible input)
+    fscore_threshold: float = (
+        0.05  # normalised units: about one point spacing of 1000 points on these objects
+    )
+    box_padding: float = (
+        0.1  # of the input's extent, per side (the object may stick out of the visible input)
+    )
     sweep_ratios: tuple[float, ...] = DEFAULT_SWEEP
     max_samples: int | None = None  # first rows of the split only (quick looks)
     seed: int = 0  # masks and queries of every sample derive from (seed, row)
@@ -109,20 +113,34 @@ class ReconReport:
 
 def _group(scores: list[SampleScore]) -> GroupScore:
     good = [s for s in scores if not np.isnan(s.cd_l2)]
-    return GroupScore(count=len(scores), num_empty=len(scores) - len(good),
-                      cd_l2=float(np.mean([s.cd_l2 for s in good])) if good else float("nan"),
-                      f_score=float(np.mean([s.f_score for s in good])) if good else float("nan"))
+    return GroupScore(
+        count=len(scores),
+        num_empty=len(scores) - len(good),
+        cd_l2=float(np.mean([s.cd_l2 for s in good])) if good else float("nan"),
+        f_score=float(np.mean([s.f_score for s in good])) if good else float("nan"),
+    )
 
 
 @torch.no_grad()
-def reconstruct(network: ReconstructionNetwork, input_points: np.ndarray, mask_ratio: float,
-                config: ReconEvalConfig, rng: np.random.Generator, generator: torch.Generator,
-                device: str = "cpu") -> tuple[np.ndarray, int]:
+def reconstruct(
+    network: ReconstructionNetwork,
+    input_points: np.ndarray,
+    mask_ratio: float,
+    config: ReconEvalConfig,
+    rng: np.random.Generator,
+    generator: torch.Generator,
+    device: str = "cpu",
+) -> tuple[np.ndarray, int]:
     """(P_rec (<= num_points, 3), number of queries kept) for one normalised input (n, 3)."""
     low, high = padded_box(input_points, config.box_padding)
     queries = uniform_in_box(low, high, config.num_queries, rng)
-    logits = network.decode(torch.from_numpy(input_points)[None].to(device), torch.from_numpy(queries)[None].to(device),
-                            mask_ratio, generator=generator, chunk=config.query_chunk)[0]
+    logits = network.decode(
+        torch.from_numpy(input_points)[None].to(device),
+        torch.from_numpy(queries)[None].to(device),
+        mask_ratio,
+        generator=generator,
+        chunk=config.query_chunk,
+    )[0]
     kept = queries[(torch.sigmoid(logits) > config.threshold).cpu().numpy()]
     if len(kept) > config.num_points:
         kept_fps = kept[farthest_point_sample(kept, config.num_points, start_index=0)]
@@ -130,9 +148,16 @@ def reconstruct(network: ReconstructionNetwork, input_points: np.ndarray, mask_r
     return kept, len(kept)
 
 
-def _score_rows(network: ReconstructionNetwork, corpus: Corpus, rows: np.ndarray, num_input_points: int,
-                mask_ratio: float, config: ReconEvalConfig, device: str,
-                progress: Callable[[int, int], None] | None) -> list[SampleScore]:
+def _score_rows(
+    network: ReconstructionNetwork,
+    corpus: Corpus,
+    rows: np.ndarray,
+    num_input_points: int,
+    mask_ratio: float,
+    config: ReconEvalConfig,
+    device: str,
+    progress: Callable[[int, int], None] | None,
+) -> list[SampleScore]:
     scores = []
     for i, row in enumerate(rows):
         inputs, objects = corpus.read(np.array([row]))
@@ -144,16 +169,32 @@ def _score_rows(network: ReconstructionNetwork, corpus: Corpus, rows: np.ndarray
         if len(pred) == 0:
             scores.append(SampleScore(int(row), name, float("nan"), float("nan"), 0))
         else:
-            scores.append(SampleScore(int(row), name, chamfer_l2(pred, gt), f_score(pred, gt, config.fscore_threshold).f_score, kept))
+            scores.append(
+                SampleScore(
+                    int(row),
+                    name,
+                    chamfer_l2(pred, gt),
+                    f_score(pred, gt, config.fscore_threshold).f_score,
+                    kept,
+                )
+            )
         if progress is not None:
             progress(i + 1, len(rows))
     return scores
 
 
-def evaluate_recon(checkpoint: str | Path, corpus_path: str | Path, split: str = "test",
-                   mask_ratio: float | None = None, *, config: ReconEvalConfig = ReconEvalConfig(),
-                   sweep: bool = True, out_dir: str | Path | None = None, device: str = "cpu",
-                   progress: Callable[[int, int], None] | None = None) -> ReconReport:
+def evaluate_recon(
+    checkpoint: str | Path,
+    corpus_path: str | Path,
+    split: str = "test",
+    mask_ratio: float | None = None,
+    *,
+    config: ReconEvalConfig = ReconEvalConfig(),
+    sweep: bool = True,
+    out_dir: str | Path | None = None,
+    device: str = "cpu",
+    progress: Callable[[int, int], None] | None = None,
+) -> ReconReport:
     """Score reconstructions of ``split`` at ``mask_ratio`` (None: the model's eval ratio, 0.7), plus a sweep.
 
     Writes ``report.md``, ``report.json`` and ``mask_sweep.png`` to ``out_dir`` (default: beside the
@@ -172,43 +213,80 @@ def evaluate_recon(checkpoint: str | Path, corpus_path: str | Path, split: str =
     logger.info("evaluating reconstruction on %d %s samples at mask ratio %.2f", len(rows), split, ratio)
     scores = _score_rows(network, corpus, rows, n_in, ratio, config, device, progress)
     sweep_rows = []
-    for r in (config.sweep_ratios if sweep else ()):
-        at = scores if abs(r - ratio) < 1e-9 else _score_rows(network, corpus, rows, n_in, r, config, device, None)
+    for r in config.sweep_ratios if sweep else ():
+        at = (
+            scores
+            if abs(r - ratio) < 1e-9
+            else _score_rows(network, corpus, rows, n_in, r, config, device, None)
+        )
         g = _group(at)
         sweep_rows.append({"mask_ratio": r, "cd_l2": g.cd_l2, "f_score": g.f_score, "num_empty": g.num_empty})
-    per_category = {name: _group([s for s in scores if s.category == name])
-                    for name in sorted({s.category for s in scores})}
+    per_category = {
+        name: _group([s for s in scores if s.category == name])
+        for name in sorted({s.category for s in scores})
+    }
     held_name = corpus.held_out_category
-    report = ReconReport(checkpoint=checkpoint, split=split, mask_ratio=ratio, steps_trained=steps,
-                         overall=_group(scores), per_category=per_category, held_out_category=held_name,
-                         held_out=per_category.get(held_name), sweep=sweep_rows, samples=scores)
+    report = ReconReport(
+        checkpoint=checkpoint,
+        split=split,
+        mask_ratio=ratio,
+        steps_trained=steps,
+        overall=_group(scores),
+        per_category=per_category,
+        held_out_category=held_name,
+        held_out=per_category.get(held_name),
+        sweep=sweep_rows,
+        samples=scores,
+    )
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"recon_{split}"
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"report_path": out / "report.md", "json_path": out / "report.json",
-             "plot_path": out / "mask_sweep.png" if sweep_rows else None}
+    paths = {
+        "report_path": out / "report.md",
+        "json_path": out / "report.json",
+        "plot_path": out / "mask_sweep.png" if sweep_rows else None,
+    }
     report = ReconReport(**{**report.__dict__, **paths})
     if sweep_rows:
         write_bytes_atomic(paths["plot_path"], _sweep_png(sweep_rows))
     write_text_atomic(paths["report_path"], render_markdown(report, config))
     write_text_atomic(paths["json_path"], json.dumps(report.to_dict(), indent=2) + "\n")
-    logger.info("CD-L2 %.4g, F-score %.3f over %d samples", report.overall.cd_l2, report.overall.f_score, len(rows))
+    logger.info(
+        "CD-L2 %.4g, F-score %.3f over %d samples", report.overall.cd_l2, report.overall.f_score, len(rows)
+    )
     return report
 
 
 def render_markdown(report: ReconReport, config: ReconEvalConfig) -> str:
     """The Markdown report: overall, per category (held-out marked), mask-ratio sweep."""
+
     def row(name: str, g: GroupScore) -> str:
         return f"| {name} | {g.count} | {g.num_empty} | {g.cd_l2:.4g} | {g.f_score:.3f} |"
-    lines = [f"# Reconstruction: {report.split} split", "",
-             f"Checkpoint `{report.checkpoint}` ({report.steps_trained} steps), mask ratio {report.mask_ratio:.2f}, "
-             f"{config.num_queries} queries kept above {config.threshold}, FPS to {config.num_points} points. "
-             f"CD-L2 and F-score (at {config.fscore_threshold}) in the input's unit-sphere frame.", "",
-             "| group | samples | empty | CD-L2 | F-score |", "|---|---|---|---|---|", row("all", report.overall)]
+
+    lines = [
+        f"# Reconstruction: {report.split} split",
+        "",
+        f"Checkpoint `{report.checkpoint}` ({report.steps_trained} steps), mask ratio {report.mask_ratio:.2f}, "
+        f"{config.num_queries} queries kept above {config.threshold}, FPS to {config.num_points} points. "
+        f"CD-L2 and F-score (at {config.fscore_threshold}) in the input's unit-sphere frame.",
+        "",
+        "| group | samples | empty | CD-L2 | F-score |",
+        "|---|---|---|---|---|",
+        row("all", report.overall),
+    ]
     for name, g in report.per_category.items():
         lines.append(row(f"{name} (held out)" if name == report.held_out_category else name, g))
     if report.sweep:
-        lines += ["", "## Mask-ratio sweep", "", "| mask ratio | CD-L2 | F-score | empty |", "|---|---|---|---|"]
-        lines += [f"| {s['mask_ratio']:.1f} | {s['cd_l2']:.4g} | {s['f_score']:.3f} | {s['num_empty']} |" for s in report.sweep]
+        lines += [
+            "",
+            "## Mask-ratio sweep",
+            "",
+            "| mask ratio | CD-L2 | F-score | empty |",
+            "|---|---|---|---|",
+        ]
+        lines += [
+            f"| {s['mask_ratio']:.1f} | {s['cd_l2']:.4g} | {s['f_score']:.3f} | {s['num_empty']} |"
+            for s in report.sweep
+        ]
         lines += ["", "![CD-L2 and F-score against the mask ratio](mask_sweep.png)"]
     return "\n".join(lines) + "\n"
 

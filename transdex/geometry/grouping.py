@@ -36,7 +36,11 @@ def batched_farthest_point_sample(points: torch.Tensor, n: int) -> torch.Tensor:
 def knn_indices(points: torch.Tensor, centers: torch.Tensor, k: int) -> torch.Tensor:
     """Indices (B, G, k) long of the k points of ``points`` (B, N, 3) nearest each of ``centers`` (B, G, 3), nearest first."""
     # Squared distances by expansion: exact enough for ranking and 3x cheaper than cdist's sqrt path.
-    d2 = (centers ** 2).sum(-1, keepdim=True) - 2 * centers @ points.transpose(1, 2) + (points ** 2).sum(-1).unsqueeze(1)
+    d2 = (
+        (centers**2).sum(-1, keepdim=True)
+        - 2 * centers @ points.transpose(1, 2)
+        + (points**2).sum(-1).unsqueeze(1)
+    )
     return d2.topk(k, dim=-1, largest=False, sorted=True).indices
 
 
@@ -48,7 +52,9 @@ def gather_points(points: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
     return picked.reshape(*indices.shape, points.shape[-1])
 
 
-def group_patches(points: torch.Tensor, num_groups: int, group_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+def group_patches(
+    points: torch.Tensor, num_groups: int, group_size: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Split clouds into centred patches.
 
     Args:

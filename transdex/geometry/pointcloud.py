@@ -104,9 +104,7 @@ def backproject_depth(
     return projector(depth_mm, depth_scale_m, min_depth_m=min_depth_m, max_depth_m=max_depth_m)
 
 
-def crop_box(
-    points: npt.NDArray[np.floating], lo: npt.ArrayLike, hi: npt.ArrayLike
-) -> npt.NDArray[np.bool_]:
+def crop_box(points: npt.NDArray[np.floating], lo: npt.ArrayLike, hi: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     """(N,) bool mask of the (N, >=3) points whose xyz lie in the axis-aligned box [lo, hi] (inclusive).
 
     Bounds are compared in the points' dtype; per-column tests are about 5x faster than one (N, 3).

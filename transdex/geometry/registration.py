@@ -95,7 +95,9 @@ def register_icp(
     if point_to_plane:
         spacing = voxel_m if voxel_m is not None else max_correspondence_m / 4
         target_cloud.estimate_normals(
-            o3d.geometry.KDTreeSearchParamHybrid(radius=_NORMAL_RADIUS_VOXELS * spacing, max_nn=_NORMAL_NEIGHBOURS)
+            o3d.geometry.KDTreeSearchParamHybrid(
+                radius=_NORMAL_RADIUS_VOXELS * spacing, max_nn=_NORMAL_NEIGHBOURS
+            )
         )
         if robust_kernel_m is None:
             estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane()

@@ -22,8 +22,11 @@ def pad_taxels(pad: PadSpec) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.fl
     """Link-frame taxel positions (rows*cols, 3) m and unit normals (rows*cols, 3), row-major."""
     r, c = np.meshgrid(np.arange(pad.rows), np.arange(pad.cols), indexing="ij")
     local = np.stack(
-        [(r.ravel() - (pad.rows - 1) / 2.0) * pad.pitch_m, (c.ravel() - (pad.cols - 1) / 2.0) * pad.pitch_m,
-         np.zeros(r.size)],
+        [
+            (r.ravel() - (pad.rows - 1) / 2.0) * pad.pitch_m,
+            (c.ravel() - (pad.cols - 1) / 2.0) * pad.pitch_m,
+            np.zeros(r.size),
+        ],
         axis=-1,
     )
     link_from_pad = pad.link_from_pad.matrix()
@@ -80,7 +83,9 @@ def forces_to_image(forces: npt.ArrayLike, layout: TactileLayout) -> npt.NDArray
     """Force images (F, 22, 30, 3) N, in the dtype of ``forces`` (F, 660, 3) N; pixels no pad covers stay 0."""
     forces = np.asarray(forces)
     if forces.ndim != 3 or forces.shape[1:] != (layout.taxel_count, FORCE_CHANNELS):
-        raise ValueError(f"forces have shape {forces.shape}, expected (F, {layout.taxel_count}, {FORCE_CHANNELS})")
+        raise ValueError(
+            f"forces have shape {forces.shape}, expected (F, {layout.taxel_count}, {FORCE_CHANNELS})"
+        )
     rows, cols = image_indices(layout)
     image = np.zeros((forces.shape[0], *layout.image_shape, FORCE_CHANNELS), dtype=forces.dtype)
     image[:, rows, cols] = forces
@@ -91,7 +96,9 @@ def image_to_forces(image: npt.ArrayLike, layout: TactileLayout) -> npt.NDArray[
     """Taxel forces (F, 660, 3) N from force images (F, 22, 30, 3): the exact inverse of forces_to_image."""
     image = np.asarray(image)
     if image.ndim != 4 or image.shape[1:] != (*layout.image_shape, FORCE_CHANNELS):
-        raise ValueError(f"image has shape {image.shape}, expected (F, {layout.image_shape[0]}, "
-                         f"{layout.image_shape[1]}, {FORCE_CHANNELS})")
+        raise ValueError(
+            f"image has shape {image.shape}, expected (F, {layout.image_shape[0]}, "
+            f"{layout.image_shape[1]}, {FORCE_CHANNELS})"
+        )
     rows, cols = image_indices(layout)
     return image[:, rows, cols]

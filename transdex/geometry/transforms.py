@@ -200,8 +200,12 @@ def transform_points(a_from_b: npt.ArrayLike, points: npt.ArrayLike) -> npt.NDAr
     x, y, z = p[..., 0], p[..., 1], p[..., 2]
     moved = np.empty(np.broadcast_shapes(m.shape[:-2] + (1,), p.shape[:-1]) + (3,), dtype=p.dtype)
     for row in range(3):
-        moved[..., row] = (x * rotation[..., row, 0, None] + y * rotation[..., row, 1, None]
-                           + z * rotation[..., row, 2, None] + translation[..., row, None])
+        moved[..., row] = (
+            x * rotation[..., row, 0, None]
+            + y * rotation[..., row, 1, None]
+            + z * rotation[..., row, 2, None]
+            + translation[..., row, None]
+        )
     return moved
 
 

@@ -21,7 +21,9 @@ class Attention(nn.Module):
         B, Nq, D = x.shape
         hs = D // self.heads
         q = self.q(x).reshape(B, Nq, self.heads, hs).transpose(1, 2)  # (B, nh, Nq, hs)
-        k, v = self.kv(context).reshape(B, -1, 2, self.heads, hs).permute(2, 0, 3, 1, 4)  # 2 x (B, nh, Nk, hs)
+        k, v = (
+            self.kv(context).reshape(B, -1, 2, self.heads, hs).permute(2, 0, 3, 1, 4)
+        )  # 2 x (B, nh, Nk, hs)
         y = F.scaled_dot_product_attention(q, k, v)  # (B, nh, Nq, hs)
         return self.proj(y.transpose(1, 2).reshape(B, Nq, D))
 

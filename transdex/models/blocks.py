@@ -50,7 +50,9 @@ def reset_parameters(module: nn.Module, generator: torch.Generator | None) -> No
         elif isinstance(sub, (nn.Linear, nn.Conv1d, nn.Conv2d, nn.ConvTranspose1d)):
             nn.init.kaiming_uniform_(sub.weight, a=math.sqrt(5), generator=generator)
             if sub.bias is not None:
-                fan_in = sub.weight.shape[1] * sub.weight[0, 0].numel()  # as torch computes it, for every type
+                fan_in = (
+                    sub.weight.shape[1] * sub.weight[0, 0].numel()
+                )  # as torch computes it, for every type
                 bound = 1.0 / math.sqrt(fan_in)
                 nn.init.uniform_(sub.bias, -bound, bound, generator=generator)
         elif isinstance(sub, (nn.LayerNorm, nn.GroupNorm)):
@@ -107,7 +109,9 @@ class DiffusionHead(nn.Module):
         self.unet = ConditionalUNet1D(unet)
         self.scheduler = NoiseScheduler(scheduler)
 
-    def loss(self, x0: torch.Tensor, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def loss(
+        self, x0: torch.Tensor, cond: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """MSE of the network output against eps^k (or a^0) at a random k, for clean x0 (B, horizon, A)."""
         noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
         k = self.scheduler.sample_timesteps(x0.shape[0], generator)
@@ -117,8 +121,12 @@ class DiffusionHead(nn.Module):
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """a^K ~ N(0, I) denoised by DDIM to a^0 (B, horizon, A), normalised units."""
         B = cond.shape[0]
-        x = torch.randn((B, self.horizon, self.unet.config.input_dim), generator=generator, device=cond.device,
-                        dtype=cond.dtype)
+        x = torch.randn(
+            (B, self.horizon, self.unet.config.input_dim),
+            generator=generator,
+            device=cond.device,
+            dtype=cond.dtype,
+        )
         condition = self.unet.condition(cond)  # step-independent FiLM terms, once per chunk
         for k in self.scheduler.inference_timesteps():
             output = self.unet(x, torch.full((B,), k, device=cond.device, dtype=torch.long), condition)

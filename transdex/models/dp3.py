@@ -51,14 +51,21 @@ class DP3Config:
     step_embed_dim: int = 128  # DP3's setting
     unet_kernel_size: int = 5
     unet_num_groups: int = 8
-    scheduler: SchedulerConfig = field(default_factory=SchedulerConfig)  # DP3: DDIM 100 / 10, cos, clip, sample
+    scheduler: SchedulerConfig = field(
+        default_factory=SchedulerConfig
+    )  # DP3: DDIM 100 / 10, cos, clip, sample
 
     def __post_init__(self) -> None:
         if self.obs_T - 1 + self.pred_T > self.horizon:
-            raise ConfigError("pred_T", f"{self.pred_T} with obs_T {self.obs_T}, expected obs_T - 1 + pred_T <= horizon {self.horizon}")
+            raise ConfigError(
+                "pred_T",
+                f"{self.pred_T} with obs_T {self.obs_T}, expected obs_T - 1 + pred_T <= horizon {self.horizon}",
+            )
         multiple = 2 ** (len(self.down_dims) - 1)
         if self.horizon % multiple:
-            raise ConfigError("horizon", f"{self.horizon}, expected a multiple of {multiple} (down_dims levels)")
+            raise ConfigError(
+                "horizon", f"{self.horizon}, expected a multiple of {multiple} (down_dims levels)"
+            )
 
     @property
     def action_offset(self) -> int:
@@ -83,9 +90,18 @@ def cpu() -> DP3Config:
 
 
 def tiny() -> DP3Config:
-    return DP3Config(obs_T=2, horizon=8, pred_T=4, encoder_dims=(16, 32), point_feature_dim=16, state_mlp_dims=(16, 16),
-                     down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
-                     scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
+    return DP3Config(
+        obs_T=2,
+        horizon=8,
+        pred_T=4,
+        encoder_dims=(16, 32),
+        point_feature_dim=16,
+        state_mlp_dims=(16, 16),
+        down_dims=(32, 64),
+        step_embed_dim=32,
+        unet_num_groups=4,
+        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
+    )
 
 
 class DP3Policy(nn.Module):
@@ -94,23 +110,34 @@ class DP3Policy(nn.Module):
     def __init__(self, config: DP3Config, generator: torch.Generator | None = None):
         super().__init__()
         self.config = config
-        fields: dict[str, tuple[int, Mode]] = {keys.STATE: (config.state_dim, "min_max"),
-                                               keys.ACTION: (config.state_dim, "min_max")}
+        fields: dict[str, tuple[int, Mode]] = {
+            keys.STATE: (config.state_dim, "min_max"),
+            keys.ACTION: (config.state_dim, "min_max"),
+        }
         self.point_encoder = self.build_point_encoder(fields)
         self.state_encoder = nn.Sequential(mlp((config.state_dim, *config.state_mlp_dims)), nn.ReLU())
         frame_dim = self.frame_feature_dim() + config.state_mlp_dims[-1]
-        unet = UNet1DConfig(input_dim=config.state_dim, cond_dim=config.obs_T * frame_dim, down_dims=config.down_dims,
-                            step_embed_dim=config.step_embed_dim, kernel_size=config.unet_kernel_size,
-                            num_groups=config.unet_num_groups)
+        unet = UNet1DConfig(
+            input_dim=config.state_dim,
+            cond_dim=config.obs_T * frame_dim,
+            down_dims=config.down_dims,
+            step_embed_dim=config.step_embed_dim,
+            kernel_size=config.unet_kernel_size,
+            num_groups=config.unet_num_groups,
+        )
         self.action_head = DiffusionHead(unet, config.scheduler, config.horizon)
         self.normalizer = Normalizer(fields)
         if generator is not None:
             reset_parameters(self, generator)
-        logger.info("%s: %.2f M parameters", type(self).__name__, sum(p.numel() for p in self.parameters()) / 1e6)
+        logger.info(
+            "%s: %.2f M parameters", type(self).__name__, sum(p.numel() for p in self.parameters()) / 1e6
+        )
 
     # The per-frame visual (and tactile) encoder: the one part the 3D-ViTac and 3DTacDex-P variants change.
     def build_point_encoder(self, fields: dict[str, tuple[int, Mode]]) -> nn.Module:
-        return PointCloudEncoder(self.config.point_channels, self.config.encoder_dims, self.config.point_feature_dim)
+        return PointCloudEncoder(
+            self.config.point_channels, self.config.encoder_dims, self.config.point_feature_dim
+        )
 
     def frame_feature_dim(self) -> int:
         return self.config.point_feature_dim
@@ -134,12 +161,16 @@ class DP3Policy(nn.Module):
         state = self.normalizer.normalize(keys.STATE, obs[keys.STATE])
         B, T = state.shape[:2]
         flat = {key: value.flatten(0, 1) for key, value in obs.items()}  # (B*T, ...)
-        feature = torch.cat([self.encode_points(flat), self.state_encoder(state.flatten(0, 1))], dim=-1)  # (B*T, F)
+        feature = torch.cat(
+            [self.encode_points(flat), self.state_encoder(state.flatten(0, 1))], dim=-1
+        )  # (B*T, F)
         return FrameFeatures(tokens=feature.reshape(B, T, 1, -1), state=state)
 
     def condition(self, features: FrameFeatures) -> torch.Tensor:
         if features.tokens.shape[1] != self.config.obs_T:
-            raise ValueError(f"window of {features.tokens.shape[1]} frames, expected obs_T {self.config.obs_T}")
+            raise ValueError(
+                f"window of {features.tokens.shape[1]} frames, expected obs_T {self.config.obs_T}"
+            )
         return features.tokens.flatten(1)  # (B, obs_T * F)
 
     def compute_loss(self, batch: Batch, generator: torch.Generator | None = None) -> LossOutput:
@@ -150,11 +181,15 @@ class DP3Policy(nn.Module):
 
     forward = compute_loss
 
-    def predict_from_features(self, features: FrameFeatures, generator: torch.Generator | None = None) -> ActionOutput:
+    def predict_from_features(
+        self, features: FrameFeatures, generator: torch.Generator | None = None
+    ) -> ActionOutput:
         """Denoise the horizon, keep the pred_T actions from the current frame on, in dataset units."""
-        window = self.normalizer.unnormalize(keys.ACTION, self.action_head.sample(self.condition(features), generator))
+        window = self.normalizer.unnormalize(
+            keys.ACTION, self.action_head.sample(self.condition(features), generator)
+        )
         offset = self.config.action_offset
-        action = window[:, offset: offset + self.config.pred_T]  # (B, pred_T, 22)
+        action = window[:, offset : offset + self.config.pred_T]  # (B, pred_T, 22)
         arm, hand = action.split([self.config.arm_dim, self.config.hand_dim], dim=-1)
         return ActionOutput(arm_action=arm, hand_action=hand, action=action)
 

@@ -62,8 +62,9 @@ class PolicyModel(Protocol):
         """Observations (B, T, ...) -> per-frame features; frames are encoded independently (cacheable)."""
         ...
 
-    def predict_from_features(self, features: FrameFeatures, generator: torch.Generator | None = None
-                              ) -> ActionOutput:
+    def predict_from_features(
+        self, features: FrameFeatures, generator: torch.Generator | None = None
+    ) -> ActionOutput:
         """An encoded obs_T window -> the pred_T executed actions (B, pred_T, ...), dataset units."""
         ...
 

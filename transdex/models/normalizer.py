@@ -41,7 +41,9 @@ class FieldNormalizer(nn.Module):
             value = torch.as_tensor(np.asarray(stats[name], dtype=np.float64), dtype=torch.float32)
             buffer = getattr(self, name)
             if value.shape != buffer.shape:
-                raise ValueError(f"statistic {name!r} of shape {tuple(value.shape)}, expected {tuple(buffer.shape)}")
+                raise ValueError(
+                    f"statistic {name!r} of shape {tuple(value.shape)}, expected {tuple(buffer.shape)}"
+                )
             buffer.copy_(value)
         self.fitted.fill_(True)
 
@@ -72,7 +74,9 @@ class Normalizer(nn.Module):
 
     def __init__(self, fields: Mapping[str, tuple[int, Mode]]):
         super().__init__()
-        self.fields = nn.ModuleDict({key: FieldNormalizer(c, mode) for key, (c, mode) in sorted(fields.items())})
+        self.fields = nn.ModuleDict(
+            {key: FieldNormalizer(c, mode) for key, (c, mode) in sorted(fields.items())}
+        )
 
     def fit(self, stats: Mapping[str, Mapping[str, npt.ArrayLike]]) -> None:
         """Fit every declared key from dataset statistics {key: {min, max, mean, std, ...}}.

@@ -38,9 +38,17 @@ def cpu() -> PrivilegedConfig:
 
 
 def tiny() -> PrivilegedConfig:
-    return PrivilegedConfig(obs_T=2, horizon=8, pred_T=4, object_dims=(16, 16), state_mlp_dims=(16, 16),
-                            down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
-                            scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
+    return PrivilegedConfig(
+        obs_T=2,
+        horizon=8,
+        pred_T=4,
+        object_dims=(16, 16),
+        state_mlp_dims=(16, 16),
+        down_dims=(32, 64),
+        step_embed_dim=32,
+        unet_num_groups=4,
+        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
+    )
 
 
 class PrivilegedPolicy(DP3Policy):

@@ -67,9 +67,13 @@ class ReconstructionConfig:
         if self.embed_dim % self.num_heads:
             raise ConfigError("embed_dim", f"{self.embed_dim} not divisible by num_heads={self.num_heads}")
         if not 1 <= self.group_size <= self.num_points:
-            raise ConfigError("group_size", f"{self.group_size}, expected in [1, num_points={self.num_points}]")
+            raise ConfigError(
+                "group_size", f"{self.group_size}, expected in [1, num_points={self.num_points}]"
+            )
         if not 2 <= self.num_groups <= self.num_points:
-            raise ConfigError("num_groups", f"{self.num_groups}, expected in [2, num_points={self.num_points}]")
+            raise ConfigError(
+                "num_groups", f"{self.num_groups}, expected in [2, num_points={self.num_points}]"
+            )
         low, high = self.mask_ratio_range
         if not 0.0 <= low <= high < 1.0:
             raise ConfigError("mask_ratio_range", f"{self.mask_ratio_range}, expected 0 <= low <= high < 1")
@@ -97,8 +101,15 @@ def cpu() -> ReconstructionConfig:
     collapsed to a constant (pairwise cosine 0.9997, docs/pretraining.md); 0.1 with pretrain.cpu()'s
     learning rate keeps it informative at the same CD-L2.
     """
-    return ReconstructionConfig(num_groups=32, group_size=32, embed_dim=192, depth=4, num_heads=4,
-                                pre_encoder_width=128, contrastive_weight=0.1)
+    return ReconstructionConfig(
+        num_groups=32,
+        group_size=32,
+        embed_dim=192,
+        depth=4,
+        num_heads=4,
+        pre_encoder_width=128,
+        contrastive_weight=0.1,
+    )
 
 
 def unit_sphere_normalize(points: torch.Tensor) -> torch.Tensor:
@@ -110,13 +121,15 @@ def unit_sphere_normalize(points: torch.Tensor) -> torch.Tensor:
 
 # ---------------------------------------------------------------- grouping and random masking
 
+
 def num_visible(num_groups: int, mask_ratio: float) -> int:
     """Visible patches at ``mask_ratio``: round(c * (1 - R_mask)), at least one."""
     return max(1, int(round(num_groups * (1.0 - mask_ratio))))
 
 
-def random_visible(batch: int, num_groups: int, mask_ratio: float, generator: torch.Generator | None,
-                   device: torch.device) -> torch.Tensor:
+def random_visible(
+    batch: int, num_groups: int, mask_ratio: float, generator: torch.Generator | None, device: torch.device
+) -> torch.Tensor:
     """Indices (B, V) long of the visible patches of each cloud, a uniform random subset, sorted."""
     scores = torch.rand(batch, num_groups, generator=generator)  # CPU generator: same masks on any device
     keep = scores.argsort(dim=1)[:, : num_visible(num_groups, mask_ratio)]
@@ -124,6 +137,7 @@ def random_visible(batch: int, num_groups: int, mask_ratio: float, generator: to
 
 
 # ---------------------------------------------------------------- layers
+
 
 class MLP(nn.Module):
     def __init__(self, dims: list[int]):
@@ -148,10 +162,15 @@ class MiniPointNet(nn.Module):
 
     def __init__(self, width: int, embed_dim: int):
         super().__init__()
-        self.first = nn.Sequential(nn.Linear(3, width // 2), nn.LayerNorm(width // 2), nn.GELU(),
-                                   nn.Linear(width // 2, width))
-        self.second = nn.Sequential(nn.Linear(2 * width, 2 * width), nn.LayerNorm(2 * width), nn.GELU(),
-                                    nn.Linear(2 * width, embed_dim))
+        self.first = nn.Sequential(
+            nn.Linear(3, width // 2), nn.LayerNorm(width // 2), nn.GELU(), nn.Linear(width // 2, width)
+        )
+        self.second = nn.Sequential(
+            nn.Linear(2 * width, 2 * width),
+            nn.LayerNorm(2 * width),
+            nn.GELU(),
+            nn.Linear(2 * width, embed_dim),
+        )
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
         # patches: (B, V, k, 3) -> tokens (B, V, D)
@@ -161,6 +180,7 @@ class MiniPointNet(nn.Module):
 
 
 # ---------------------------------------------------------------- encoder (exported to the policy)
+
 
 @dataclass
 class EncoderOutput:
@@ -182,7 +202,9 @@ class ReconstructionEncoder(nn.Module):
         self.pos_embed = MLP([3, 128, D])  # positional embedding of the patch centres
         self.cls_token = nn.Parameter(torch.zeros(1, 1, D))
         self.cls_pos = nn.Parameter(torch.zeros(1, 1, D))
-        self.blocks = nn.ModuleList([Block(D, config.num_heads, int(D * config.mlp_ratio)) for _ in range(config.depth)])
+        self.blocks = nn.ModuleList(
+            [Block(D, config.num_heads, int(D * config.mlp_ratio)) for _ in range(config.depth)]
+        )
         self.norm = nn.LayerNorm(D)
 
     def group(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -213,8 +235,10 @@ class ReconstructionEncoder(nn.Module):
 
     def save(self, path: str | Path) -> None:
         """Write ``encoder.pt``: weights + network config + format version (atomic)."""
-        save_checkpoint(path, Checkpoint(kind=ENCODER_KIND, config=config_to_dict(self.config),
-                                         state_dict=self.state_dict()))
+        save_checkpoint(
+            path,
+            Checkpoint(kind=ENCODER_KIND, config=config_to_dict(self.config), state_dict=self.state_dict()),
+        )
 
     @staticmethod
     def read_config(path: str | Path) -> ReconstructionConfig:
@@ -231,6 +255,7 @@ class ReconstructionEncoder(nn.Module):
 
 
 # ---------------------------------------------------------------- decoder and the whole network
+
 
 def fourier_features(points: torch.Tensor, octaves: int) -> torch.Tensor:
     """(..., 3) -> (..., 3 + 6 * octaves): xyz, then sin and cos of 2^k * pi * xyz for k < octaves."""
@@ -254,8 +279,12 @@ class QueryDecoder(nn.Module):
         D = config.embed_dim
         self.octaves = config.query_frequencies
         self.query_embed = MLP([3 + 6 * self.octaves, 128, D])
-        self.blocks = nn.ModuleList([Block(D, config.num_heads, int(D * config.mlp_ratio), cross=True)
-                                     for _ in range(config.decoder_depth)])
+        self.blocks = nn.ModuleList(
+            [
+                Block(D, config.num_heads, int(D * config.mlp_ratio), cross=True)
+                for _ in range(config.decoder_depth)
+            ]
+        )
         self.norm = nn.LayerNorm(D)
         self.head = nn.Linear(D, 1)
 
@@ -278,7 +307,9 @@ class ReconstructionOutput:
     contrastive_loss: torch.Tensor | None = None
 
 
-def classification_loss(logits: torch.Tensor, labels: torch.Tensor, config: ReconstructionConfig) -> torch.Tensor:
+def classification_loss(
+    logits: torch.Tensor, labels: torch.Tensor, config: ReconstructionConfig
+) -> torch.Tensor:
     """Mean BCE (or focal BCE) over the queries whose label is not -1."""
     valid = labels >= 0
     target = labels.clamp_min(0).to(logits.dtype)
@@ -328,8 +359,14 @@ class ReconstructionNetwork(nn.Module):
         low, high = self.config.mask_ratio_range
         return low + (high - low) * float(torch.rand((), generator=generator))
 
-    def forward(self, points: torch.Tensor, queries: torch.Tensor, labels: torch.Tensor | None = None,
-                mask_ratio: float | None = None, generator: torch.Generator | None = None) -> ReconstructionOutput:
+    def forward(
+        self,
+        points: torch.Tensor,
+        queries: torch.Tensor,
+        labels: torch.Tensor | None = None,
+        mask_ratio: float | None = None,
+        generator: torch.Generator | None = None,
+    ) -> ReconstructionOutput:
         """Group, mask, encode, decode. points (B, n, 3) and queries (B, Q, 3) in the unit-sphere frame.
 
         ``mask_ratio`` None: the training draw (``training_mask_ratio``); the random masks and the
@@ -344,16 +381,24 @@ class ReconstructionNetwork(nn.Module):
             second = random_visible(B, c, ratio, generator, points.device)
         return self.forward_patches(patches, centers, visible, queries, labels, second)
 
-    def forward_patches(self, patches: torch.Tensor, centers: torch.Tensor, visible: torch.Tensor,
-                        queries: torch.Tensor, labels: torch.Tensor | None = None,
-                        second_visible: torch.Tensor | None = None) -> ReconstructionOutput:
+    def forward_patches(
+        self,
+        patches: torch.Tensor,
+        centers: torch.Tensor,
+        visible: torch.Tensor,
+        queries: torch.Tensor,
+        labels: torch.Tensor | None = None,
+        second_visible: torch.Tensor | None = None,
+    ) -> ReconstructionOutput:
         """The network after grouping: patches (B, c, k, 3), centers (B, c, 3), visible (B, V) indices.
 
         Only the visible rows are gathered; the rest of ``patches``/``centers`` is never read.
         ``second_visible`` is the second masked view for the contrastive loss.
         """
-        encoded = self.encoder(gather_points(patches.flatten(2), visible).unflatten(-1, patches.shape[2:]),
-                               gather_points(centers, visible))
+        encoded = self.encoder(
+            gather_points(patches.flatten(2), visible).unflatten(-1, patches.shape[2:]),
+            gather_points(centers, visible),
+        )
         memory = torch.cat([encoded.cls.unsqueeze(1), encoded.tokens], dim=1)  # (B, 1 + V, D)
         logits = self.decoder(queries, memory)
         if labels is None:
@@ -361,8 +406,10 @@ class ReconstructionNetwork(nn.Module):
         recon = classification_loss(logits, labels, self.config)
         contrast = torch.zeros((), device=logits.device)
         if second_visible is not None:
-            view2 = (gather_points(patches.flatten(2), second_visible).unflatten(-1, patches.shape[2:]),
-                     gather_points(centers, second_visible))
+            view2 = (
+                gather_points(patches.flatten(2), second_visible).unflatten(-1, patches.shape[2:]),
+                gather_points(centers, second_visible),
+            )
             z1 = F.normalize(self.projection(encoded.cls), dim=-1)
             if self.config.contrastive == "ntxent":
                 z2 = F.normalize(self.projection(self.encoder(*view2).cls), dim=-1)
@@ -370,16 +417,29 @@ class ReconstructionNetwork(nn.Module):
             else:
                 contrast = self._moco_loss(z1, view2)
         loss = recon + self.config.contrastive_weight * contrast
-        return ReconstructionOutput(logits=logits, cls=encoded.cls, loss=loss, recon_loss=recon.detach(),
-                                    contrastive_loss=contrast.detach())
+        return ReconstructionOutput(
+            logits=logits,
+            cls=encoded.cls,
+            loss=loss,
+            recon_loss=recon.detach(),
+            contrastive_loss=contrast.detach(),
+        )
 
-    def decode(self, points: torch.Tensor, queries: torch.Tensor, mask_ratio: float,
-               generator: torch.Generator | None = None, chunk: int = 16384) -> torch.Tensor:
+    def decode(
+        self,
+        points: torch.Tensor,
+        queries: torch.Tensor,
+        mask_ratio: float,
+        generator: torch.Generator | None = None,
+        chunk: int = 16384,
+    ) -> torch.Tensor:
         """Logits (B, Q) of many queries, decoded in chunks (queries are independent of each other)."""
         patches, centers = self.encoder.group(points)
         visible = random_visible(points.shape[0], centers.shape[1], mask_ratio, generator, points.device)
-        encoded = self.encoder(gather_points(patches.flatten(2), visible).unflatten(-1, patches.shape[2:]),
-                               gather_points(centers, visible))
+        encoded = self.encoder(
+            gather_points(patches.flatten(2), visible).unflatten(-1, patches.shape[2:]),
+            gather_points(centers, visible),
+        )
         memory = torch.cat([encoded.cls.unsqueeze(1), encoded.tokens], dim=1)
         return torch.cat([self.decoder(q, memory) for q in queries.split(chunk, dim=1)], dim=1)
 
@@ -426,4 +486,3 @@ def _init_weights(module: nn.Module, generator: torch.Generator | None) -> None:
     elif isinstance(module, nn.LayerNorm):
         nn.init.ones_(module.weight)
         nn.init.zeros_(module.bias)
-

@@ -33,19 +33,28 @@ class SchedulerConfig:
         if self.num_train_timesteps < 1:
             raise ConfigError("num_train_timesteps", f"{self.num_train_timesteps}, expected >= 1")
         if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
-            raise ConfigError("num_inference_steps",
-                              f"{self.num_inference_steps}, expected 1..num_train_timesteps ({self.num_train_timesteps})")
+            raise ConfigError(
+                "num_inference_steps",
+                f"{self.num_inference_steps}, expected 1..num_train_timesteps ({self.num_train_timesteps})",
+            )
         if self.beta_schedule not in ("squaredcos_cap_v2", "linear"):
-            raise ConfigError("beta_schedule", f"{self.beta_schedule!r}, expected 'squaredcos_cap_v2' or 'linear'")
+            raise ConfigError(
+                "beta_schedule", f"{self.beta_schedule!r}, expected 'squaredcos_cap_v2' or 'linear'"
+            )
         if self.prediction_type not in ("epsilon", "sample"):
             raise ConfigError("prediction_type", f"{self.prediction_type!r}, expected 'epsilon' or 'sample'")
 
 
 def cosine_betas(num_steps: int, max_beta: float = 0.999) -> torch.Tensor:
     """(K,) float64 betas of the squared-cosine schedule (Nichol & Dhariwal 2021, s = 0.008), capped at max_beta."""
+
     def alpha_bar(t: float) -> float:
         return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
-    betas = [min(1.0 - alpha_bar((i + 1) / num_steps) / alpha_bar(i / num_steps), max_beta) for i in range(num_steps)]
+
+    betas = [
+        min(1.0 - alpha_bar((i + 1) / num_steps) / alpha_bar(i / num_steps), max_beta)
+        for i in range(num_steps)
+    ]
     return torch.tensor(betas, dtype=torch.float64)
 
 
@@ -62,7 +71,9 @@ class NoiseScheduler(nn.Module):
         if config.beta_schedule == "squaredcos_cap_v2":
             betas = cosine_betas(config.num_train_timesteps)
         else:
-            betas = torch.linspace(config.beta_start, config.beta_end, config.num_train_timesteps, dtype=torch.float64)
+            betas = torch.linspace(
+                config.beta_start, config.beta_end, config.num_train_timesteps, dtype=torch.float64
+            )
         alphas_cumprod = torch.cumprod(1.0 - betas, dim=0)
         self.register_buffer("betas", betas.float(), persistent=False)
         self.register_buffer("alphas_cumprod", alphas_cumprod.float(), persistent=False)
@@ -86,8 +97,9 @@ class NoiseScheduler(nn.Module):
         """What the network is trained to output: eps (epsilon) or x_0 (sample)."""
         return noise if self.config.prediction_type == "epsilon" else x0
 
-    def predict_original_sample(self, model_output: torch.Tensor, timesteps: torch.Tensor,
-                                sample: torch.Tensor) -> torch.Tensor:
+    def predict_original_sample(
+        self, model_output: torch.Tensor, timesteps: torch.Tensor, sample: torch.Tensor
+    ) -> torch.Tensor:
         """x_0 implied by the network output at x_k: (x_k - sqrt(1 - alpha_bar_k) eps) / sqrt(alpha_bar_k) or the output."""
         if self.config.prediction_type == "sample":
             return model_output
@@ -99,8 +111,14 @@ class NoiseScheduler(nn.Module):
         ratio = self.config.num_train_timesteps // self.config.num_inference_steps
         return [i * ratio for i in reversed(range(self.config.num_inference_steps))]
 
-    def ddim_step(self, model_output: torch.Tensor, timestep: int, sample: torch.Tensor, eta: float = 0.0,
-                  generator: torch.Generator | None = None) -> torch.Tensor:
+    def ddim_step(
+        self,
+        model_output: torch.Tensor,
+        timestep: int,
+        sample: torch.Tensor,
+        eta: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """One DDIM update x_k -> x_{k-ratio} (Song et al. eq. 12); eta = 0 is deterministic.
 
         x_prev = sqrt(alpha_bar_prev) x0_hat + sqrt(1 - alpha_bar_prev - sigma^2) eps_hat + sigma z, with x0_hat
@@ -119,7 +137,9 @@ class NoiseScheduler(nn.Module):
         eps = (sample - math.sqrt(alpha_bar) * x0) / math.sqrt(1.0 - alpha_bar)
         variance = (1.0 - alpha_bar_prev) / (1.0 - alpha_bar) * (1.0 - alpha_bar / alpha_bar_prev)
         sigma = eta * math.sqrt(max(variance, 0.0))
-        prev_sample = math.sqrt(alpha_bar_prev) * x0 + math.sqrt(max(1.0 - alpha_bar_prev - sigma**2, 0.0)) * eps
+        prev_sample = (
+            math.sqrt(alpha_bar_prev) * x0 + math.sqrt(max(1.0 - alpha_bar_prev - sigma**2, 0.0)) * eps
+        )
         if sigma > 0.0:
             noise = torch.randn(sample.shape, generator=generator, device=sample.device, dtype=sample.dtype)
             prev_sample = prev_sample + sigma * noise

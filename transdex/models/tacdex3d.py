@@ -53,10 +53,21 @@ def cpu() -> TacDex3DConfig:
 
 
 def tiny() -> TacDex3DConfig:
-    return TacDex3DConfig(obs_T=2, horizon=8, pred_T=4, encoder_dims=(16, 32), point_feature_dim=16,
-                          state_mlp_dims=(16, 16), down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
-                          graph_dim=16, graph_layers=2, tactile_feature_dim=16,
-                          scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
+    return TacDex3DConfig(
+        obs_T=2,
+        horizon=8,
+        pred_T=4,
+        encoder_dims=(16, 32),
+        point_feature_dim=16,
+        state_mlp_dims=(16, 16),
+        down_dims=(32, 64),
+        step_embed_dim=32,
+        unet_num_groups=4,
+        graph_dim=16,
+        graph_layers=2,
+        tactile_feature_dim=16,
+        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
+    )
 
 
 class EdgeLayer(nn.Module):
@@ -68,7 +79,9 @@ class EdgeLayer(nn.Module):
 
     def forward(self, h: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
         B, N, C = h.shape
-        gathered = torch.gather(h, 1, neighbours.reshape(B, -1, 1).expand(-1, -1, C)).reshape(B, N, -1, C)  # (B, N, k, C)
+        gathered = torch.gather(h, 1, neighbours.reshape(B, -1, 1).expand(-1, -1, C)).reshape(
+            B, N, -1, C
+        )  # (B, N, k, C)
         message = (gathered - h[:, :, None]).amax(dim=2)  # (B, N, C)
         return h + torch.relu(self.mlp(torch.cat([h, message], dim=-1)))
 
@@ -81,12 +94,16 @@ class TaxelGraphEncoder(nn.Module):
         self.k = config.graph_k
         self.embed = mlp((6, config.graph_dim, config.graph_dim))
         self.layers = nn.ModuleList([EdgeLayer(config.graph_dim) for _ in range(config.graph_layers)])
-        self.projection = nn.Sequential(nn.Linear(2 * config.graph_dim, config.tactile_feature_dim),
-                                        nn.LayerNorm(config.tactile_feature_dim))
+        self.projection = nn.Sequential(
+            nn.Linear(2 * config.graph_dim, config.tactile_feature_dim),
+            nn.LayerNorm(config.tactile_feature_dim),
+        )
 
     def forward(self, forces: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         distances = torch.cdist(positions, positions)  # (B, N, N)
-        neighbours = distances.topk(self.k + 1, dim=-1, largest=False).indices[..., 1:]  # (B, N, k), self left out
+        neighbours = distances.topk(self.k + 1, dim=-1, largest=False).indices[
+            ..., 1:
+        ]  # (B, N, k), self left out
         h = self.embed(torch.cat([forces, positions], dim=-1))  # (B, N, C)
         for layer in self.layers:
             h = layer(h, neighbours)
@@ -112,5 +129,10 @@ class TacDex3DPolicy(DP3Policy):
 
     def encode_points(self, flat: Mapping[str, torch.Tensor]) -> torch.Tensor:
         forces = self.normalizer.normalize(keys.TACTILE_FORCES, flat[keys.TACTILE_FORCES])  # (B*T, 660, 3)
-        return torch.cat([self.point_encoder.cloud(flat[keys.GLOBAL_CLOUD_ZARR]),
-                          self.point_encoder.graph(forces, flat[keys.TAXEL_POSITIONS])], dim=-1)  # (B*T, F)
+        return torch.cat(
+            [
+                self.point_encoder.cloud(flat[keys.GLOBAL_CLOUD_ZARR]),
+                self.point_encoder.graph(forces, flat[keys.TAXEL_POSITIONS]),
+            ],
+            dim=-1,
+        )  # (B*T, F)

@@ -55,14 +55,23 @@ class TransDexConfig:
     arm_dim: int = 6
     hand_dim: int = 16
     embed_dim: int = 384  # authors' setting: D of every fusion token
-    global_encoder_dims: tuple[int, ...] = (64, 128, 256)  # MLP + LayerNorm widths before the max-pool (DP3's)
-    encoder: ReconstructionConfig = field(default_factory=reconstruction.paper)  # the pre-trained encoder's sizes
+    global_encoder_dims: tuple[int, ...] = (
+        64,
+        128,
+        256,
+    )  # MLP + LayerNorm widths before the max-pool (DP3's)
+    encoder: ReconstructionConfig = field(
+        default_factory=reconstruction.paper
+    )  # the pre-trained encoder's sizes
     pretrained_encoder: bool = True  # False: transdex_no_pretrain (same encoder, random init, trained)
     freeze_encoder: bool = True  # keep F_[cls] as pre-trained; the learnable MLP after it adapts it
     cls_mlp_dims: tuple[int, ...] = (384,)  # hidden widths of the MLP F_[cls] -> F_[cls]'
     use_tactile: bool = True  # False: transdex_no_tactile
     tactile_encoder_dims: tuple[int, ...] = (64, 128)  # PointNet widths of the tactile points encoder
-    force_image_shape: tuple[int, int] = (22, 30)  # rows x columns of I_f (authors: 12 tip + 10 pad rows, 5 x 6 cols)
+    force_image_shape: tuple[int, int] = (
+        22,
+        30,
+    )  # rows x columns of I_f (authors: 12 tip + 10 pad rows, 5 x 6 cols)
     force_cnn_channels: tuple[int, ...] = (16, 32)  # 3x3 conv widths of the CNN shared by the three axes
     force_pool: int = 3  # authors: adaptive pool to 3 x 3
     num_query_tokens: int = 3  # no-tactile only: learned F_c^(0) tokens per frame (as many as force axes)
@@ -86,11 +95,17 @@ class TransDexConfig:
             raise ConfigError("obs_T", f"obs_T {self.obs_T} and pred_T {self.pred_T}, expected >= 1")
         multiple = 2 ** (len(self.hand_down_dims) - 1)
         if self.pred_T % multiple:
-            raise ConfigError("pred_T", f"{self.pred_T}, expected a multiple of {multiple} (hand_down_dims levels)")
+            raise ConfigError(
+                "pred_T", f"{self.pred_T}, expected a multiple of {multiple} (hand_down_dims levels)"
+            )
         if not self.pretrained_encoder and self.freeze_encoder:
-            raise ConfigError("freeze_encoder", "True with pretrained_encoder False, expected a trained random encoder")
+            raise ConfigError(
+                "freeze_encoder", "True with pretrained_encoder False, expected a trained random encoder"
+            )
         if self.arm_dim + self.hand_dim != self.state_dim:
-            raise ConfigError("state_dim", f"{self.state_dim}, expected arm_dim + hand_dim = {self.arm_dim + self.hand_dim}")
+            raise ConfigError(
+                "state_dim", f"{self.state_dim}, expected arm_dim + hand_dim = {self.arm_dim + self.hand_dim}"
+            )
 
     @property
     def horizon(self) -> int:
@@ -110,7 +125,9 @@ class TransDexConfig:
     @property
     def observation_keys(self) -> tuple[str, ...]:
         """P_g, P_ho (or P_ho^v) and s, with touch also the tactile points, their mask and I_f."""
-        tactile = (keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE) if self.use_tactile else ()
+        tactile = (
+            (keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK, keys.FORCE_IMAGE) if self.use_tactile else ()
+        )
         return tuple(sorted((keys.GLOBAL_CLOUD_ZARR, self.hand_object_key, keys.STATE, *tactile)))
 
 
@@ -126,9 +143,17 @@ def fast() -> TransDexConfig:
     hand UNet (2.3 M parameters, cache-resident) instead of [256, 512, 1024] (72 M, memory-bound at batch 1),
     and 5 DDIM steps instead of 10 (still trained on the 100-step schedule).
     """
-    return TransDexConfig(encoder=reconstruction.cpu(), embed_dim=256, num_heads=4, cls_mlp_dims=(256,),
-                          fusion_rounds=3, ffn_dim=512, hand_down_dims=(128, 256), step_embed_dim=128,
-                          scheduler=SchedulerConfig(num_inference_steps=5))
+    return TransDexConfig(
+        encoder=reconstruction.cpu(),
+        embed_dim=256,
+        num_heads=4,
+        cls_mlp_dims=(256,),
+        fusion_rounds=3,
+        ffn_dim=512,
+        hand_down_dims=(128, 256),
+        step_embed_dim=128,
+        scheduler=SchedulerConfig(num_inference_steps=5),
+    )
 
 
 def cpu() -> TransDexConfig:
@@ -138,23 +163,47 @@ def cpu() -> TransDexConfig:
     two observed frames instead of the authors' three (encoding is most of a training step), and the
     full 10-step DDIM sampling: a training step of 32 windows costs about 1 s on one core (docs/training.md).
     """
-    return TransDexConfig(obs_T=2, encoder=reconstruction.cpu(), embed_dim=128, num_heads=4, cls_mlp_dims=(128,),
-                          fusion_rounds=2, ffn_dim=256, arm_hidden_dims=(256, 256), hand_down_dims=(128, 256),
-                          step_embed_dim=64)
+    return TransDexConfig(
+        obs_T=2,
+        encoder=reconstruction.cpu(),
+        embed_dim=128,
+        num_heads=4,
+        cls_mlp_dims=(128,),
+        fusion_rounds=2,
+        ffn_dim=256,
+        arm_hidden_dims=(256, 256),
+        hand_down_dims=(128, 256),
+        step_embed_dim=64,
+    )
 
 
 def tiny() -> TransDexConfig:
     """A few-hundred-thousand-parameter model for tests."""
-    encoder = ReconstructionConfig(num_points=64, num_groups=8, group_size=8, embed_dim=32, depth=1, num_heads=2,
-                                   pre_encoder_width=32)
-    return TransDexConfig(obs_T=2, pred_T=4, embed_dim=32, num_heads=2, ffn_dim=64, fusion_rounds=2,
-                          global_encoder_dims=(16, 32), encoder=encoder, cls_mlp_dims=(32,),
-                          tactile_encoder_dims=(16, 32), force_cnn_channels=(4, 8), arm_hidden_dims=(64, 64),
-                          hand_down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
-                          scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
+    encoder = ReconstructionConfig(
+        num_points=64, num_groups=8, group_size=8, embed_dim=32, depth=1, num_heads=2, pre_encoder_width=32
+    )
+    return TransDexConfig(
+        obs_T=2,
+        pred_T=4,
+        embed_dim=32,
+        num_heads=2,
+        ffn_dim=64,
+        fusion_rounds=2,
+        global_encoder_dims=(16, 32),
+        encoder=encoder,
+        cls_mlp_dims=(32,),
+        tactile_encoder_dims=(16, 32),
+        force_cnn_channels=(4, 8),
+        arm_hidden_dims=(64, 64),
+        hand_down_dims=(32, 64),
+        step_embed_dim=32,
+        unet_num_groups=4,
+        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
+    )
 
 
 # ------------------------------------------------------------------------------------------ encoders
+
 
 class HandObjectEncoder(nn.Module):
     """P_ho (B, n, 3) -> pre-trained encoder's F_[cls] (B, D_enc) -> learnable MLP -> F_[cls]' (B, D)."""
@@ -182,8 +231,10 @@ class HandObjectEncoder(nn.Module):
         # see patches 16x smaller.
         count = self.encoder.config.num_points
         if points.shape[1] < count:
-            raise ValueError(f"hand-object cloud of {points.shape[1]} points, expected at least the pre-trained "
-                             f"encoder's num_points {count}")
+            raise ValueError(
+                f"hand-object cloud of {points.shape[1]} points, expected at least the pre-trained "
+                f"encoder's num_points {count}"
+            )
         if points.shape[1] > count:
             points = gather_points(points, batched_farthest_point_sample(points, count))
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
@@ -210,6 +261,7 @@ class ForceImageEncoder(nn.Module):
 
 # ------------------------------------------------------------------------------------------ fusion
 
+
 class Fusion(nn.Module):
     """M rounds of F_s^(m) = SelfAttn(F_s^(m-1)), F_c^(m) = CrossAttn(F_c^(m-1), F_s^(m))."""
 
@@ -219,8 +271,12 @@ class Fusion(nn.Module):
         self.num_s = num_s
         self.time_embedding = nn.Parameter(torch.zeros(config.obs_T, 1, D))  # which frame of the window
         self.modality_embedding = nn.Parameter(torch.zeros(num_s + num_c, D))  # which token of a frame
-        self.self_blocks = nn.ModuleList([Block(D, config.num_heads, config.ffn_dim) for _ in range(config.fusion_rounds)])
-        self.cross_blocks = nn.ModuleList([Block(D, config.num_heads, config.ffn_dim, cross=True) for _ in range(config.fusion_rounds)])
+        self.self_blocks = nn.ModuleList(
+            [Block(D, config.num_heads, config.ffn_dim) for _ in range(config.fusion_rounds)]
+        )
+        self.cross_blocks = nn.ModuleList(
+            [Block(D, config.num_heads, config.ffn_dim, cross=True) for _ in range(config.fusion_rounds)]
+        )
         self.norm_s = nn.LayerNorm(D)
         self.norm_c = nn.LayerNorm(D)
 
@@ -229,7 +285,7 @@ class Fusion(nn.Module):
         B, T, K, D = tokens.shape
         x = tokens + self.time_embedding[:T] + self.modality_embedding  # (B, obs_T, K, D)
         f_s = x[:, :, : self.num_s].reshape(B, T * self.num_s, D)  # F_s^(0)
-        f_c = x[:, :, self.num_s:].reshape(B, T * (K - self.num_s), D)  # F_c^(0)
+        f_c = x[:, :, self.num_s :].reshape(B, T * (K - self.num_s), D)  # F_c^(0)
         for self_block, cross_block in zip(self.self_blocks, self.cross_blocks):
             f_s = self_block(f_s)
             f_c = cross_block(f_c, f_s)
@@ -237,6 +293,7 @@ class Fusion(nn.Module):
 
 
 # ------------------------------------------------------------------------------------------ heads
+
 
 class ArmHead(nn.Module):
     """P_a: MLP on [pooled F_s^(M), flattened state] -> a_a (B, horizon, 6)."""
@@ -251,6 +308,7 @@ class ArmHead(nn.Module):
 
 
 # ------------------------------------------------------------------------------------------ policy
+
 
 class TransDexPolicy(nn.Module):
     def __init__(self, config: TransDexConfig, generator: torch.Generator | None = None):
@@ -271,9 +329,14 @@ class TransDexPolicy(nn.Module):
             num_s, num_c = 2, config.num_query_tokens
         self.fusion = Fusion(config, num_s, num_c)
         state_cond = config.obs_T * config.state_dim
-        unet = UNet1DConfig(input_dim=config.hand_dim, cond_dim=D + state_cond, down_dims=config.hand_down_dims,
-                            step_embed_dim=config.step_embed_dim, kernel_size=config.unet_kernel_size,
-                            num_groups=config.unet_num_groups)
+        unet = UNet1DConfig(
+            input_dim=config.hand_dim,
+            cond_dim=D + state_cond,
+            down_dims=config.hand_down_dims,
+            step_embed_dim=config.step_embed_dim,
+            kernel_size=config.unet_kernel_size,
+            num_groups=config.unet_num_groups,
+        )
         if config.differentiated:
             self.arm_head = ArmHead(D + state_cond, config.arm_hidden_dims, config.horizon, config.arm_dim)
             self.hand_head = DiffusionHead(unet, config.scheduler, config.horizon)
@@ -296,8 +359,11 @@ class TransDexPolicy(nn.Module):
         """Load the pre-training's ``encoder.pt`` into the hand-object encoder; its config must match."""
         encoder = ReconstructionEncoder.load(path, device=self.normalizer.fields[keys.STATE].min.device)
         if encoder.config != self.config.encoder:
-            raise ConfigError("encoder", f"{path}: {config_differences(encoder.config, self.config.encoder)} (build the "
-                              "policy from the file's architecture: PolicyTrainConfig.network_config)")
+            raise ConfigError(
+                "encoder",
+                f"{path}: {config_differences(encoder.config, self.config.encoder)} (build the "
+                "policy from the file's architecture: PolicyTrainConfig.network_config)",
+            )
         self.hand_object_encoder.encoder.load_state_dict(encoder.state_dict())
 
     def frozen_features(self) -> dict[str, str]:
@@ -319,22 +385,31 @@ class TransDexPolicy(nn.Module):
         B, T = state.shape[:2]
         flat = {key: value.flatten(0, 1) for key, value in obs.items()}  # (B*T, ...)
         encoder = self.hand_object_encoder
-        hand_object = (encoder.adapter(flat[keys.HAND_OBJECT_CLS]) if keys.HAND_OBJECT_CLS in flat
-                       else encoder(flat[self.config.hand_object_key]))  # F_[cls]' (B*T, D)
+        hand_object = (
+            encoder.adapter(flat[keys.HAND_OBJECT_CLS])
+            if keys.HAND_OBJECT_CLS in flat
+            else encoder(flat[self.config.hand_object_key])
+        )  # F_[cls]' (B*T, D)
         parts = [self.global_encoder(flat[keys.GLOBAL_CLOUD_ZARR]), hand_object]  # F_g, F_[cls]' (B*T, D)
         if self.config.use_tactile:
-            parts.append(self.tactile_encoder(flat[keys.TACTILE_POINTS], flat[keys.TACTILE_POINTS_MASK]))  # F_pos_t
+            parts.append(
+                self.tactile_encoder(flat[keys.TACTILE_POINTS], flat[keys.TACTILE_POINTS_MASK])
+            )  # F_pos_t
             force = self.normalizer.normalize(keys.FORCE_IMAGE, flat[keys.FORCE_IMAGE])
             tokens = torch.cat([torch.stack(parts, dim=1), self.force_encoder(force)], dim=1)  # (B*T, 6, D)
         else:
             tokens = torch.cat([torch.stack(parts, dim=1), self.query_tokens.expand(B * T, -1, -1)], dim=1)
-        return FrameFeatures(tokens=tokens.reshape(B, T, *tokens.shape[1:]),  # (B, T, K, D)
-                             state=self.normalizer.normalize(keys.STATE, state))
+        return FrameFeatures(
+            tokens=tokens.reshape(B, T, *tokens.shape[1:]),  # (B, T, K, D)
+            state=self.normalizer.normalize(keys.STATE, state),
+        )
 
     def conditions(self, features: FrameFeatures) -> tuple[torch.Tensor, torch.Tensor]:
         """Fusion, then the heads' conditions: [mean F_s^(M), s] (B, D + obs_T 22) and [mean F_c^(M), s]."""
         if features.tokens.shape[1] != self.config.obs_T:
-            raise ValueError(f"window of {features.tokens.shape[1]} frames, expected obs_T {self.config.obs_T}")
+            raise ValueError(
+                f"window of {features.tokens.shape[1]} frames, expected obs_T {self.config.obs_T}"
+            )
         f_s, f_c = self.fusion(features.tokens)
         state = features.state.flatten(1)  # (B, obs_T * 22)
         return torch.cat([f_s.mean(dim=1), state], dim=-1), torch.cat([f_c.mean(dim=1), state], dim=-1)
@@ -356,7 +431,9 @@ class TransDexPolicy(nn.Module):
 
     forward = compute_loss
 
-    def predict_from_features(self, features: FrameFeatures, generator: torch.Generator | None = None) -> ActionOutput:
+    def predict_from_features(
+        self, features: FrameFeatures, generator: torch.Generator | None = None
+    ) -> ActionOutput:
         """Fusion and heads over an encoded window (B, obs_T, K, D) -> actions in dataset units."""
         arm_cond, hand_cond = self.conditions(features)
         if not self.config.differentiated:

@@ -47,7 +47,9 @@ class UNet1DConfig:
 def sinusoidal_embedding(timesteps: torch.Tensor, dim: int) -> torch.Tensor:
     """(B,) diffusion steps k -> (B, dim) [sin(k w_i), cos(k w_i)], w_i geometric from 1 to 1/10000."""
     half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=timesteps.device, dtype=torch.float32) / (half - 1))
+    freqs = torch.exp(
+        -math.log(10000.0) * torch.arange(half, device=timesteps.device, dtype=torch.float32) / (half - 1)
+    )
     angles = timesteps.float()[:, None] * freqs[None, :]  # (B, half)
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
@@ -79,7 +81,9 @@ class TemporalConv(nn.Module):
         pad = self.kernel_size // 2
         reach = min(pad, T - 1)  # taps with |offset| <= reach can touch the sequence
         taps = 2 * reach + 1
-        weight = self.weight[:, pad - reach: pad + reach + 1].flatten(1)  # (C_out, taps * C_in), a strided view
+        weight = self.weight[:, pad - reach : pad + reach + 1].flatten(
+            1
+        )  # (C_out, taps * C_in), a strided view
         padded = F.pad(x, (reach, reach)).transpose(1, 2)  # (B, T + 2 reach, C_in)
         cols = padded.unfold(1, taps, 1).transpose(2, 3).reshape(B * T, taps * C)  # (B*T, taps * C_in)
         return F.linear(cols, weight, self.bias).reshape(B, T, -1).transpose(1, 2)  # (B, C_out, T)
@@ -109,7 +113,9 @@ class FiLMResidualBlock(nn.Module):
         # share (cond_film) is computed once per chunk. The bias sits in the step half.
         self.step_film = nn.Linear(config.step_embed_dim, 2 * out_channels)
         self.cond_film = nn.Linear(config.cond_dim, 2 * out_channels, bias=False)
-        self.skip = TemporalConv(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        self.skip = (
+            TemporalConv(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        )
 
     def forward(self, x: torch.Tensor, step: torch.Tensor, cond_film: torch.Tensor) -> torch.Tensor:
         film = (self.step_film(step) + cond_film).unsqueeze(-1)  # (B, 2 C_out, 1)
@@ -138,18 +144,36 @@ class ConditionalUNet1D(nn.Module):
         self.down = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(levels):
             last = i == len(levels) - 1
-            self.down.append(nn.ModuleList([
-                FiLMResidualBlock(c_in, c_out, config), FiLMResidualBlock(c_out, c_out, config),
-                nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1)]))
+            self.down.append(
+                nn.ModuleList(
+                    [
+                        FiLMResidualBlock(c_in, c_out, config),
+                        FiLMResidualBlock(c_out, c_out, config),
+                        nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1),
+                    ]
+                )
+            )
         c_mid = config.down_dims[-1]
-        self.mid = nn.ModuleList([FiLMResidualBlock(c_mid, c_mid, config), FiLMResidualBlock(c_mid, c_mid, config)])
+        self.mid = nn.ModuleList(
+            [FiLMResidualBlock(c_mid, c_mid, config), FiLMResidualBlock(c_mid, c_mid, config)]
+        )
         self.up = nn.ModuleList()
-        for c_in, c_out in reversed(levels[1:]):  # the first level's skip is not used (as in Diffusion Policy)
-            self.up.append(nn.ModuleList([
-                FiLMResidualBlock(2 * c_out, c_in, config), FiLMResidualBlock(c_in, c_in, config),
-                nn.ConvTranspose1d(c_in, c_in, 4, stride=2, padding=1)]))
+        for c_in, c_out in reversed(
+            levels[1:]
+        ):  # the first level's skip is not used (as in Diffusion Policy)
+            self.up.append(
+                nn.ModuleList(
+                    [
+                        FiLMResidualBlock(2 * c_out, c_in, config),
+                        FiLMResidualBlock(c_in, c_in, config),
+                        nn.ConvTranspose1d(c_in, c_in, 4, stride=2, padding=1),
+                    ]
+                )
+            )
         c0 = config.down_dims[0]
-        self.final = nn.Sequential(ConvBlock(c0, c0, config.kernel_size, config.num_groups), TemporalConv(c0, config.input_dim, 1))
+        self.final = nn.Sequential(
+            ConvBlock(c0, c0, config.kernel_size, config.num_groups), TemporalConv(c0, config.input_dim, 1)
+        )
 
     def _blocks(self) -> list[FiLMResidualBlock]:
         blocks = [b for level in self.down for b in level[:2]] + list(self.mid)
@@ -162,11 +186,17 @@ class ConditionalUNet1D(nn.Module):
         mished = F.mish(cond)
         return UNetCondition([block.cond_film(mished) for block in self._blocks()])
 
-    def forward(self, sample: torch.Tensor, timesteps: torch.Tensor, condition: UNetCondition) -> torch.Tensor:
+    def forward(
+        self, sample: torch.Tensor, timesteps: torch.Tensor, condition: UNetCondition
+    ) -> torch.Tensor:
         """sample (B, pred_T, A), timesteps (B,) int, condition from ``condition`` -> (B, pred_T, A)."""
         if sample.shape[1] % self.config.horizon_multiple:
-            raise ValueError(f"pred_T {sample.shape[1]}, expected a multiple of {self.config.horizon_multiple}")
-        step = F.mish(self.step_encoder(sinusoidal_embedding(timesteps, self.config.step_embed_dim)))  # (B, d)
+            raise ValueError(
+                f"pred_T {sample.shape[1]}, expected a multiple of {self.config.horizon_multiple}"
+            )
+        step = F.mish(
+            self.step_encoder(sinusoidal_embedding(timesteps, self.config.step_embed_dim))
+        )  # (B, d)
         films = iter(condition.films)
         x = sample.transpose(1, 2)  # (B, A, pred_T)
         skips = []

@@ -28,8 +28,17 @@ class ViTac3DConfig(DP3Config):
     @property
     def observation_keys(self) -> tuple[str, ...]:
         """The global cloud, s, and the tactile points with their mask and forces."""
-        return tuple(sorted((keys.GLOBAL_CLOUD_ZARR, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
-                             keys.TACTILE_POINT_FORCES)))
+        return tuple(
+            sorted(
+                (
+                    keys.GLOBAL_CLOUD_ZARR,
+                    keys.STATE,
+                    keys.TACTILE_POINTS,
+                    keys.TACTILE_POINTS_MASK,
+                    keys.TACTILE_POINT_FORCES,
+                )
+            )
+        )
 
 
 def paper() -> ViTac3DConfig:
@@ -43,9 +52,18 @@ def cpu() -> ViTac3DConfig:
 
 
 def tiny() -> ViTac3DConfig:
-    return ViTac3DConfig(obs_T=2, horizon=8, pred_T=4, encoder_dims=(16, 32), point_feature_dim=16,
-                         state_mlp_dims=(16, 16), down_dims=(32, 64), step_embed_dim=32, unet_num_groups=4,
-                         scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4))
+    return ViTac3DConfig(
+        obs_T=2,
+        horizon=8,
+        pred_T=4,
+        encoder_dims=(16, 32),
+        point_feature_dim=16,
+        state_mlp_dims=(16, 16),
+        down_dims=(32, 64),
+        step_embed_dim=32,
+        unet_num_groups=4,
+        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
+    )
 
 
 class ViTac3DPolicy(DP3Policy):
@@ -53,14 +71,23 @@ class ViTac3DPolicy(DP3Policy):
 
     def build_point_encoder(self, fields: dict[str, tuple[int, Mode]]) -> PointCloudEncoder:
         fields[keys.TACTILE_POINT_FORCES] = (3, "min_max")
-        return PointCloudEncoder(self.config.point_channels, self.config.encoder_dims, self.config.point_feature_dim)
+        return PointCloudEncoder(
+            self.config.point_channels, self.config.encoder_dims, self.config.point_feature_dim
+        )
 
     def encode_points(self, flat: Mapping[str, torch.Tensor]) -> torch.Tensor:
         visual = flat[keys.GLOBAL_CLOUD_ZARR]  # (B*T, p, 6) xyz + rgb
-        force = self.normalizer.normalize(keys.TACTILE_POINT_FORCES, flat[keys.TACTILE_POINT_FORCES])  # (B*T, 50, 3)
+        force = self.normalizer.normalize(
+            keys.TACTILE_POINT_FORCES, flat[keys.TACTILE_POINT_FORCES]
+        )  # (B*T, 50, 3)
         tactile_mask = flat[keys.TACTILE_POINTS_MASK]  # (B*T, 50)
         zeros, ones = visual[..., :1] * 0, torch.ones_like(force[..., :1])
-        cloud = torch.cat([torch.cat([visual, zeros], dim=-1),  # [xyz, rgb, 0]
-                           torch.cat([flat[keys.TACTILE_POINTS], force, ones], dim=-1)], dim=1)  # (B*T, p + 50, 7)
+        cloud = torch.cat(
+            [
+                torch.cat([visual, zeros], dim=-1),  # [xyz, rgb, 0]
+                torch.cat([flat[keys.TACTILE_POINTS], force, ones], dim=-1),
+            ],
+            dim=1,
+        )  # (B*T, p + 50, 7)
         mask = torch.cat([torch.ones_like(visual[..., 0], dtype=torch.bool), tactile_mask], dim=1)
         return self.point_encoder(cloud, mask)

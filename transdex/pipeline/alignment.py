@@ -243,7 +243,9 @@ def interpolate_pose(
     out_quats = np.full((clock_t.size, 4), np.nan, dtype=out_dtype)
     left, right, weight, valid = _interpolation_weights(stream_t, clock_t, max_gap_s, stream)
     if valid.any():
-        blended = sample_positions[left] + weight[:, None] * (sample_positions[right] - sample_positions[left])
+        blended = sample_positions[left] + weight[:, None] * (
+            sample_positions[right] - sample_positions[left]
+        )
         out_positions[valid] = blended[valid]
         out_quats[valid] = slerp(sample_quats[left], sample_quats[right], weight)[valid]
     return AlignedPose(out_positions, out_quats, valid, find_gaps(valid, clock_t, stream))

@@ -41,13 +41,23 @@ def episode_arrays(episode: AuthorsEpisode, rig: Rig, config: ConvertConfig) -> 
     force_image = episode.force_image.astype(np.float32)  # (T, 22, 30, 3) N
     tactile_forces = image_to_forces(force_image, rig.tactile).astype(np.float32)  # (T, 660, 3) N
     count = episode.num_frames
-    tactile = [tactile_frame(episode.tactile_points[t], taxel_positions[t], tactile_forces[t], rig, config)
-               for t in range(count)]
+    tactile = [
+        tactile_frame(episode.tactile_points[t], taxel_positions[t], tactile_forces[t], rig, config)
+        for t in range(count)
+    ]
     arrays = {
-        keys.GLOBAL_CLOUD_ZARR: np.stack([_global_cloud(c, config.global_points) for c in episode.global_clouds]),
-        keys.HAND_OBJECT_CLOUD: np.stack([_sampled(c, config.hand_object_points) for c in episode.hand_object_clouds]),
-        keys.HAND_OBJECT_CLOUD_VISION: np.stack([_vision_crop(c, red, rig, config.hand_object_points)
-                                                 for c, red in zip(episode.hand_object_clouds, episode.tactile_points)]),
+        keys.GLOBAL_CLOUD_ZARR: np.stack(
+            [_global_cloud(c, config.global_points) for c in episode.global_clouds]
+        ),
+        keys.HAND_OBJECT_CLOUD: np.stack(
+            [_sampled(c, config.hand_object_points) for c in episode.hand_object_clouds]
+        ),
+        keys.HAND_OBJECT_CLOUD_VISION: np.stack(
+            [
+                _vision_crop(c, red, rig, config.hand_object_points)
+                for c, red in zip(episode.hand_object_clouds, episode.tactile_points)
+            ]
+        ),
         keys.TACTILE_POINTS: np.stack([t[0] for t in tactile]),
         keys.TACTILE_POINTS_MASK: np.stack([t[1] for t in tactile]),
         keys.TACTILE_POINT_FORCES: np.stack([t[2] for t in tactile]),
@@ -78,8 +88,11 @@ def pose6(pose: npt.NDArray[np.float64], rig: Rig) -> npt.NDArray[np.float64]:
 
 
 def tactile_frame(
-    points: npt.NDArray[np.float32], taxel_positions: npt.NDArray[np.float64], tactile_forces: npt.NDArray[np.float32],
-    rig: Rig, config: ConvertConfig,
+    points: npt.NDArray[np.float32],
+    taxel_positions: npt.NDArray[np.float64],
+    tactile_forces: npt.NDArray[np.float32],
+    rig: Rig,
+    config: ConvertConfig,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32]]:
     """One frame's red points (K, 3) -> positions (k, 3), mask (k,), forces (k, 3) N, zero-padded to k.
 
@@ -92,7 +105,9 @@ def tactile_frame(
     if points.shape[0]:
         distances = np.linalg.norm(points[:, None, :] - taxel_positions[None, :, :], axis=-1)  # (K, 660)
         nearest = np.argmin(distances, axis=1)
-        matched = distances[np.arange(points.shape[0]), nearest] <= 0.5 * min(p.pitch_m for p in rig.tactile.pads)
+        matched = distances[np.arange(points.shape[0]), nearest] <= 0.5 * min(
+            p.pitch_m for p in rig.tactile.pads
+        )
         forces[matched] = tactile_forces[nearest[matched]]
     if points.shape[0] > k:
         logger.debug("%d red points, kept %d", points.shape[0], k)
@@ -112,12 +127,15 @@ def _sampled(cloud: npt.NDArray[np.float32], count: int) -> npt.NDArray[np.float
     return cloud[farthest_point_sample(cloud, count)].astype(np.float32)
 
 
-def _vision_crop(cloud: npt.NDArray[np.float32], red: npt.NDArray[np.float32], rig: Rig,
-                 count: int) -> npt.NDArray[np.float32]:
+def _vision_crop(
+    cloud: npt.NDArray[np.float32], red: npt.NDArray[np.float32], rig: Rig, count: int
+) -> npt.NDArray[np.float32]:
     """(count, 3): the crop's points farther than half a taxel pitch from every red (tactile) point of the frame,
     by FPS; zeros when nothing else is left."""
     if red.shape[0]:
-        distances, _ = cKDTree(red).query(cloud, distance_upper_bound=0.5 * min(p.pitch_m for p in rig.tactile.pads))
+        distances, _ = cKDTree(red).query(
+            cloud, distance_upper_bound=0.5 * min(p.pitch_m for p in rig.tactile.pads)
+        )
         cloud = cloud[~np.isfinite(distances)]
     return _sampled(cloud, count) if cloud.shape[0] else np.zeros((count, 3), dtype=np.float32)
 
@@ -126,8 +144,16 @@ def _check_rig(rig: Rig) -> None:
     """The authors' joint vector is the paper's 7 + 16 and their image 22 x 30: the rig must match."""
     hand_at = rig.hand_action_indices.tolist()
     if len(rig.joint_names) != JOINT_COUNT or hand_at != list(range(ARM_JOINT_COUNT, JOINT_COUNT)):
-        raise FormatError(rig.source_path, "joints", f"{len(rig.joint_names)} joints, hand_action_joints at q{hand_at}",
-                          f"{JOINT_COUNT}: 7 arm then the 16 hand joints in order, as the authors' robot_arm_joint")
+        raise FormatError(
+            rig.source_path,
+            "joints",
+            f"{len(rig.joint_names)} joints, hand_action_joints at q{hand_at}",
+            f"{JOINT_COUNT}: 7 arm then the 16 hand joints in order, as the authors' robot_arm_joint",
+        )
     if tuple(rig.tactile.image_shape) != (FORCE_IMAGE_ROWS, FORCE_IMAGE_COLS):
-        raise FormatError(rig.source_path, "tactile", f"force image {rig.tactile.image_shape}",
-                          f"({FORCE_IMAGE_ROWS}, {FORCE_IMAGE_COLS}) as the authors' tactile_image")
+        raise FormatError(
+            rig.source_path,
+            "tactile",
+            f"force image {rig.tactile.image_shape}",
+            f"({FORCE_IMAGE_ROWS}, {FORCE_IMAGE_COLS}) as the authors' tactile_image",
+        )

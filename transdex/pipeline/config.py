@@ -22,7 +22,11 @@ class ConvertConfig:
     min_depth_m: float = 0.1
     max_depth_m: float = 2.0
     # Workspace crop in the arm base frame (objects around x = 0.6 m on a table at z = 0).
-    workspace_lo: tuple[float, float, float] = (0.15, -0.5, 0.012)  # 12 mm: above the table's depth noise at 1 m (3 sigma)
+    workspace_lo: tuple[float, float, float] = (
+        0.15,
+        -0.5,
+        0.012,
+    )  # 12 mm: above the table's depth noise at 1 m (3 sigma)
     workspace_hi: tuple[float, float, float] = (1.05, 0.5, 0.7)
     # Hand-object crop box in the palm frame (x palm normal, y towards the thumb, z along the fingers).
     hand_box_lo: tuple[float, float, float] = (-0.03, -0.12, -0.04)
@@ -39,7 +43,14 @@ class ConvertConfig:
     def __post_init__(self) -> None:
         if self.fps <= 0:
             raise ConfigError("fps", f"{self.fps}, expected > 0")
-        for name in ("global_points", "hand_object_points", "tactile_points", "depth_stride", "icp_every", "min_segment_frames"):
+        for name in (
+            "global_points",
+            "hand_object_points",
+            "tactile_points",
+            "depth_stride",
+            "icp_every",
+            "min_segment_frames",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(name, f"{getattr(self, name)}, expected >= 1")
         if self.fps_backend not in ("fpsample", "open3d"):

@@ -140,23 +140,36 @@ def convert_sessions(
             session_started = time.perf_counter()
             try:
                 authors = source == AUTHORS_LAYOUT or (
-                    source == "auto" and is_authors_episode(directory) and not is_session_dir(directory))
+                    source == "auto" and is_authors_episode(directory) and not is_session_dir(directory)
+                )
                 session = None if authors else read_session(directory)
                 checksum = authors_episode_checksum(directory) if authors else session_checksum(session)
                 if checksum in known_checksums:
                     name = _authors_name(directory) if authors else directory.name
-                    results.append(SessionResult(name, "skipped", source=AUTHORS_LAYOUT if authors else SESSION))
+                    results.append(
+                        SessionResult(name, "skipped", source=AUTHORS_LAYOUT if authors else SESSION)
+                    )
                     continue
                 if session is None:
-                    result = _convert_authors(directory, checksum, zarr_path, config, zarr_format, task, progress)
+                    result = _convert_authors(
+                        directory, checksum, zarr_path, config, zarr_format, task, progress
+                    )
                 else:
-                    result = _convert_one(session, checksum, zarr_path, mcap_dir, config, zarr_format, pool, progress)
+                    result = _convert_one(
+                        session, checksum, zarr_path, mcap_dir, config, zarr_format, pool, progress
+                    )
                 known_checksums.add(checksum)
                 results.append(result)
             except TransDexError as error:
                 logger.info("%s failed: %s", directory.name, error)  # the caller reports it (CLI line, JSON)
-                results.append(SessionResult(directory.name, "failed", error=str(error),
-                                             wall_s=time.perf_counter() - session_started))
+                results.append(
+                    SessionResult(
+                        directory.name,
+                        "failed",
+                        error=str(error),
+                        wall_s=time.perf_counter() - session_started,
+                    )
+                )
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -164,28 +177,63 @@ def convert_sessions(
 
 
 def _convert_one(
-    session: Session, checksum: str, zarr_path: Path, mcap_dir: Path | None, config: ConvertConfig,
-    zarr_format: int, pool: cf.Executor | None, progress: Progress | None,
+    session: Session,
+    checksum: str,
+    zarr_path: Path,
+    mcap_dir: Path | None,
+    config: ConvertConfig,
+    zarr_format: int,
+    pool: cf.Executor | None,
+    progress: Progress | None,
 ) -> SessionResult:
     started = time.perf_counter()
     rig = read_rig(session.rig_path)
     robot = RobotModel.from_rig(rig)
     with contextlib.ExitStack() as stack:
-        bags = {c.name: stack.enter_context(open_realsense_bag(session.streams[f"camera/{c.name}"].path))
-                for c in rig.cameras if f"camera/{c.name}" in session.streams}
-        return _convert_open(session, checksum, rig, robot, bags, zarr_path, mcap_dir, config, zarr_format, pool, progress, started)
+        bags = {
+            c.name: stack.enter_context(open_realsense_bag(session.streams[f"camera/{c.name}"].path))
+            for c in rig.cameras
+            if f"camera/{c.name}" in session.streams
+        }
+        return _convert_open(
+            session,
+            checksum,
+            rig,
+            robot,
+            bags,
+            zarr_path,
+            mcap_dir,
+            config,
+            zarr_format,
+            pool,
+            progress,
+            started,
+        )
 
 
 def _convert_open(
-    session: Session, checksum: str, rig: Rig, robot: RobotModel, bags: dict[str, RealSenseBag], zarr_path: Path,
-    mcap_dir: Path | None, config: ConvertConfig, zarr_format: int, pool: cf.Executor | None,
-    progress: Progress | None, started: float,
+    session: Session,
+    checksum: str,
+    rig: Rig,
+    robot: RobotModel,
+    bags: dict[str, RealSenseBag],
+    zarr_path: Path,
+    mcap_dir: Path | None,
+    config: ConvertConfig,
+    zarr_format: int,
+    pool: cf.Executor | None,
+    progress: Progress | None,
+    started: float,
 ) -> SessionResult:
     aligned = align_session(session, rig, config, bags)
     segments, short = aligned.segments(config.min_segment_frames)
     if not segments:
-        raise FormatError(session.manifest_path, "streams", "no run of valid frames long enough to keep",
-                          f"at least {config.min_segment_frames} frames with every required stream")
+        raise FormatError(
+            session.manifest_path,
+            "streams",
+            "no run of valid frames long enough to keep",
+            f"at least {config.min_segment_frames} frames with every required stream",
+        )
     frames = np.concatenate([np.arange(a, b) for a, b in segments])
     rows = _frame_rows(rig, robot, aligned)
     link_poses = robot.link_poses(aligned.joint_positions[frames])
@@ -199,27 +247,50 @@ def _convert_open(
         "conversion": {"config": json.dumps(config.to_dict(), sort_keys=True), "checksum": checksum},
     }
     with _maybe_mcap(mcap_path, metadata) as mcap:
-        export = None if mcap is None else McapExport(mcap, rig, robot.link_names, start_time_ns(session.start_time))
+        export = (
+            None
+            if mcap is None
+            else McapExport(mcap, rig, robot.link_names, start_time_ns(session.start_time))
+        )
         blocks = _blocks(len(frames), config.icp_every)
         image_blocks = _image_blocks(bags, aligned, frames, blocks)
         done = 0
-        for (start, stop), images, block_clouds in _cloud_blocks(rig, robot, config, image_blocks, blocks,
-                                                                 link_poses, taxel_positions, aligned, frames, pool):
+        for (start, stop), images, block_clouds in _cloud_blocks(
+            rig, robot, config, image_blocks, blocks, link_poses, taxel_positions, aligned, frames, pool
+        ):
             for offset, cloud in enumerate(block_clouds):
                 i = start + offset
                 clouds.append(cloud)
                 if export is not None:
                     frame = int(frames[i])
-                    export.write_frame(float(aligned.t_s[frame]), link_poses[i], images[offset], cloud,
-                                       rows[keys.FORCE_IMAGE][frame], {k: v[frame] for k, v in rows.items()})
+                    export.write_frame(
+                        float(aligned.t_s[frame]),
+                        link_poses[i],
+                        images[offset],
+                        cloud,
+                        rows[keys.FORCE_IMAGE][frame],
+                        {k: v[frame] for k, v in rows.items()},
+                    )
             done = stop
             if progress is not None:
                 progress(session.root.name, done, len(frames))
 
     episodes = _episodes(rows, clouds, taxel_positions, frames, segments)
-    _commit(zarr_path, rig, config, zarr_format, episodes, checksum, source_session=session.root.name,
-            task=session.task, success=session.success, extra=_session_extra(session))
-    recording = float(sum((aligned.t_s[b - 1] - aligned.t_s[a]) for a, b in segments)) + len(segments) / config.fps
+    _commit(
+        zarr_path,
+        rig,
+        config,
+        zarr_format,
+        episodes,
+        checksum,
+        source_session=session.root.name,
+        task=session.task,
+        success=session.success,
+        extra=_session_extra(session),
+    )
+    recording = (
+        float(sum((aligned.t_s[b - 1] - aligned.t_s[a]) for a, b in segments)) + len(segments) / config.fps
+    )
     return SessionResult(
         session=session.root.name,
         status="converted",
@@ -235,7 +306,12 @@ def _convert_open(
 
 
 def _convert_authors(
-    directory: Path, checksum: str, zarr_path: Path, config: ConvertConfig, zarr_format: int, task: str,
+    directory: Path,
+    checksum: str,
+    zarr_path: Path,
+    config: ConvertConfig,
+    zarr_format: int,
+    task: str,
     progress: Progress | None,
 ) -> SessionResult:
     """Commit one episode of the authors' layout, with the default rig (their folders hold none)."""
@@ -245,13 +321,30 @@ def _convert_authors(
     rig = load_default_rig()
     arrays = episode_arrays(episode, rig, config)
     t = episode.timestamp_s
-    _commit(zarr_path, rig, config, zarr_format, [arrays], checksum, source_session=name, task=task,
-            success=episode.success, extra={"source": AUTHORS_LAYOUT, "source_start_s": float(t[0])})
+    _commit(
+        zarr_path,
+        rig,
+        config,
+        zarr_format,
+        [arrays],
+        checksum,
+        source_session=name,
+        task=task,
+        success=episode.success,
+        extra={"source": AUTHORS_LAYOUT, "source_start_s": float(t[0])},
+    )
     if progress is not None:
         progress(name, episode.num_frames, episode.num_frames)
     period = float(np.median(np.diff(t))) if t.size > 1 else 1.0 / config.fps
-    return SessionResult(name, "converted", episodes=1, frames=episode.num_frames, recording_s=float(t[-1] - t[0]) + period,
-                         wall_s=time.perf_counter() - started, source=AUTHORS_LAYOUT)
+    return SessionResult(
+        name,
+        "converted",
+        episodes=1,
+        frames=episode.num_frames,
+        recording_s=float(t[-1] - t[0]) + period,
+        wall_s=time.perf_counter() - started,
+        source=AUTHORS_LAYOUT,
+    )
 
 
 def _authors_name(directory: Path) -> str:
@@ -278,10 +371,16 @@ def _blocks(count: int, size: int) -> list[tuple[int, int]]:
 
 
 def _image_blocks(
-    bags: dict[str, RealSenseBag], aligned: AlignedSession, frames: npt.NDArray[np.int64], blocks: list[tuple[int, int]]
+    bags: dict[str, RealSenseBag],
+    aligned: AlignedSession,
+    frames: npt.NDArray[np.int64],
+    blocks: list[tuple[int, int]],
 ) -> Iterator[list[list[CameraFrame]]]:
     """For each block, per frame the images of every camera, read in one pass over each bag."""
-    cameras = [_CameraImages(bags[t.name], t.depth_indices[frames], t.color_indices[frames], t.name) for t in aligned.cameras]
+    cameras = [
+        _CameraImages(bags[t.name], t.depth_indices[frames], t.color_indices[frames], t.name)
+        for t in aligned.cameras
+    ]
     position = 0
     for start, stop in blocks:
         block = []
@@ -298,7 +397,13 @@ class _CameraImages:
     are kept; a camera slower than the dataset clock repeats its last image.
     """
 
-    def __init__(self, bag: RealSenseBag, depth_indices: npt.NDArray[np.int64], color_indices: npt.NDArray[np.int64], name: str):
+    def __init__(
+        self,
+        bag: RealSenseBag,
+        depth_indices: npt.NDArray[np.int64],
+        color_indices: npt.NDArray[np.int64],
+        name: str,
+    ):
         self.name = name
         self.wanted = {"depth": depth_indices, "color": color_indices}
         self.images = bag.iter_images(np.unique(depth_indices), np.unique(color_indices))
@@ -311,18 +416,36 @@ class _CameraImages:
             self.kept[(kind, index)] = image
         for key in [k for k in self.kept if k[1] < needed[k[0]]]:
             del self.kept[key]
-        return CameraFrame(self.name, self.kept[("depth", needed["depth"])], self.kept[("color", needed["color"])])
+        return CameraFrame(
+            self.name, self.kept[("depth", needed["depth"])], self.kept[("color", needed["color"])]
+        )
 
 
 def _cloud_blocks(
-    rig: Rig, robot: RobotModel, config: ConvertConfig, image_blocks: Iterator[list[list[CameraFrame]]],
-    blocks: list[tuple[int, int]], link_poses: np.ndarray, taxel_positions: np.ndarray,
-    aligned: AlignedSession, frames: npt.NDArray[np.int64], pool: cf.Executor | None,
+    rig: Rig,
+    robot: RobotModel,
+    config: ConvertConfig,
+    image_blocks: Iterator[list[list[CameraFrame]]],
+    blocks: list[tuple[int, int]],
+    link_poses: np.ndarray,
+    taxel_positions: np.ndarray,
+    aligned: AlignedSession,
+    frames: npt.NDArray[np.int64],
+    pool: cf.Executor | None,
 ) -> Iterator[tuple[tuple[int, int], list[list[CameraFrame]], list[CloudFrame]]]:
     """Clouds of each block, in order; with a pool, a bounded number of blocks is in flight."""
+
     def job(block: tuple[int, int], images: list[list[CameraFrame]]) -> tuple[Any, ...]:
         a, b = block
-        return (rig, robot, config, images, link_poses[a:b], taxel_positions[a:b], aligned.tactile_forces[frames[a:b]])
+        return (
+            rig,
+            robot,
+            config,
+            images,
+            link_poses[a:b],
+            taxel_positions[a:b],
+            aligned.tactile_forces[frames[a:b]],
+        )
 
     if pool is None:
         for block, images in zip(blocks, image_blocks):
@@ -341,17 +464,28 @@ def _cloud_blocks(
 
 
 def block_clouds(
-    rig: Rig, robot: RobotModel, config: ConvertConfig, images: list[list[CameraFrame]],
-    link_poses: np.ndarray, taxel_positions: np.ndarray, tactile_forces: np.ndarray,
+    rig: Rig,
+    robot: RobotModel,
+    config: ConvertConfig,
+    images: list[list[CameraFrame]],
+    link_poses: np.ndarray,
+    taxel_positions: np.ndarray,
+    tactile_forces: np.ndarray,
 ) -> list[CloudFrame]:
     """Clouds of one block of frames, starting from the calibration (runs in a worker process)."""
     builder = ObservationBuilder(rig, robot, config)
-    return [builder.clouds(images[i], link_poses[i], taxel_positions[i], tactile_forces[i]) for i in range(len(images))]
+    return [
+        builder.clouds(images[i], link_poses[i], taxel_positions[i], tactile_forces[i])
+        for i in range(len(images))
+    ]
 
 
 def _episodes(
-    rows: dict[str, npt.NDArray], clouds: list[CloudFrame], taxel_positions: np.ndarray,
-    frames: npt.NDArray[np.int64], segments: list[tuple[int, int]],
+    rows: dict[str, npt.NDArray],
+    clouds: list[CloudFrame],
+    taxel_positions: np.ndarray,
+    frames: npt.NDArray[np.int64],
+    segments: list[tuple[int, int]],
 ) -> list[dict[str, npt.NDArray]]:
     """One dict of (T, ...) arrays per valid segment."""
     episodes = []
@@ -381,16 +515,29 @@ def _session_extra(session: Session) -> dict[str, Any]:
 
 
 def _commit(
-    zarr_path: Path, rig: Rig, config: ConvertConfig, zarr_format: int, episodes: list[dict[str, npt.NDArray]],
-    checksum: str, *, source_session: str, task: str, success: bool, extra: dict[str, Any],
+    zarr_path: Path,
+    rig: Rig,
+    config: ConvertConfig,
+    zarr_format: int,
+    episodes: list[dict[str, npt.NDArray]],
+    checksum: str,
+    *,
+    source_session: str,
+    task: str,
+    success: bool,
+    extra: dict[str, Any],
 ) -> None:
     """Add one source's episodes to the dataset in one copy-on-write commit; ``extra`` goes into each."""
     if zarr_path.exists():
         if DatasetReader.open(zarr_path).rig_document != json.loads(json.dumps(rig.document)):
-            raise FormatError(rig.source_path, None, "rig differs from the dataset's rig", "one rig per dataset")
+            raise FormatError(
+                rig.source_path, None, "rig differs from the dataset's rig", "one rig per dataset"
+            )
         writer = DatasetWriter.append_to(zarr_path)
     else:
-        writer = DatasetWriter.create(zarr_path, shape_meta(rig, config), rig.document, zarr_format=zarr_format)
+        writer = DatasetWriter.create(
+            zarr_path, shape_meta(rig, config), rig.document, zarr_format=zarr_format
+        )
     with writer:
         for index, arrays in enumerate(episodes):
             info = EpisodeInfo(
@@ -398,8 +545,14 @@ def _commit(
                 task=task,
                 success=success,
                 source_checksum=checksum,
-                extra={**extra, "conversion": config.to_dict(), "segment": index, "segments": len(episodes),
-                       "start_s": float(arrays[keys.TIMESTAMP][0]), "end_s": float(arrays[keys.TIMESTAMP][-1])},
+                extra={
+                    **extra,
+                    "conversion": config.to_dict(),
+                    "segment": index,
+                    "segments": len(episodes),
+                    "start_s": float(arrays[keys.TIMESTAMP][0]),
+                    "end_s": float(arrays[keys.TIMESTAMP][-1]),
+                },
             )
             writer.add_episode(arrays, info)
 

@@ -55,10 +55,12 @@ class McapExport:
         dataset values (state, actions, joints, glove, mocap)."""
         w, t = self.writer, self.start_ns + int(round(t_s * 1e9))
         transforms = [
-            (BASE_FRAME, name, pose[:3, 3], quat_from_matrix(pose[:3, :3])) for name, pose in zip(self.link_names, link_poses)
+            (BASE_FRAME, name, pose[:3, 3], quat_from_matrix(pose[:3, :3]))
+            for name, pose in zip(self.link_names, link_poses)
         ]
         transforms += [
-            (BASE_FRAME, f"camera_{name}", pose[:3, 3], quat_from_matrix(pose[:3, :3])) for name, pose in sorted(clouds.camera_poses.items())
+            (BASE_FRAME, f"camera_{name}", pose[:3, 3], quat_from_matrix(pose[:3, :3]))
+            for name, pose in sorted(clouds.camera_poses.items())
         ]
         w.write_frame_transforms(TF_TOPIC, t, transforms)
         for image in images:
@@ -66,38 +68,77 @@ class McapExport:
             frame_id = f"camera_{image.name}"
             base = f"/camera/{image.name}"
             k = camera.intrinsics
-            w.write_camera_calibration(f"{base}/calibration", t, frame_id, k.width, k.height, k.matrix, np.zeros(5))
+            w.write_camera_calibration(
+                f"{base}/calibration", t, frame_id, k.width, k.height, k.matrix, np.zeros(5)
+            )
             w.write_raw_image(f"{base}/depth", t, frame_id, image.depth_mm, "16UC1")
             w.write_raw_image(f"{base}/color", t, frame_id, image.color, "rgb8")
         cloud = clouds.global_cloud
-        w.write_point_cloud(f"/{keys.GLOBAL_CLOUD}", t, BASE_FRAME, np.ascontiguousarray(cloud[:, :3]),
-                            rgb=(cloud[:, 3:] * 255.0 + 0.5).astype(np.uint8))
+        w.write_point_cloud(
+            f"/{keys.GLOBAL_CLOUD}",
+            t,
+            BASE_FRAME,
+            np.ascontiguousarray(cloud[:, :3]),
+            rgb=(cloud[:, 3:] * 255.0 + 0.5).astype(np.uint8),
+        )
         w.write_point_cloud(f"/{keys.HAND_OBJECT_CLOUD}", t, BASE_FRAME, clouds.hand_object_cloud)
         mask = clouds.tactile_points_mask
         forces = clouds.tactile_point_forces[mask]
         w.write_point_cloud(
-            f"/{keys.TACTILE_POINTS}", t, BASE_FRAME, clouds.tactile_points[mask],
-            scalars={"fx": forces[:, 0], "fy": forces[:, 1], "fz": forces[:, 2],
-                     "force_magnitude": np.linalg.norm(forces, axis=1).astype(np.float32)},
+            f"/{keys.TACTILE_POINTS}",
+            t,
+            BASE_FRAME,
+            clouds.tactile_points[mask],
+            scalars={
+                "fx": forces[:, 0],
+                "fy": forces[:, 1],
+                "fz": forces[:, 2],
+                "force_magnitude": np.linalg.norm(forces, axis=1).astype(np.float32),
+            },
         )
         w.write_force_image(f"/{keys.FORCE_IMAGE}", t, "palm", force_image)
-        w.write_json("/joint_states", t, "transdex.JointStates", self._schemas["joint_states"], {
-            "names": list(self.rig.joint_names),
-            "positions_rad": row[keys.JOINT_POSITIONS].tolist(),
-            "ee_pose6": row[keys.STATE][:6].tolist(),
-        })
-        w.write_json("/commands", t, "transdex.Commands", self._schemas["commands"], {
-            "arm_action": row[keys.ARM_ACTION].tolist(),
-            "hand_action": row[keys.HAND_ACTION].tolist(),
-            "hand_joint_names": list(self.rig.hand_action_joints),
-        })
+        w.write_json(
+            "/joint_states",
+            t,
+            "transdex.JointStates",
+            self._schemas["joint_states"],
+            {
+                "names": list(self.rig.joint_names),
+                "positions_rad": row[keys.JOINT_POSITIONS].tolist(),
+                "ee_pose6": row[keys.STATE][:6].tolist(),
+            },
+        )
+        w.write_json(
+            "/commands",
+            t,
+            "transdex.Commands",
+            self._schemas["commands"],
+            {
+                "arm_action": row[keys.ARM_ACTION].tolist(),
+                "hand_action": row[keys.HAND_ACTION].tolist(),
+                "hand_joint_names": list(self.rig.hand_action_joints),
+            },
+        )
         if row[keys.GLOVE_VALID]:
-            w.write_json(f"/{keys.GLOVE}", t, "transdex.Glove", self._schemas["glove"], {
-                "channels": list(self.rig.glove.channels), "angles_deg": row[keys.GLOVE].tolist(),
-            })
+            w.write_json(
+                f"/{keys.GLOVE}",
+                t,
+                "transdex.Glove",
+                self._schemas["glove"],
+                {
+                    "channels": list(self.rig.glove.channels),
+                    "angles_deg": row[keys.GLOVE].tolist(),
+                },
+            )
         if row[keys.MOCAP_VALID]:
-            w.write_json(f"/{keys.MOCAP}", t, "transdex.Mocap", self._schemas["mocap"], {
-                "rigid_body": self.rig.mocap.rigid_body,
-                "position_m": row[keys.MOCAP][:3].tolist(),
-                "quat_xyzw": row[keys.MOCAP][3:].tolist(),
-            })
+            w.write_json(
+                f"/{keys.MOCAP}",
+                t,
+                "transdex.Mocap",
+                self._schemas["mocap"],
+                {
+                    "rigid_body": self.rig.mocap.rigid_body,
+                    "position_m": row[keys.MOCAP][:3].tolist(),
+                    "quat_xyzw": row[keys.MOCAP][3:].tolist(),
+                },
+            )

@@ -71,7 +71,9 @@ class CloudFrame:
 
     global_cloud: npt.NDArray[np.float32]  # (p, 6) xyz m + rgb in [0, 1]
     hand_object_cloud: npt.NDArray[np.float32]  # (n, 3) P_ho: the palm-box crop and the tactile points
-    hand_object_cloud_vision: npt.NDArray[np.float32]  # (n, 3) P_ho^v: the crop alone (the no-tactile ablation's)
+    hand_object_cloud_vision: npt.NDArray[
+        np.float32
+    ]  # (n, 3) P_ho^v: the crop alone (the no-tactile ablation's)
     tactile_points: npt.NDArray[np.float32]  # (k, 3), zero rows past the mask
     tactile_points_mask: npt.NDArray[np.bool_]  # (k,)
     tactile_point_forces: npt.NDArray[np.float32]  # (k, 3) [Fx, Fy, Fz] N
@@ -123,7 +125,10 @@ class ObservationBuilder:
         for image in images:
             camera = self.cameras[image.name]
             xyz, pixels = self._projectors[image.name](
-                image.depth_mm, camera.depth_scale_m, min_depth_m=config.min_depth_m, max_depth_m=config.max_depth_m
+                image.depth_mm,
+                camera.depth_scale_m,
+                min_depth_m=config.min_depth_m,
+                max_depth_m=config.max_depth_m,
             )
             rgb = image.color.reshape(-1, 3)[pixels]
             base_xyz = transform_points(poses[image.name], xyz)
@@ -150,7 +155,9 @@ class ObservationBuilder:
         hand_cloud = np.zeros((config.hand_object_points, 3), dtype=np.float32)
         empty = xyz.shape[0] == 0
         if not empty:
-            global_cloud[:] = self._sample(np.concatenate([xyz, rgb.astype(np.float32) / 255.0], axis=1), config.global_points)
+            global_cloud[:] = self._sample(
+                np.concatenate([xyz, rgb.astype(np.float32) / 255.0], axis=1), config.global_points
+            )
         base_from_palm = link_poses[self._ee_index]
         near_hand = xyz[crop_box_in_frame(xyz, base_from_palm, config.hand_box_lo, config.hand_box_hi)]
         hand_points = np.concatenate([near_hand, tactile[mask]])
@@ -178,17 +185,26 @@ class ObservationBuilder:
         pressed = tactile_forces[:, 2] > self.config.tactile_threshold_n
         return strongest_points(taxel_positions[pressed], tactile_forces[pressed], self.config.tactile_points)
 
-    def _register(self, points: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray]) -> None:
+    def _register(
+        self, points: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray]
+    ) -> None:
         """Re-estimate each non-reference camera's correction every ``icp_every`` frames."""
         config = self.config
         if not config.icp or self._reference is None or self._frames_seen % config.icp_every:
             return
         target = points.get(self._reference, (np.zeros((0, 3)),))[0]
         for name, (source, _) in points.items():
-            if name == self._reference or len(source) < config.icp_min_points or len(target) < config.icp_min_points:
+            if (
+                name == self._reference
+                or len(source) < config.icp_min_points
+                or len(target) < config.icp_min_points
+            ):
                 continue
             result = register_icp(
-                source, target, init=self._corrections[name], voxel_m=config.icp_voxel_m,
+                source,
+                target,
+                init=self._corrections[name],
+                voxel_m=config.icp_voxel_m,
                 max_correspondence_m=config.icp_max_correspondence_m,
             )
             if result.converged:
@@ -215,8 +231,11 @@ def strongest_points(
 
 
 def state_and_actions(
-    rig: Rig, robot: RobotModel, joint_positions: npt.NDArray[np.float64],
-    target_ee: npt.NDArray[np.float64], hand_targets: npt.NDArray[np.float64],
+    rig: Rig,
+    robot: RobotModel,
+    joint_positions: npt.NDArray[np.float64],
+    target_ee: npt.NDArray[np.float64],
+    hand_targets: npt.NDArray[np.float64],
 ) -> dict[str, npt.NDArray[np.float32]]:
     """State s (T, 22) (``states``) and the actions from the commands."""
     arm_action = target_ee.astype(np.float32)
@@ -239,4 +258,3 @@ def states(rig: Rig, robot: RobotModel, joint_positions: npt.NDArray[np.float64]
 def force_images(rig: Rig, tactile_forces: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """(T, 22, 30, 3) force images from taxel forces (T, 660, 3)."""
     return forces_to_image(tactile_forces, rig.tactile).astype(np.float32)
-

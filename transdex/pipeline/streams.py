@@ -70,22 +70,33 @@ class AlignedSession:
         return [r for r in runs if r[1] - r[0] >= min_frames], [r for r in runs if r[1] - r[0] < min_frames]
 
 
-def align_session(session: Session, rig: Rig, config: ConvertConfig, bags: dict[str, RealSenseBag]) -> AlignedSession:
+def align_session(
+    session: Session, rig: Rig, config: ConvertConfig, bags: dict[str, RealSenseBag]
+) -> AlignedSession:
     """Read every stream of ``session`` and align it onto a clock at ``config.fps``; ``bags`` are the
     session's opened camera bags by camera name (opened once, read again for the images)."""
     entries = session.streams
     for name in REQUIRED:
         if name not in entries:
-            raise FormatError(session.manifest_path, "streams", f"no {name!r} stream", f"the streams {REQUIRED} and cameras")
+            raise FormatError(
+                session.manifest_path, "streams", f"no {name!r} stream", f"the streams {REQUIRED} and cameras"
+            )
     missing = [c.name for c in rig.cameras if f"camera/{c.name}" not in entries]
     if missing:
-        raise FormatError(session.manifest_path, "streams", f"no stream for camera {missing[0]!r}", "one bag per rig camera")
+        raise FormatError(
+            session.manifest_path, "streams", f"no stream for camera {missing[0]!r}", "one bag per rig camera"
+        )
 
     robot = read_robot_csv(entries["robot"].path, rig.joint_names, rig.hand_action_joints)
     robot_t = robot.t_s + entries["robot"].clock_offset_s
     tactile = read_tactile_log(entries["tactile"].path)
     if tactile.forces.shape[1] != rig.tactile.taxel_count:
-        raise FormatError(entries["tactile"].path, None, f"{tactile.forces.shape[1]} taxels", f"{rig.tactile.taxel_count} as in the rig")
+        raise FormatError(
+            entries["tactile"].path,
+            None,
+            f"{tactile.forces.shape[1]} taxels",
+            f"{rig.tactile.taxel_count} as in the rig",
+        )
     tactile_t = tactile.t_s + entries["tactile"].clock_offset_s
 
     camera_stamps = {}
@@ -94,15 +105,24 @@ def align_session(session: Session, rig: Rig, config: ConvertConfig, bags: dict[
         bag = bags[camera.name]
         found, expected = bag.intrinsics, camera.intrinsics
         if (found.width, found.height) != (expected.width, expected.height):
-            raise FormatError(entry.path, "camera_info", f"{found.width}x{found.height} images",
-                              f"{expected.width}x{expected.height} as in the rig")
-        camera_stamps[camera.name] = (bag.depth_stamps_s + entry.clock_offset_s, bag.color_stamps_s + entry.clock_offset_s)
+            raise FormatError(
+                entry.path,
+                "camera_info",
+                f"{found.width}x{found.height} images",
+                f"{expected.width}x{expected.height} as in the rig",
+            )
+        camera_stamps[camera.name] = (
+            bag.depth_stamps_s + entry.clock_offset_s,
+            bag.color_stamps_s + entry.clock_offset_s,
+        )
 
     starts = [robot_t[0], tactile_t[0]] + [max(d[0], c[0]) for d, c in camera_stamps.values()]
     ends = [robot_t[-1], tactile_t[-1]] + [min(d[-1], c[-1]) for d, c in camera_stamps.values()]
     start, end = max(starts), min(ends)
     if end <= start:
-        raise FormatError(session.manifest_path, "streams", "the streams do not overlap in time", "overlapping recordings")
+        raise FormatError(
+            session.manifest_path, "streams", "the streams do not overlap in time", "overlapping recordings"
+        )
     clock = dataset_clock(start, end, config.fps)
 
     gaps: list[Gap] = []
@@ -147,15 +167,23 @@ def align_session(session: Session, rig: Rig, config: ConvertConfig, bags: dict[
         take = read_motive_csv(entries["mocap"].path)
         body = take.rigid_bodies.get(rig.mocap.rigid_body)
         if body is None:
-            raise FormatError(entries["mocap"].path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body")
+            raise FormatError(
+                entries["mocap"].path,
+                None,
+                f"no rigid body {rig.mocap.rigid_body!r}",
+                "the rig's mocap rigid body",
+            )
         mocap_t = take.t_s + entries["mocap"].clock_offset_s
-        pose = interpolate_pose(mocap_t, body.position_m, body.quat_xyzw, clock,
-                                max_gap("mocap"), stream="mocap")
+        pose = interpolate_pose(
+            mocap_t, body.position_m, body.quat_xyzw, clock, max_gap("mocap"), stream="mocap"
+        )
         mocap_valid = pose.valid
         mocap = np.where(mocap_valid[:, None], np.concatenate([pose.positions, pose.quats_xyzw], axis=1), 0.0)
         gaps += pose.gaps
 
-    logger.info("aligned %s: %d frames at %g Hz, %d gaps", session.root.name, clock.size, config.fps, len(gaps))
+    logger.info(
+        "aligned %s: %d frames at %g Hz, %d gaps", session.root.name, clock.size, config.fps, len(gaps)
+    )
     return AlignedSession(
         t_s=clock,
         valid=valid,

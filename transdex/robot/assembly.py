@@ -29,7 +29,7 @@ def resolve_urdf_path(reference: str, rig: Rig) -> Path:
     if reference.startswith(PYBULLET_DATA_SCHEME):
         import pybullet_data  # only the data path; no physics
 
-        return Path(pybullet_data.getDataPath()) / reference[len(PYBULLET_DATA_SCHEME):]
+        return Path(pybullet_data.getDataPath()) / reference[len(PYBULLET_DATA_SCHEME) :]
     return (rig.source_path.parent / reference).resolve()
 
 
@@ -38,7 +38,9 @@ def _read_urdf(reference: str, rig: Rig, field: str) -> tuple[str, Path]:
     try:
         return path.read_text(encoding="utf-8"), path
     except OSError as error:
-        raise FormatError(rig.source_path, field, f"{reference!r} cannot be read ({error.strerror})", "a URDF file") from None
+        raise FormatError(
+            rig.source_path, field, f"{reference!r} cannot be read ({error.strerror})", "a URDF file"
+        ) from None
 
 
 def _absolute_meshes(root: ET.Element, folder: Path) -> None:
@@ -73,8 +75,12 @@ class RobotModel:
             limits = {name: (lo, hi) for name, lo, hi in rig.joints}
             missing = [name for name in HAND_JOINT_NAMES if name not in limits]
             if missing:
-                raise FormatError(rig.source_path, "joints", f"generated hand joint {missing[0]!r} missing",
-                                  "all 16 generated hand joints in joints")
+                raise FormatError(
+                    rig.source_path,
+                    "joints",
+                    f"generated hand joint {missing[0]!r} missing",
+                    "all 16 generated hand joints in joints",
+                )
             hand_text, hand_path = hand_urdf(rig.hand.generator, limits), None
             hand = parse_urdf(hand_text, rig.source_path.with_name("generated-hand.urdf"))
         else:
@@ -82,11 +88,15 @@ class RobotModel:
             hand = parse_urdf(hand_text, hand_path)
         tree = _combined_tree(rig, arm, hand)
         geometries = {link.name: link.collisions for model in (arm, hand) for link in model.links}
-        for field, link in [("ee_link", rig.ee_link)] + [
-            (f"cameras.{i}.parent", c.parent) for i, c in enumerate(rig.cameras) if c.parent != "base"
-        ] + [(f"tactile.pads.{i}.link", p.link) for i, p in enumerate(rig.tactile.pads)]:
+        for field, link in (
+            [("ee_link", rig.ee_link)]
+            + [(f"cameras.{i}.parent", c.parent) for i, c in enumerate(rig.cameras) if c.parent != "base"]
+            + [(f"tactile.pads.{i}.link", p.link) for i, p in enumerate(rig.tactile.pads)]
+        ):
             if link not in tree.link_names:
-                raise FormatError(rig.source_path, field, f"link {link!r} is in neither URDF", "a link of the arm or hand")
+                raise FormatError(
+                    rig.source_path, field, f"link {link!r} is in neither URDF", "a link of the arm or hand"
+                )
         taxel_model = TaxelModel.from_layout(rig.tactile, tree.link_names)
         logger.info("robot model %s: %d links, %d joints", rig.name, len(tree.link_names), tree.dof)
         return cls(rig, tree, arm_text, arm_path, hand_text, hand_path, geometries, taxel_model)
@@ -133,8 +143,14 @@ class RobotModel:
         joint = ET.SubElement(arm, "joint", {"name": MOUNT_JOINT, "type": "fixed"})
         ET.SubElement(joint, "parent", {"link": self.rig.arm.tip_link})
         ET.SubElement(joint, "child", {"link": self.rig.hand.root_link})
-        ET.SubElement(joint, "origin", {"xyz": " ".join(f"{v:.9g}" for v in mount[:3, 3]),
-                                        "rpy": " ".join(f"{v:.9g}" for v in rpy_from_matrix(mount[:3, :3]))})
+        ET.SubElement(
+            joint,
+            "origin",
+            {
+                "xyz": " ".join(f"{v:.9g}" for v in mount[:3, 3]),
+                "rpy": " ".join(f"{v:.9g}" for v in rpy_from_matrix(mount[:3, :3])),
+            },
+        )
         ET.indent(arm, space="  ")
         return '<?xml version="1.0"?>\n' + ET.tostring(arm, encoding="unicode") + "\n"
 
@@ -148,26 +164,52 @@ class RobotModel:
 def _combined_tree(rig: Rig, arm: UrdfModel, hand: UrdfModel) -> KinematicTree:
     source = rig.source_path
     if rig.arm.base_link != arm.root:
-        raise FormatError(source, "arm.base_link", f"{rig.arm.base_link!r} is not the arm URDF's root {arm.root!r}",
-                          "the root link")
+        raise FormatError(
+            source,
+            "arm.base_link",
+            f"{rig.arm.base_link!r} is not the arm URDF's root {arm.root!r}",
+            "the root link",
+        )
     if rig.hand.root_link != hand.root:
-        raise FormatError(source, "hand.root_link", f"{rig.hand.root_link!r} is not the hand URDF's root {hand.root!r}",
-                          "the root link")
+        raise FormatError(
+            source,
+            "hand.root_link",
+            f"{rig.hand.root_link!r} is not the hand URDF's root {hand.root!r}",
+            "the root link",
+        )
     arm_links = {link.name for link in arm.links}
     if rig.arm.tip_link not in arm_links:
-        raise FormatError(source, "arm.tip_link", f"{rig.arm.tip_link!r} is not a link of the arm URDF", "an arm link")
+        raise FormatError(
+            source, "arm.tip_link", f"{rig.arm.tip_link!r} is not a link of the arm URDF", "an arm link"
+        )
     clash = sorted(arm_links & {link.name for link in hand.links})
     if clash:
-        raise FormatError(source, "hand.urdf", f"link {clash[0]!r} is in both arm and hand", "distinct link names")
-    mount = Joint(MOUNT_JOINT, "fixed", rig.arm.tip_link, hand.root, rig.hand.arm_tip_from_hand.matrix(),
-                  np.array([1.0, 0.0, 0.0]), -np.inf, np.inf)
+        raise FormatError(
+            source, "hand.urdf", f"link {clash[0]!r} is in both arm and hand", "distinct link names"
+        )
+    mount = Joint(
+        MOUNT_JOINT,
+        "fixed",
+        rig.arm.tip_link,
+        hand.root,
+        rig.hand.arm_tip_from_hand.matrix(),
+        np.array([1.0, 0.0, 0.0]),
+        -np.inf,
+        np.inf,
+    )
     joints = arm.joints + (mount,) + hand.joints
     movable = {j.name: j for j in joints if j.kind != "fixed"}
     for i, name in enumerate(rig.joint_names):
         if name not in movable:
-            raise FormatError(source, f"joints.{i}.name", f"{name!r} is not a movable joint of the arm or hand URDF",
-                              "a revolute or prismatic joint name")
+            raise FormatError(
+                source,
+                f"joints.{i}.name",
+                f"{name!r} is not a movable joint of the arm or hand URDF",
+                "a revolute or prismatic joint name",
+            )
     unused = [name for name in movable if name not in rig.joint_names]
     if unused:
-        raise FormatError(source, "joints", f"URDF joint {unused[0]!r} is not listed", "every movable URDF joint in joints")
+        raise FormatError(
+            source, "joints", f"URDF joint {unused[0]!r} is not listed", "every movable URDF joint in joints"
+        )
     return kinematic_tree(arm.root, joints, rig.joint_names)

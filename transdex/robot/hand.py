@@ -32,7 +32,10 @@ KNUCKLE_INERTIA_KG_M2 = 1e-6
 PAD_END_MARGIN_RADII = 0.4
 
 HAND_JOINT_NAMES = (
-    "thumb_cmc_spread", "thumb_cmc_flex", "thumb_mcp_flex", "thumb_ip_flex",
+    "thumb_cmc_spread",
+    "thumb_cmc_flex",
+    "thumb_mcp_flex",
+    "thumb_ip_flex",
     *(f"{finger}_{joint}" for finger in FINGERS[1:] for joint in ("mcp_spread", "mcp_flex", "pip_flex")),
 )
 
@@ -49,7 +52,9 @@ def finger_joints(finger: str) -> tuple[str, ...]:
     return tuple(name for name in HAND_JOINT_NAMES if name.startswith(f"{finger}_"))
 
 
-def pad_box(length_m: float, radius_m: float, generator: HandGenerator) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+def pad_box(
+    length_m: float, radius_m: float, generator: HandGenerator
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Size (x, y, z) and centre in the segment frame of the flat tactile module of one segment.
 
     It runs from the capsule axis to ``radius + pad_proud`` along x, so its outer face (x = radius +
@@ -71,7 +76,9 @@ def _vector(values: tuple[float, ...] | np.ndarray) -> str:
     return " ".join(_number(float(v)) for v in values)
 
 
-def _inertial(mass: float, centre: tuple[float, float, float], ixx: float, iyy: float, izz: float) -> list[str]:
+def _inertial(
+    mass: float, centre: tuple[float, float, float], ixx: float, iyy: float, izz: float
+) -> list[str]:
     return [
         "    <inertial>",
         f'      <origin xyz="{_vector(centre)}" rpy="0 0 0"/>',
@@ -82,7 +89,11 @@ def _inertial(mass: float, centre: tuple[float, float, float], ixx: float, iyy: 
 
 
 def _shape(tag: str, geometry: str, centre: tuple[float, float, float], material: str | None) -> list[str]:
-    lines = [f"    <{tag}>", f'      <origin xyz="{_vector(centre)}" rpy="0 0 0"/>', f"      <geometry>{geometry}</geometry>"]
+    lines = [
+        f"    <{tag}>",
+        f'      <origin xyz="{_vector(centre)}" rpy="0 0 0"/>',
+        f"      <geometry>{geometry}</geometry>",
+    ]
     if material is not None:
         lines.append(f'      <material name="{material}"/>')
     return lines + [f"    </{tag}>"]
@@ -125,8 +136,13 @@ def _palm_link(generator: HandGenerator) -> list[str]:
     box = f'<box size="{_vector((thickness, width, length))}"/>'
     return [
         '  <link name="palm">',
-        *_inertial(mass, centre, mass * (width**2 + length**2) / 12.0, mass * (thickness**2 + length**2) / 12.0,
-                   mass * (thickness**2 + width**2) / 12.0),
+        *_inertial(
+            mass,
+            centre,
+            mass * (width**2 + length**2) / 12.0,
+            mass * (thickness**2 + length**2) / 12.0,
+            mass * (thickness**2 + width**2) / 12.0,
+        ),
         *_shape("visual", box, centre, "shell"),
         *_shape("collision", box, centre, None),
         "  </link>",
@@ -135,11 +151,23 @@ def _palm_link(generator: HandGenerator) -> list[str]:
 
 def _knuckle_link(name: str) -> list[str]:
     inertia = KNUCKLE_INERTIA_KG_M2
-    return [f'  <link name="{name}">', *_inertial(KNUCKLE_MASS_KG, (0.0, 0.0, 0.0), inertia, inertia, inertia), "  </link>"]
+    return [
+        f'  <link name="{name}">',
+        *_inertial(KNUCKLE_MASS_KG, (0.0, 0.0, 0.0), inertia, inertia, inertia),
+        "  </link>",
+    ]
 
 
-def _joint(name: str, parent: str, child: str, xyz: tuple[float, ...] | np.ndarray, rpy: tuple[float, ...] | np.ndarray,
-           axis: tuple[float, float, float], limits: tuple[float, float], generator: HandGenerator) -> list[str]:
+def _joint(
+    name: str,
+    parent: str,
+    child: str,
+    xyz: tuple[float, ...] | np.ndarray,
+    rpy: tuple[float, ...] | np.ndarray,
+    axis: tuple[float, float, float],
+    limits: tuple[float, float],
+    generator: HandGenerator,
+) -> list[str]:
     lower, upper = limits
     return [
         f'  <joint name="{name}" type="revolute">',
@@ -154,7 +182,9 @@ def _joint(name: str, parent: str, child: str, xyz: tuple[float, ...] | np.ndarr
     ]
 
 
-def hand_urdf(generator: HandGenerator, joint_limits: Mapping[str, tuple[float, float]], name: str = "transdex_hand") -> str:
+def hand_urdf(
+    generator: HandGenerator, joint_limits: Mapping[str, tuple[float, float]], name: str = "transdex_hand"
+) -> str:
     """URDF text of the generated hand; the same inputs always give the same bytes.
 
     ``joint_limits`` maps each of the 16 hand joint names to (lower, upper) rad (from the rig's joints).
@@ -175,13 +205,29 @@ def hand_urdf(generator: HandGenerator, joint_limits: Mapping[str, tuple[float, 
         knuckle = f"{finger.finger}_knuckle"
         base = finger.palm_from_base.matrix()
         lines += _knuckle_link(knuckle)
-        lines += _joint(joints[0], "palm", knuckle, base[:3, 3], rpy_from_matrix(base[:3, :3]), (-1.0, 0.0, 0.0),
-                        joint_limits[joints[0]], generator)
+        lines += _joint(
+            joints[0],
+            "palm",
+            knuckle,
+            base[:3, 3],
+            rpy_from_matrix(base[:3, :3]),
+            (-1.0, 0.0, 0.0),
+            joint_limits[joints[0]],
+            generator,
+        )
         parent, offset = knuckle, 0.0
         for joint, link, length in zip(joints[1:], links, finger.segment_lengths_m):
             lines += _segment_link(link, length, finger.radius_m, generator)
-            lines += _joint(joint, parent, link, (0.0, 0.0, offset), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0),
-                            joint_limits[joint], generator)
+            lines += _joint(
+                joint,
+                parent,
+                link,
+                (0.0, 0.0, offset),
+                (0.0, 0.0, 0.0),
+                (0.0, 1.0, 0.0),
+                joint_limits[joint],
+                generator,
+            )
             parent, offset = link, length
     lines.append("</robot>")
     return "\n".join(lines) + "\n"

@@ -72,7 +72,9 @@ class UrdfModel:
         raise KeyError(name)
 
 
-def _floats(text: str | None, count: int, default: tuple[float, ...], source: Path, field: str) -> tuple[float, ...]:
+def _floats(
+    text: str | None, count: int, default: tuple[float, ...], source: Path, field: str
+) -> tuple[float, ...]:
     if text is None:
         return default
     try:
@@ -145,7 +147,9 @@ def parse_urdf(text: str, source: str | Path) -> UrdfModel:
         child = "" if child_element is None else child_element.get("link", "")
         for role, link in (("parent", parent), ("child", child)):
             if link not in link_names:
-                raise FormatError(source, field, f"{role} link {link!r} is not defined", "a <link> of this URDF")
+                raise FormatError(
+                    source, field, f"{role} link {link!r} is not defined", "a <link> of this URDF"
+                )
         axis_element = element.find("axis")
         axis_text = None if axis_element is None else axis_element.get("xyz")
         axis = np.array(_floats(axis_text, 3, (1.0, 0.0, 0.0), source, f"{field} axis"))
@@ -164,7 +168,9 @@ def parse_urdf(text: str, source: str | Path) -> UrdfModel:
     children = {joint.child for joint in joints}
     roots = [link.name for link in links if link.name not in children]
     if len(roots) != 1:
-        raise FormatError(source, None, f"{len(roots)} root links {roots}", "exactly one link that is no joint's child")
+        raise FormatError(
+            source, None, f"{len(roots)} root links {roots}", "exactly one link that is no joint's child"
+        )
     return UrdfModel(robot.get("name", source.stem), roots[0], tuple(links), tuple(joints))
 
 

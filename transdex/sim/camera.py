@@ -109,7 +109,9 @@ def render_camera(
     for body in hidden_bodies:
         for shape in pybullet.getVisualShapeData(body, physicsClientId=client_id):
             saved.append((body, shape[1], shape[7]))
-            pybullet.changeVisualShape(body, shape[1], rgbaColor=[*shape[7][:3], 0.0], physicsClientId=client_id)
+            pybullet.changeVisualShape(
+                body, shape[1], rgbaColor=[*shape[7][:3], 0.0], physicsClientId=client_id
+            )
     view = view_matrix(base_from_camera)
     projection = projection_matrix(intrinsics, near_m, far_m)
     # pybullet reads both matrices as flat column-major lists.
@@ -131,7 +133,9 @@ def render_camera(
     )
 
 
-def look_at(eye: npt.ArrayLike, target: npt.ArrayLike, up: npt.ArrayLike = (0.0, 0.0, 1.0)) -> npt.NDArray[np.float64]:
+def look_at(
+    eye: npt.ArrayLike, target: npt.ArrayLike, up: npt.ArrayLike = (0.0, 0.0, 1.0)
+) -> npt.NDArray[np.float64]:
     """(4, 4) ``base_from_camera`` of an OpenCV camera at ``eye`` looking at ``target`` (m, world).
 
     Image up (-y) is as close to ``up`` as the viewing direction allows.

@@ -33,9 +33,13 @@ class D435NoiseConfig:
 
     def __post_init__(self) -> None:
         if self.subpixel < 0 or self.baseline_m <= 0:
-            raise ConfigError("subpixel", f"subpixel {self.subpixel}, baseline {self.baseline_m} m, expected >= 0 and > 0")
+            raise ConfigError(
+                "subpixel", f"subpixel {self.subpixel}, baseline {self.baseline_m} m, expected >= 0 and > 0"
+            )
         if not 0 <= self.min_range_m < self.max_range_m:
-            raise ConfigError("min_range_m", f"{self.min_range_m} .. {self.max_range_m} m, expected 0 <= min < max")
+            raise ConfigError(
+                "min_range_m", f"{self.min_range_m} .. {self.max_range_m} m, expected 0 <= min < max"
+            )
 
 
 @dataclass(frozen=True)
@@ -80,7 +84,9 @@ class TransparentCorruptionConfig:
             raise ConfigError("severity_range", f"{self.severity_range}, expected 0 <= low <= high <= 1")
 
 
-def axial_noise_std_m(depth_m: npt.ArrayLike, focal_px: float, config: D435NoiseConfig) -> npt.NDArray[np.float64]:
+def axial_noise_std_m(
+    depth_m: npt.ArrayLike, focal_px: float, config: D435NoiseConfig
+) -> npt.NDArray[np.float64]:
     """D435 RMS depth error (m) at z-depth ``depth_m`` (m) for a depth camera of focal length ``focal_px``.
 
     With fx = 444 px (848 px over 87 degrees) this is 0.9 mm at 0.5 m and 3.6 mm at 1 m.
@@ -97,12 +103,15 @@ def _blob_field(shape: tuple[int, int], sigma_px: float, rng: np.random.Generato
     """
     step = max(1, int(sigma_px // 2))
     coarse_shape = (shape[0] // step + 2, shape[1] // step + 2)
-    coarse = ndimage.gaussian_filter(rng.standard_normal(coarse_shape, dtype=np.float32), sigma_px / step,
-                                     mode="reflect", truncate=3.0)
+    coarse = ndimage.gaussian_filter(
+        rng.standard_normal(coarse_shape, dtype=np.float32), sigma_px / step, mode="reflect", truncate=3.0
+    )
     return ndimage.zoom(coarse, step, order=1, mode="nearest")[: shape[0], : shape[1]]
 
 
-def _top_fraction(field: npt.NDArray[np.float32], mask: npt.NDArray[np.bool_], fraction: float) -> npt.NDArray[np.bool_]:
+def _top_fraction(
+    field: npt.NDArray[np.float32], mask: npt.NDArray[np.bool_], fraction: float
+) -> npt.NDArray[np.bool_]:
     """The ``fraction`` of ``mask`` pixels where ``field`` is highest (blobs of the field)."""
     if fraction <= 0 or not mask.any():
         return np.zeros_like(mask)
@@ -162,7 +171,9 @@ def corrupt_depth(
         glass = mask[box]
         sigma = corruption.blob_sigma_px * scale
 
-        corrupted = _top_fraction(_blob_field(glass.shape, sigma, rng), glass, severity * corruption.corrupt_fraction)
+        corrupted = _top_fraction(
+            _blob_field(glass.shape, sigma, rng), glass, severity * corruption.corrupt_fraction
+        )
         holes = _top_fraction(_blob_field(glass.shape, sigma, rng), corrupted, corruption.hole_share)
         wrong = corrupted & ~holes
         edge_px = int(round(severity * corruption.edge_width_px * scale))
@@ -177,8 +188,12 @@ def corrupt_depth(
             field_u = _blob_field(glass.shape, 4 * sigma, rng)
             norm = max(float(np.abs(field_v).max()), float(np.abs(field_u).max()), 1e-12)
             grid_v, grid_u = np.nonzero(wrong)
-            src_v = np.clip(np.rint(grid_v + r0 + shift * field_v[wrong] / norm), 0, height - 1).astype(np.intp)
-            src_u = np.clip(np.rint(grid_u + c0 + shift * field_u[wrong] / norm), 0, width - 1).astype(np.intp)
+            src_v = np.clip(np.rint(grid_v + r0 + shift * field_v[wrong] / norm), 0, height - 1).astype(
+                np.intp
+            )
+            src_u = np.clip(np.rint(grid_u + c0 + shift * field_u[wrong] / norm), 0, width - 1).astype(
+                np.intp
+            )
             patch[wrong] = np.asarray(background_depth_m, dtype=np.float32)[src_v, src_u]
         else:
             low, high = corruption.refraction_offset_m
@@ -214,6 +229,8 @@ def tint_glass(
     if not 0 <= alpha <= 1:
         raise ConfigError("alpha", f"{alpha}, expected in [0, 1]")
     out = rgb.copy()
-    blended = (1 - alpha) * rgb[transparent_mask].astype(np.float32) + alpha * np.asarray(tint, dtype=np.float32)
+    blended = (1 - alpha) * rgb[transparent_mask].astype(np.float32) + alpha * np.asarray(
+        tint, dtype=np.float32
+    )
     out[transparent_mask] = np.clip(np.rint(blended), 0, 255).astype(np.uint8)
     return out

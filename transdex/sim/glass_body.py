@@ -92,7 +92,7 @@ def _simplify(points: npt.NDArray[np.float64], tolerance: float) -> npt.NDArray[
             continue
         chord = points[last] - points[first]
         chord /= max(np.linalg.norm(chord), 1e-12)
-        rel = points[first + 1:last] - points[first]
+        rel = points[first + 1 : last] - points[first]
         distance = np.abs(rel[:, 0] * chord[1] - rel[:, 1] * chord[0])
         worst = int(np.argmax(distance))
         if distance[worst] > tolerance:
@@ -148,21 +148,33 @@ def collision_pieces(spec: GlassSpec) -> CollisionPieces:
         # Overlap neighbouring bands (and the base) by half a thickness; nothing above the rim.
         extend_low = 0.5 * thickness
         extend_high = 0.0 if index == len(wall) - 2 else 0.5 * thickness
-        centre_rz = 0.5 * (start + end) - 0.5 * thickness * outward + 0.5 * (extend_high - extend_low) * tangent
-        half = (0.5 * thickness, float(max(start[0], end[0]) * np.tan(np.pi / COLLISION_SIDES)),
-                0.5 * (length + extend_low + extend_high))
+        centre_rz = (
+            0.5 * (start + end) - 0.5 * thickness * outward + 0.5 * (extend_high - extend_low) * tangent
+        )
+        half = (
+            0.5 * thickness,
+            float(max(start[0], end[0]) * np.tan(np.pi / COLLISION_SIDES)),
+            0.5 * (length + extend_low + extend_high),
+        )
         for angle in angles:
             e_r = np.array([np.cos(angle), np.sin(angle), 0.0])
             e_phi = np.array([-np.sin(angle), np.cos(angle), 0.0])
             e_z = np.array([0.0, 0.0, 1.0])
             # Box axes: x = outward normal, y = circumferential, z = up the profile (right-handed).
-            rotation = np.stack([outward[0] * e_r + outward[1] * e_z, e_phi,
-                                 tangent[0] * e_r + tangent[1] * e_z], axis=1)
+            rotation = np.stack(
+                [outward[0] * e_r + outward[1] * e_z, e_phi, tangent[0] * e_r + tangent[1] * e_z], axis=1
+            )
             half_extents.append(half)
             positions.append(tuple(float(v) for v in centre_rz[0] * e_r + centre_rz[1] * e_z))
             orientations.append(tuple(float(v) for v in rpy_from_matrix(rotation)))
-    return CollisionPieces(tuple(radii), tuple(lengths), tuple(centres), tuple(half_extents),
-                           tuple(positions), tuple(orientations))
+    return CollisionPieces(
+        tuple(radii),
+        tuple(lengths),
+        tuple(centres),
+        tuple(half_extents),
+        tuple(positions),
+        tuple(orientations),
+    )
 
 
 def glass_urdf(spec: GlassSpec, mesh_filename: str, mass: float | None = None) -> str:
@@ -189,12 +201,16 @@ def glass_urdf(spec: GlassSpec, mesh_filename: str, mass: float | None = None) -
     ]
     pieces = collision_pieces(spec)
     for radius, length, z in zip(pieces.cylinder_radii, pieces.cylinder_lengths, pieces.cylinder_centres_z):
-        lines.append(f'    <collision><origin xyz="0 0 {z:.9g}"/>'
-                     f'<geometry><cylinder radius="{radius:.9g}" length="{length:.9g}"/></geometry></collision>')
+        lines.append(
+            f'    <collision><origin xyz="0 0 {z:.9g}"/>'
+            f'<geometry><cylinder radius="{radius:.9g}" length="{length:.9g}"/></geometry></collision>'
+        )
     for half, xyz, rpy in zip(pieces.box_half_extents, pieces.box_positions, pieces.box_rpy):
         size = " ".join(f"{2 * h:.9g}" for h in half)
-        lines.append(f'    <collision><origin xyz="{" ".join(f"{v:.9g}" for v in xyz)}" '
-                     f'rpy="{" ".join(f"{v:.9g}" for v in rpy)}"/><geometry><box size="{size}"/></geometry></collision>')
+        lines.append(
+            f'    <collision><origin xyz="{" ".join(f"{v:.9g}" for v in xyz)}" '
+            f'rpy="{" ".join(f"{v:.9g}" for v in rpy)}"/><geometry><box size="{size}"/></geometry></collision>'
+        )
     lines += ["  </link>", "</robot>"]
     return "\n".join(lines) + "\n"
 
@@ -231,7 +247,8 @@ def create_glass_body(
             physicsClientId=client_id,
         )
     pybullet.changeDynamics(
-        body, -1,
+        body,
+        -1,
         lateralFriction=GLASS_LATERAL_FRICTION,
         spinningFriction=GLASS_SPINNING_FRICTION,
         rollingFriction=GLASS_ROLLING_FRICTION,
@@ -294,20 +311,32 @@ def add_particles(
             centres += list(layer)
         z += 2 * radius + gap
     if len(centres) < count:
-        raise ConfigError("count", f"{count} particles of radius {radius} m do not fit in {spec.object_id}, "
-                          f"expected at most {len(centres)}")
+        raise ConfigError(
+            "count",
+            f"{count} particles of radius {radius} m do not fit in {spec.object_id}, "
+            f"expected at most {len(centres)}",
+        )
     world = transform_points(base_from_glass(client_id, glass_body), np.asarray(centres).reshape(-1, 3))
     mass = WATER_DENSITY_KG_M3 * 4.0 / 3.0 * np.pi * radius**3
     collision = pybullet.createCollisionShape(pybullet.GEOM_SPHERE, radius=radius, physicsClientId=client_id)
-    visual = pybullet.createVisualShape(pybullet.GEOM_SPHERE, radius=radius, rgbaColor=list(PARTICLE_RGBA),
-                                        physicsClientId=client_id)
+    visual = pybullet.createVisualShape(
+        pybullet.GEOM_SPHERE, radius=radius, rgbaColor=list(PARTICLE_RGBA), physicsClientId=client_id
+    )
     bodies = []
     for position in world:
-        body = pybullet.createMultiBody(mass, collision, visual, basePosition=list(position),
-                                        physicsClientId=client_id)
-        pybullet.changeDynamics(body, -1, lateralFriction=PARTICLE_LATERAL_FRICTION, rollingFriction=0.0,
-                                spinningFriction=0.0, restitution=0.0, linearDamping=PARTICLE_LINEAR_DAMPING,
-                                physicsClientId=client_id)
+        body = pybullet.createMultiBody(
+            mass, collision, visual, basePosition=list(position), physicsClientId=client_id
+        )
+        pybullet.changeDynamics(
+            body,
+            -1,
+            lateralFriction=PARTICLE_LATERAL_FRICTION,
+            rollingFriction=0.0,
+            spinningFriction=0.0,
+            restitution=0.0,
+            linearDamping=PARTICLE_LINEAR_DAMPING,
+            physicsClientId=client_id,
+        )
         bodies.append(body)
     logger.debug("%s: %d particles of radius %.1f mm", spec.object_id, count, 1e3 * radius)
     return bodies

@@ -81,7 +81,9 @@ class GlassSpec:
             raise ConfigError("cavity_floor_m", f"{self.cavity_floor_m}, expected in (0, rim height)")
         inner = inner_profile(self)
         if np.any(np.diff(inner[:, 1]) <= 0) or np.any(inner[:, 0] <= 0):
-            raise ConfigError("outer_profile", "inner wall folds over or crosses the axis, expected a thinner wall")
+            raise ConfigError(
+                "outer_profile", "inner wall folds over or crosses the axis, expected a thinner wall"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict; ``GlassSpec.from_dict`` inverts it exactly."""
@@ -138,7 +140,9 @@ def _clip_profile(profile: npt.NDArray[np.float64], z_low: float, z_high: float)
     high = np.array([np.interp(z_high, z, profile[:, 0]), z_high])
     inside = profile[(z > z_low) & (z < z_high)]
     # Drop points that nearly coincide with a cut: a sliver segment would have a meaningless normal.
-    far = (np.linalg.norm(inside - low, axis=1) > _MIN_SEGMENT_M) & (np.linalg.norm(inside - high, axis=1) > _MIN_SEGMENT_M)
+    far = (np.linalg.norm(inside - low, axis=1) > _MIN_SEGMENT_M) & (
+        np.linalg.norm(inside - high, axis=1) > _MIN_SEGMENT_M
+    )
     return np.concatenate([low[None], inside[far], high[None]])
 
 
@@ -225,8 +229,12 @@ def _wine_glass(rng: np.random.Generator) -> tuple[list[tuple[float, float]], fl
     r_bowl = p["bowl_diameter_m"] / 2
     r_rim = r_bowl * p["rim_ratio"]
     stem_top = p["foot_thickness_m"] + p["stem_height_m"]
-    profile = [(r_foot, 0.0), (r_foot, p["foot_thickness_m"]), (r_stem, p["foot_thickness_m"] + 0.008),
-               (r_stem, stem_top)]
+    profile = [
+        (r_foot, 0.0),
+        (r_foot, p["foot_thickness_m"]),
+        (r_stem, p["foot_thickness_m"] + 0.008),
+        (r_stem, stem_top),
+    ]
     # Quarter ellipse out to the widest point, then a parabola in to the rim: smooth at the join.
     u = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 19)[1:])
     w = p["widest_fraction"]
@@ -241,8 +249,11 @@ def _wine_glass(rng: np.random.Generator) -> tuple[list[tuple[float, float]], fl
 
 
 def _conical_flask(
-    rng: np.random.Generator, base_m: tuple[float, float], height_m: tuple[float, float],
-    neck_m: tuple[float, float], neck_height_m: tuple[float, float],
+    rng: np.random.Generator,
+    base_m: tuple[float, float],
+    height_m: tuple[float, float],
+    neck_m: tuple[float, float],
+    neck_height_m: tuple[float, float],
 ) -> tuple[list[tuple[float, float]], float, float, dict[str, float]]:
     p = {
         "base_diameter_m": rng.uniform(*base_m),
@@ -256,16 +267,23 @@ def _conical_flask(
     r_base, r_neck = p["base_diameter_m"] / 2, p["neck_diameter_m"] / 2
     height = p["height_m"]
     profile = _foot(r_base, 0.5 * p["bottom_thickness_m"]) + [
-        (r_base, p["heel_height_m"]), (r_neck, height - p["neck_height_m"]), (r_neck, height)]
+        (r_base, p["heel_height_m"]),
+        (r_neck, height - p["neck_height_m"]),
+        (r_neck, height),
+    ]
     return profile, p["wall_m"], p["bottom_thickness_m"], p
 
 
-def _conical_flask_narrow(rng: np.random.Generator) -> tuple[list[tuple[float, float]], float, float, dict[str, float]]:
+def _conical_flask_narrow(
+    rng: np.random.Generator,
+) -> tuple[list[tuple[float, float]], float, float, dict[str, float]]:
     # 100-250 mL Erlenmeyer flasks (ISO 1773 narrow neck).
     return _conical_flask(rng, (0.060, 0.085), (0.100, 0.150), (0.022, 0.030), (0.025, 0.040))
 
 
-def _conical_flask_wide(rng: np.random.Generator) -> tuple[list[tuple[float, float]], float, float, dict[str, float]]:
+def _conical_flask_wide(
+    rng: np.random.Generator,
+) -> tuple[list[tuple[float, float]], float, float, dict[str, float]]:
     # 100-250 mL wide-neck Erlenmeyer flasks: shorter, with a 38-50 mm neck.
     return _conical_flask(rng, (0.065, 0.090), (0.090, 0.130), (0.038, 0.050), (0.015, 0.030))
 
@@ -282,7 +300,9 @@ def _beaker(rng: np.random.Generator) -> tuple[list[tuple[float, float]], float,
     height = float(np.clip(p["diameter_m"] * p["height_ratio"], 0.065, 0.120))
     p["height_m"] = height
     profile = _foot(radius, 0.5 * p["bottom_thickness_m"]) + [
-        (radius, height - 0.004), (radius + p["rim_flare_m"], height)]
+        (radius, height - 0.004),
+        (radius + p["rim_flare_m"], height),
+    ]
     return profile, p["wall_m"], p["bottom_thickness_m"], p
 
 
@@ -326,8 +346,13 @@ def _bottle(rng: np.random.Generator) -> tuple[list[tuple[float, float]], float,
     shoulder_bottom = shoulder_top - p["shoulder_height_m"]
     u = np.linspace(0.0, 1.0, 9)
     # Cosine shoulder: vertical where it meets the body and the neck.
-    shoulder = [(float(r_neck + (r_body - r_neck) * 0.5 * (1 + np.cos(np.pi * ui))),
-                 float(shoulder_bottom + ui * p["shoulder_height_m"])) for ui in u]
+    shoulder = [
+        (
+            float(r_neck + (r_body - r_neck) * 0.5 * (1 + np.cos(np.pi * ui))),
+            float(shoulder_bottom + ui * p["shoulder_height_m"]),
+        )
+        for ui in u
+    ]
     profile = _foot(r_body, 0.5 * p["bottom_thickness_m"]) + shoulder + [(r_neck, height)]
     return profile, p["wall_m"], p["bottom_thickness_m"], p
 

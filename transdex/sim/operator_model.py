@@ -31,15 +31,18 @@ class OperatorNoiseConfig:
     occlusion_duration_s: tuple[float, float] = (0.03, 0.25)
 
 
-def glove_from_hand(rig: Rig, hand_q: npt.NDArray[np.float64], config: OperatorNoiseConfig,
-                    rng: np.random.Generator) -> npt.NDArray[np.float64]:
+def glove_from_hand(
+    rig: Rig, hand_q: npt.NDArray[np.float64], config: OperatorNoiseConfig, rng: np.random.Generator
+) -> npt.NDArray[np.float64]:
     """Glove channels (F, 20) deg that the rig's mapping turns into ``hand_q`` (F, 16) rad."""
     glove = rig.glove
     hand_q = np.atleast_2d(hand_q)
     joint_order = {name: i for i, name in enumerate(rig.hand_action_joints)}
     channels = np.zeros((hand_q.shape[0], len(glove.channels)))
     for k, joint in enumerate(glove.joints):
-        channels[:, glove.channel_index[k]] = (hand_q[:, joint_order[joint]] - glove.offset[k]) / glove.scale[k]
+        channels[:, glove.channel_index[k]] = (hand_q[:, joint_order[joint]] - glove.offset[k]) / glove.scale[
+            k
+        ]
     mapped = set(glove.channel_index.tolist())
     for c, name in enumerate(glove.channels):
         if c not in mapped and name.endswith("DIP_Flex"):
@@ -48,8 +51,9 @@ def glove_from_hand(rig: Rig, hand_q: npt.NDArray[np.float64], config: OperatorN
     return channels + rng.normal(0.0, config.glove_noise_deg, size=channels.shape)
 
 
-def mocap_from_ee(rig: Rig, base_from_ee: npt.NDArray[np.float64], config: OperatorNoiseConfig,
-                  rng: np.random.Generator) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def mocap_from_ee(
+    rig: Rig, base_from_ee: npt.NDArray[np.float64], config: OperatorNoiseConfig, rng: np.random.Generator
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Wrist rigid-body position (F, 3) m and quaternion (F, 4) xyzw in the Motive world, for EE targets
     (F, 4, 4) in the base frame: mocap_from_body = inv(base_from_mocap) . base_from_ee . inv(body_from_ee)."""
     mocap_from_base = invert_pose(rig.mocap.base_from_mocap.matrix())
@@ -60,7 +64,9 @@ def mocap_from_ee(rig: Rig, base_from_ee: npt.NDArray[np.float64], config: Opera
     return positions, quat_multiply(quat_from_matrix(poses[:, :3, :3]), jitter)
 
 
-def occlusion_mask(t_s: npt.NDArray[np.float64], config: OperatorNoiseConfig, rng: np.random.Generator) -> npt.NDArray[np.bool_]:
+def occlusion_mask(
+    t_s: npt.NDArray[np.float64], config: OperatorNoiseConfig, rng: np.random.Generator
+) -> npt.NDArray[np.bool_]:
     """(N,) True where the rigid body is occluded: Poisson bursts of random duration."""
     duration = float(t_s[-1] - t_s[0]) if t_s.size else 0.0
     count = rng.poisson(config.occlusion_rate_hz * duration)

@@ -28,8 +28,10 @@ class PerturbationConfig:
 
     def __post_init__(self) -> None:
         if self.position_std_m < 0 or self.time_constant_s <= 0:
-            raise ConfigError("perturbation", f"std {self.position_std_m} m, time constant {self.time_constant_s} s, "
-                              "expected >= 0 and > 0")
+            raise ConfigError(
+                "perturbation",
+                f"std {self.position_std_m} m, time constant {self.time_constant_s} s, expected >= 0 and > 0",
+            )
 
 
 class PerturbedExpert:
@@ -47,7 +49,9 @@ class PerturbedExpert:
         self.last_t = t_s
         # Exact OU update over dt: the offset's stationary std stays position_std_m at any control rate.
         keep = np.exp(-dt / self.config.time_constant_s)
-        self.offset = keep * self.offset + np.sqrt(1.0 - keep * keep) * self.config.position_std_m * self.rng.normal(size=3)
+        self.offset = keep * self.offset + np.sqrt(
+            1.0 - keep * keep
+        ) * self.config.position_std_m * self.rng.normal(size=3)
         executed = self.intended.base_from_ee.copy()
         executed[:3, 3] += self.offset
         return Command(executed, self.intended.hand_q)

@@ -42,7 +42,11 @@ def episode_object_poses(reader: DatasetReader) -> npt.NDArray[np.float32]:
         source = info.extra.get("session_source")
         pose = object_pose(source) if isinstance(source, Mapping) else None
         if pose is None:
-            raise FormatError(reader.path, f"episodes[{index}].extra.session_source", "no object pose",
-                              "a simulated shake or rotate session's <object>_x_m, _y_m and _yaw_rad")
+            raise FormatError(
+                reader.path,
+                f"episodes[{index}].extra.session_source",
+                "no object pose",
+                "a simulated shake or rotate session's <object>_x_m, _y_m and _yaw_rad",
+            )
         rows.append(np.repeat(pose[None], frames, axis=0))
     return np.concatenate(rows) if rows else np.zeros((0, OBJECT_POSE_DIM), dtype=np.float32)

@@ -39,7 +39,17 @@ from transdex.sim.sensors import RigSensors, SensorConfig
 logger = logging.getLogger(__name__)
 
 SESSION_START = "2026-01-01T09:00:00Z"  # fixed: the same seed gives the same bytes
-SEED_STREAMS = ("expert", "clock", "tactile", "glove", "mocap", "occlusion", "depth", "jitter", "perturbation")  # never reorder
+SEED_STREAMS = (
+    "expert",
+    "clock",
+    "tactile",
+    "glove",
+    "mocap",
+    "occlusion",
+    "depth",
+    "jitter",
+    "perturbation",
+)  # never reorder
 
 
 @dataclass(frozen=True)
@@ -74,10 +84,17 @@ class RecordSummary:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "session_dir": str(self.session_dir), "task": self.task, "seed": self.seed,
-            "success": self.outcome.success, "reason": self.outcome.reason, "score": self.outcome.score,
-            "metrics": self.outcome.metrics, "sim_seconds": self.sim_seconds, "wall_seconds": self.wall_seconds,
-            "realtime_factor": self.sim_seconds / self.wall_seconds if self.wall_seconds else None, "frames": self.frames,
+            "session_dir": str(self.session_dir),
+            "task": self.task,
+            "seed": self.seed,
+            "success": self.outcome.success,
+            "reason": self.outcome.reason,
+            "score": self.outcome.score,
+            "metrics": self.outcome.metrics,
+            "sim_seconds": self.sim_seconds,
+            "wall_seconds": self.wall_seconds,
+            "realtime_factor": self.sim_seconds / self.wall_seconds if self.wall_seconds else None,
+            "frames": self.frames,
         }
 
 
@@ -104,8 +121,13 @@ class _Schedule:
 
 
 def record_session(
-    task: str, out_dir: Path, seed: int, config: RecordConfig = RecordConfig(), rig_path: Path | None = None,
-    progress: Callable[[float, float], None] | None = None, expert: Expert | None = None,
+    task: str,
+    out_dir: Path,
+    seed: int,
+    config: RecordConfig = RecordConfig(),
+    rig_path: Path | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    expert: Expert | None = None,
 ) -> RecordSummary:
     """Run the ``task`` expert with ``seed`` in the simulated rig and write the session to ``out_dir``.
 
@@ -121,8 +143,10 @@ def record_session(
     expert = expert if expert is not None else make_expert(task)
     # Device clock = session clock + lead; the manifest's clock_offset_s is -lead. Motive stamps frame k
     # at k / rate from the take's start, which is the session's start here.
-    leads = {name: float(rng_clock.uniform(0.0, 2 * config.max_clock_offset_s))
-             for name in ["robot", "tactile", "glove"] + [f"camera/{c.name}" for c in rig.cameras]} | {"mocap": 0.0}
+    leads = {
+        name: float(rng_clock.uniform(0.0, 2 * config.max_clock_offset_s))
+        for name in ["robot", "tactile", "glove"] + [f"camera/{c.name}" for c in rig.cameras]
+    } | {"mocap": 0.0}
     camera_rate = config.camera_rate_hz or None
 
     out_dir = Path(out_dir)
@@ -140,20 +164,39 @@ def record_session(
         counts = {"tactile": 0} | {f"camera/{c.name}": 0 for c in rig.cameras}
         schedules = {
             "robot": _Schedule(rig.robot_rate_hz, leads["robot"], config.timestamp_jitter_s, rng_jitter),
-            "tactile": _Schedule(rig.tactile_rate_hz, leads["tactile"], config.timestamp_jitter_s, rng_jitter),
+            "tactile": _Schedule(
+                rig.tactile_rate_hz, leads["tactile"], config.timestamp_jitter_s, rng_jitter
+            ),
             "glove": _Schedule(config.glove_rate_hz, leads["glove"], config.timestamp_jitter_s, rng_jitter),
             # Motive stamps frames by their index: no jitter, exact 1/rate steps.
             "mocap": _Schedule(rig.mocap.rate_hz, leads["mocap"], 0.0, rng_jitter),
-        } | {f"camera/{c.name}": _Schedule(camera_rate or c.rate_hz, leads[f"camera/{c.name}"], config.camera_jitter_s, rng_jitter)
-             for c in rig.cameras}
+        } | {
+            f"camera/{c.name}": _Schedule(
+                camera_rate or c.rate_hz, leads[f"camera/{c.name}"], config.camera_jitter_s, rng_jitter
+            )
+            for c in rig.cameras
+        }
 
         sensors = RigSensors(scene, transparent, config.sensors, rngs["tactile"], rngs["depth"])
-        perturbed = None if config.perturbation is None else PerturbedExpert(expert, config.perturbation, rngs["perturbation"])
-        bags = {c.name: RealSenseBagWriter.create(
-            staging / "cameras" / f"{c.name}.bag", c.intrinsics,
-            c.depth_scale_m, compression=config.bag_compression) for c in rig.cameras}
+        perturbed = (
+            None
+            if config.perturbation is None
+            else PerturbedExpert(expert, config.perturbation, rngs["perturbation"])
+        )
+        bags = {
+            c.name: RealSenseBagWriter.create(
+                staging / "cameras" / f"{c.name}.bag",
+                c.intrinsics,
+                c.depth_scale_m,
+                compression=config.bag_compression,
+            )
+            for c in rig.cameras
+        }
         tactile_writer = TactileLogWriter.create(
-            staging / "tactile.tactile", [p.name for p in rig.tactile.pads], [p.taxel_count for p in rig.tactile.pads])
+            staging / "tactile.tactile",
+            [p.name for p in rig.tactile.pads],
+            [p.taxel_count for p in rig.tactile.pads],
+        )
 
         def hook(t: float, scene: RigScene, executed: Command) -> None:
             # The robot log, glove and mocap hold what the operator commanded, not a perturbation's push.
@@ -181,8 +224,13 @@ def record_session(
                     counts[name] += 1
 
         try:
-            run(scene, expert if perturbed is None else perturbed, duration, [hook],
-                progress=None if progress is None else (lambda t: progress(t, duration)))
+            run(
+                scene,
+                expert if perturbed is None else perturbed,
+                duration,
+                [hook],
+                progress=None if progress is None else (lambda t: progress(t, duration)),
+            )
         finally:
             for bag in bags.values():
                 bag.close()
@@ -191,22 +239,46 @@ def record_session(
 
         _write_robot(staging / "robot.csv", rig, robot_rows)
         _write_glove(staging / "glove.csv", rig, glove_rows, config.operator, rngs["glove"])
-        _write_mocap(staging / "mocap.csv", rig, mocap_rows, config.operator, rngs["mocap"], rngs["occlusion"])
+        _write_mocap(
+            staging / "mocap.csv", rig, mocap_rows, config.operator, rngs["mocap"], rngs["occlusion"]
+        )
         counts |= {"robot": len(robot_rows), "glove": len(glove_rows), "mocap": len(mocap_rows)}
-        stream_files = {"robot": ("robot_csv", "robot.csv", rig.robot_rate_hz),
-                        "glove": ("manus_csv", "glove.csv", config.glove_rate_hz),
-                        "mocap": ("motive_csv", "mocap.csv", rig.mocap.rate_hz),
-                        "tactile": ("tactile_log", "tactile.tactile", rig.tactile_rate_hz)}
-        stream_files |= {f"camera/{c.name}": ("realsense_bag", f"cameras/{c.name}.bag", camera_rate or c.rate_hz) for c in rig.cameras}
+        stream_files = {
+            "robot": ("robot_csv", "robot.csv", rig.robot_rate_hz),
+            "glove": ("manus_csv", "glove.csv", config.glove_rate_hz),
+            "mocap": ("motive_csv", "mocap.csv", rig.mocap.rate_hz),
+            "tactile": ("tactile_log", "tactile.tactile", rig.tactile_rate_hz),
+        }
+        stream_files |= {
+            f"camera/{c.name}": ("realsense_bag", f"cameras/{c.name}.bag", camera_rate or c.rate_hz)
+            for c in rig.cameras
+        }
         manifest = manifest_document(
-            rig="rig.yaml", task=task, operator="scripted-expert", success=outcome.success, start_time=SESSION_START,
-            streams={name: {"kind": kind, "path": path, "clock_offset_s": -leads[name], "rate_hz": float(rate)}
-                     for name, (kind, path, rate) in stream_files.items()},
+            rig="rig.yaml",
+            task=task,
+            operator="scripted-expert",
+            success=outcome.success,
+            start_time=SESSION_START,
+            streams={
+                name: {"kind": kind, "path": path, "clock_offset_s": -leads[name], "rate_hz": float(rate)}
+                for name, (kind, path, rate) in stream_files.items()
+            },
             notes=f"simulated by transdex sim record; outcome: {outcome.reason}",
-            source={"simulator": "pybullet", "seed": seed, "score": outcome.score, "reason": outcome.reason,
-                    **({} if config.perturbation is None else {"perturbation_std_m": config.perturbation.position_std_m,
-                                                              "perturbation_time_constant_s": config.perturbation.time_constant_s}),
-                    **objects_source(expert.objects)},
+            source={
+                "simulator": "pybullet",
+                "seed": seed,
+                "score": outcome.score,
+                "reason": outcome.reason,
+                **(
+                    {}
+                    if config.perturbation is None
+                    else {
+                        "perturbation_std_m": config.perturbation.position_std_m,
+                        "perturbation_time_constant_s": config.perturbation.time_constant_s,
+                    }
+                ),
+                **objects_source(expert.objects),
+            },
         )
         write_manifest(staging, manifest)
     logger.info("recorded %s seed %d: %s", task, seed, outcome.reason)
@@ -215,23 +287,40 @@ def record_session(
 
 def _write_robot(path: Path, rig: Rig, rows: list) -> None:
     hand_idx = rig.hand_action_indices
-    write_robot_csv(path, RobotLog(
-        t_s=np.array([r[0] for r in rows]), joint_names=rig.joint_names,
-        joint_positions=np.array([r[1] for r in rows]), target_ee=np.array([r[2] for r in rows]),
-        hand_joint_names=tuple(rig.joint_names[i] for i in hand_idx), hand_targets=np.array([r[3] for r in rows])))
+    write_robot_csv(
+        path,
+        RobotLog(
+            t_s=np.array([r[0] for r in rows]),
+            joint_names=rig.joint_names,
+            joint_positions=np.array([r[1] for r in rows]),
+            target_ee=np.array([r[2] for r in rows]),
+            hand_joint_names=tuple(rig.joint_names[i] for i in hand_idx),
+            hand_targets=np.array([r[3] for r in rows]),
+        ),
+    )
 
 
-def _write_glove(path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, rng: np.random.Generator) -> None:
+def _write_glove(
+    path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, rng: np.random.Generator
+) -> None:
     t = np.array([r[0] for r in rows])
     values = glove_from_hand(rig, np.array([r[1] for r in rows]), noise, rng)
     order = [rig.glove.channels.index(c) for c in MANUS_CHANNELS]
     elapsed = t - t[0] + 1.0  # Manus counts from its own start
     clock = tuple(f"09:00:{s:06.3f}" for s in elapsed % 60.0)
-    write_manus_csv(path, GloveLog(np.arange(len(t), dtype=np.int64), t, clock, MANUS_CHANNELS, values[:, order]))
+    write_manus_csv(
+        path, GloveLog(np.arange(len(t), dtype=np.int64), t, clock, MANUS_CHANNELS, values[:, order])
+    )
 
 
-def _write_mocap(path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, rng: np.random.Generator,
-                 rng_occlusion: np.random.Generator) -> None:
+def _write_mocap(
+    path: Path,
+    rig: Rig,
+    rows: list,
+    noise: OperatorNoiseConfig,
+    rng: np.random.Generator,
+    rng_occlusion: np.random.Generator,
+) -> None:
     t = np.arange(len(rows)) / rig.mocap.rate_hz  # Motive's frame clock
     positions, quats = mocap_from_ee(rig, np.array([r[1] for r in rows]), noise, rng)
     hidden = occlusion_mask(t, noise, rng_occlusion)
@@ -239,11 +328,23 @@ def _write_mocap(path: Path, rig: Rig, rows: list, noise: OperatorNoiseConfig, r
     quats[hidden] = np.nan
     track = RigidBodyTrack(rig.mocap.rigid_body, "1", positions, quats, None)
     frames = np.arange(len(t), dtype=np.int64)
-    write_motive_csv(path, MotiveTake(
-        format_version="1.23", take_name="transdex-sim", capture_frame_rate=rig.mocap.rate_hz,
-        export_frame_rate=rig.mocap.rate_hz, capture_start_time="2026-01-01 09.00.00.000 AM", total_frames=len(t),
-        rotation_type="Quaternion", length_units="Meters", frame=frames, t_s=t, rigid_bodies={rig.mocap.rigid_body: track},
-        markers={}))
+    write_motive_csv(
+        path,
+        MotiveTake(
+            format_version="1.23",
+            take_name="transdex-sim",
+            capture_frame_rate=rig.mocap.rate_hz,
+            export_frame_rate=rig.mocap.rate_hz,
+            capture_start_time="2026-01-01 09.00.00.000 AM",
+            total_frames=len(t),
+            rotation_type="Quaternion",
+            length_units="Meters",
+            frame=frames,
+            t_s=t,
+            rigid_bodies={rig.mocap.rigid_body: track},
+            markers={},
+        ),
+    )
 
 
 def seed_streams(seed: int) -> dict[str, np.random.Generator]:
@@ -261,8 +362,13 @@ def expert_rng(seed: int) -> np.random.Generator:
     return seed_streams(seed)["expert"]
 
 
-def evaluate_expert(task: str, seed: int, seconds: float | None = None, rig_path: Path | None = None,
-                    categories: tuple[str, ...] | None = None) -> Outcome:
+def evaluate_expert(
+    task: str,
+    seed: int,
+    seconds: float | None = None,
+    rig_path: Path | None = None,
+    categories: tuple[str, ...] | None = None,
+) -> Outcome:
     """Run the ``task`` expert for ``seed`` without recording any sensor, and judge its outcome;
     ``categories`` replaces the glassware categories it draws from (``make_expert``)."""
     from formats.rig import default_rig_path
@@ -287,13 +393,21 @@ class ExpertReport:
         return sum(o.success for o in self.outcomes)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"task": self.task, "seeds": len(self.outcomes), "successes": self.successes,
-                "success_rate": self.successes / len(self.outcomes),
-                "outcomes": [{"seed": i, "success": o.success, "reason": o.reason, "score": o.score}
-                             for i, o in enumerate(self.outcomes)]}
+        return {
+            "task": self.task,
+            "seeds": len(self.outcomes),
+            "successes": self.successes,
+            "success_rate": self.successes / len(self.outcomes),
+            "outcomes": [
+                {"seed": i, "success": o.success, "reason": o.reason, "score": o.score}
+                for i, o in enumerate(self.outcomes)
+            ],
+        }
 
 
-def evaluate_experts(task: str, seeds: int, progress: Callable[[int, int], None] | None = None) -> ExpertReport:
+def evaluate_experts(
+    task: str, seeds: int, progress: Callable[[int, int], None] | None = None
+) -> ExpertReport:
     """``evaluate_expert`` of ``task`` for seeds 0..seeds-1; ``progress(done, total)`` after each."""
     outcomes = []
     for seed in range(seeds):

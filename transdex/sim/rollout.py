@@ -20,8 +20,13 @@ class Controller(Protocol):
     def observe(self, t_s: float, scene: RigScene) -> None: ...
 
 
-def run(scene: RigScene, controller: Controller, duration_s: float, hooks: Sequence[Hook] = (),
-        progress: Callable[[float], None] | None = None) -> int:
+def run(
+    scene: RigScene,
+    controller: Controller,
+    duration_s: float,
+    hooks: Sequence[Hook] = (),
+    progress: Callable[[float], None] | None = None,
+) -> int:
     """Simulate ``duration_s`` seconds; return the number of physics steps.
 
     At every control tick (``rig.robot_rate_hz``) the controller's EE target goes through IK to arm
@@ -49,4 +54,3 @@ def run(scene: RigScene, controller: Controller, duration_s: float, hooks: Seque
         if progress is not None and step % steps_per_second == 0:
             progress(t_after)
     return steps
-

@@ -77,30 +77,45 @@ class RigScene:
         self.hand_joint_indices = self.joint_indices[rig.hand_action_indices]
         # IK works over every movable joint: pybullet returns one value per movable joint in index order.
         self._movable = [
-            i for i in range(pybullet.getNumJoints(self.robot, physicsClientId=p))
+            i
+            for i in range(pybullet.getNumJoints(self.robot, physicsClientId=p))
             if pybullet.getJointInfo(self.robot, i, physicsClientId=p)[2] != pybullet.JOINT_FIXED
         ]
         self._ik_slot = {joint: slot for slot, joint in enumerate(self._movable)}
-        hand_links = {links[name] for name in self.model.link_names if name in links and self._is_hand_link(name)}
+        hand_links = {
+            links[name] for name in self.model.link_names if name in links and self._is_hand_link(name)
+        }
         for link in hand_links:
-            pybullet.changeDynamics(self.robot, link, lateralFriction=config.finger_friction,
-                                    frictionAnchor=int(config.friction_anchor), physicsClientId=p)
+            pybullet.changeDynamics(
+                self.robot,
+                link,
+                lateralFriction=config.finger_friction,
+                frictionAnchor=int(config.friction_anchor),
+                physicsClientId=p,
+            )
         self.hand_links = frozenset(hand_links)
         self.objects: list[int] = []
 
     def _is_hand_link(self, name: str) -> bool:
-        return name == self.rig.hand.root_link or any(name.startswith(f) for f in ("thumb", "index", "middle", "ring", "pinky"))
+        return name == self.rig.hand.root_link or any(
+            name.startswith(f) for f in ("thumb", "index", "middle", "ring", "pinky")
+        )
 
     def _add_table(self) -> int:
         c, p = self.config, self.client
         half = c.table_half_extents_m
         collision = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half, physicsClientId=p)
-        visual = pybullet.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.55, 0.42, 0.3, 1.0],
-                                            physicsClientId=p)
+        visual = pybullet.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.55, 0.42, 0.3, 1.0], physicsClientId=p
+        )
         top = self.rig.table_top_z_m
-        body = pybullet.createMultiBody(0.0, collision, visual,
-                                        basePosition=[c.table_centre_xy_m[0], c.table_centre_xy_m[1], top - half[2]],
-                                        physicsClientId=p)
+        body = pybullet.createMultiBody(
+            0.0,
+            collision,
+            visual,
+            basePosition=[c.table_centre_xy_m[0], c.table_centre_xy_m[1], top - half[2]],
+            physicsClientId=p,
+        )
         pybullet.changeDynamics(body, -1, lateralFriction=c.table_friction, physicsClientId=p)
         return body
 
@@ -120,8 +135,9 @@ class RigScene:
 
     def link_pose(self, name: str) -> npt.NDArray[np.float64]:
         """(4, 4) world pose of a robot link frame."""
-        state = pybullet.getLinkState(self.robot, self.link_indices[name], computeForwardKinematics=True,
-                                      physicsClientId=self.client)
+        state = pybullet.getLinkState(
+            self.robot, self.link_indices[name], computeForwardKinematics=True, physicsClientId=self.client
+        )
         pose = np.eye(4)
         pose[:3, :3] = matrix_from_quat(state[5])
         pose[:3, 3] = state[4]
@@ -141,7 +157,9 @@ class RigScene:
 
     # -- control -------------------------------------------------------------------------------
 
-    def arm_ik(self, base_from_ee: npt.NDArray[np.float64], rest: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
+    def arm_ik(
+        self, base_from_ee: npt.NDArray[np.float64], rest: npt.ArrayLike | None = None
+    ) -> npt.NDArray[np.float64]:
         """Arm joint positions (7,) that put the EE link at ``base_from_ee`` (4, 4)."""
         p = self.client
         lower = self.rig.joint_lower[:7]
@@ -149,32 +167,62 @@ class RigScene:
         current = self.joint_positions()
         rest = current[:7] if rest is None else np.asarray(rest, dtype=np.float64)
         n = len(self._movable)
-        full_lower, full_upper, full_range, full_rest = np.full(n, -10.0), np.full(n, 10.0), np.full(n, 20.0), np.zeros(n)
+        full_lower, full_upper, full_range, full_rest = (
+            np.full(n, -10.0),
+            np.full(n, 10.0),
+            np.full(n, 20.0),
+            np.zeros(n),
+        )
         for k, joint in enumerate(self.arm_joint_indices):
             slot = self._ik_slot[int(joint)]
             full_lower[slot], full_upper[slot] = lower[k], upper[k]
             full_range[slot], full_rest[slot] = upper[k] - lower[k], rest[k]
         solution = pybullet.calculateInverseKinematics(
-            self.robot, self.ee_index, base_from_ee[:3, 3].tolist(), quat_from_matrix(base_from_ee[:3, :3]).tolist(),
-            lowerLimits=full_lower.tolist(), upperLimits=full_upper.tolist(), jointRanges=full_range.tolist(),
-            restPoses=full_rest.tolist(), maxNumIterations=self.config.ik_iterations,
-            residualThreshold=self.config.ik_residual_m, physicsClientId=p,
+            self.robot,
+            self.ee_index,
+            base_from_ee[:3, 3].tolist(),
+            quat_from_matrix(base_from_ee[:3, :3]).tolist(),
+            lowerLimits=full_lower.tolist(),
+            upperLimits=full_upper.tolist(),
+            jointRanges=full_range.tolist(),
+            restPoses=full_rest.tolist(),
+            maxNumIterations=self.config.ik_iterations,
+            residualThreshold=self.config.ik_residual_m,
+            physicsClientId=p,
         )
-        return np.clip(np.array([solution[self._ik_slot[int(j)]] for j in self.arm_joint_indices]), lower, upper)
+        return np.clip(
+            np.array([solution[self._ik_slot[int(j)]] for j in self.arm_joint_indices]), lower, upper
+        )
 
     def command_joints(self, arm_q: npt.ArrayLike, hand_q: npt.ArrayLike) -> None:
         """Position targets for the 7 arm joints and the 16 hand action joints (rad)."""
         c, p = self.config, self.client
-        arm_q = np.clip(np.asarray(arm_q, dtype=np.float64), self.rig.joint_lower[:7], self.rig.joint_upper[:7])
+        arm_q = np.clip(
+            np.asarray(arm_q, dtype=np.float64), self.rig.joint_lower[:7], self.rig.joint_upper[:7]
+        )
         hand_idx = self.rig.hand_action_indices
-        hand_q = np.clip(np.asarray(hand_q, dtype=np.float64), self.rig.joint_lower[hand_idx], self.rig.joint_upper[hand_idx])
-        pybullet.setJointMotorControlArray(
-            self.robot, self.arm_joint_indices.tolist(), pybullet.POSITION_CONTROL, targetPositions=arm_q.tolist(),
-            forces=[c.arm_force_n] * 7, positionGains=[c.arm_position_gain] * 7, physicsClientId=p,
+        hand_q = np.clip(
+            np.asarray(hand_q, dtype=np.float64),
+            self.rig.joint_lower[hand_idx],
+            self.rig.joint_upper[hand_idx],
         )
         pybullet.setJointMotorControlArray(
-            self.robot, self.hand_joint_indices.tolist(), pybullet.POSITION_CONTROL, targetPositions=hand_q.tolist(),
-            forces=[c.hand_force_n] * len(hand_q), positionGains=[c.hand_position_gain] * len(hand_q), physicsClientId=p,
+            self.robot,
+            self.arm_joint_indices.tolist(),
+            pybullet.POSITION_CONTROL,
+            targetPositions=arm_q.tolist(),
+            forces=[c.arm_force_n] * 7,
+            positionGains=[c.arm_position_gain] * 7,
+            physicsClientId=p,
+        )
+        pybullet.setJointMotorControlArray(
+            self.robot,
+            self.hand_joint_indices.tolist(),
+            pybullet.POSITION_CONTROL,
+            targetPositions=hand_q.tolist(),
+            forces=[c.hand_force_n] * len(hand_q),
+            positionGains=[c.hand_position_gain] * len(hand_q),
+            physicsClientId=p,
         )
 
     def step(self, count: int = 1) -> None:
@@ -190,7 +238,10 @@ class RigScene:
 
     def object_contacts(self, body: int) -> set[int]:
         """pybullet link indices of the robot touching ``body``."""
-        return {point[3] for point in pybullet.getContactPoints(bodyA=self.robot, bodyB=body, physicsClientId=self.client)}
+        return {
+            point[3]
+            for point in pybullet.getContactPoints(bodyA=self.robot, bodyB=body, physicsClientId=self.client)
+        }
 
     def camera_pose(self, camera: CameraSpec) -> npt.NDArray[np.float64]:
         """(4, 4) world pose of a camera's optical frame (its true mounting, no calibration error)."""

@@ -33,21 +33,35 @@ class RigSensors:
     ``rng_tactile`` and ``rng_depth`` are consumed in call order, so one seed gives one set of readings.
     """
 
-    def __init__(self, scene: RigScene, transparent: tuple[int, ...], config: SensorConfig,
-                 rng_tactile: np.random.Generator, rng_depth: np.random.Generator):
+    def __init__(
+        self,
+        scene: RigScene,
+        transparent: tuple[int, ...],
+        config: SensorConfig,
+        rng_tactile: np.random.Generator,
+        rng_depth: np.random.Generator,
+    ):
         self.scene = scene
         self.transparent = transparent
         self.config = config
         self.rng_tactile = rng_tactile
         self.rng_depth = rng_depth
         taxels = scene.model.taxel_model
-        self._taxel_links = np.array([scene.link_indices[scene.model.link_names[i]] for i in taxels.link_index])
-        self._pad_rotations = np.concatenate([
-            np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0) for pad in scene.rig.tactile.pads
-        ])
+        self._taxel_links = np.array(
+            [scene.link_indices[scene.model.link_names[i]] for i in taxels.link_index]
+        )
+        self._pad_rotations = np.concatenate(
+            [
+                np.repeat(pad.link_from_pad.matrix()[None, :3, :3], pad.taxel_count, axis=0)
+                for pad in scene.rig.tactile.pads
+            ]
+        )
 
-    def tactile_forces(self, link_poses: npt.NDArray[np.float64] | None = None,
-                       taxel_positions: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float32]:
+    def tactile_forces(
+        self,
+        link_poses: npt.NDArray[np.float64] | None = None,
+        taxel_positions: npt.NDArray[np.float64] | None = None,
+    ) -> npt.NDArray[np.float32]:
         """Forces (taxels, 3) [Fx, Fy, Fz] N in each pad's frame, from the scene's contacts now.
 
         ``link_poses`` (links, 4, 4) and ``taxel_positions`` (taxels, 3), the robot model's now, when the
@@ -60,15 +74,30 @@ class RigSensors:
         positions = taxels.taxels(link_poses[None])[0][0] if taxel_positions is None else taxel_positions
         poses = link_poses[taxels.link_index]
         frames = np.einsum("nij,njk->nik", poses[:, :3, :3], self._pad_rotations)
-        return taxel_forces(scene.contacts(), self._taxel_links, positions, frames, self.config.tactile, self.rng_tactile)
+        return taxel_forces(
+            scene.contacts(), self._taxel_links, positions, frames, self.config.tactile, self.rng_tactile
+        )
 
     def camera_frame(self, camera: CameraSpec) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.uint8]]:
         """One D435 frame: rendered depth with sensor noise and glass corruption (mm), colour with tinted glass."""
         scene, transparent = self.scene, self.transparent
         render = scene.render(camera)
-        glass = np.isin(render.segmentation, transparent) if transparent else np.zeros(render.segmentation.shape, bool)
+        glass = (
+            np.isin(render.segmentation, transparent)
+            if transparent
+            else np.zeros(render.segmentation.shape, bool)
+        )
         background = scene.render(camera, hidden=transparent).depth_m if glass.any() else None
-        depth_m = corrupt_depth(render.depth_m, glass, camera.intrinsics.fx, self.rng_depth, noise=self.config.depth_noise,
-                                corruption=self.config.corruption, background_depth_m=background)
-        depth_mm = np.clip(np.rint(depth_m / camera.depth_scale_m), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+        depth_m = corrupt_depth(
+            render.depth_m,
+            glass,
+            camera.intrinsics.fx,
+            self.rng_depth,
+            noise=self.config.depth_noise,
+            corruption=self.config.corruption,
+            background_depth_m=background,
+        )
+        depth_mm = np.clip(np.rint(depth_m / camera.depth_scale_m), 0, np.iinfo(np.uint16).max).astype(
+            np.uint16
+        )
         return depth_mm, tint_glass(render.rgb, glass)

@@ -46,7 +46,9 @@ class CorpusDataConfig:
         if self.num_input_points < 1:
             raise ConfigError("data.num_input_points", f"{self.num_input_points}, expected >= 1")
         if self.train_split not in SPLIT_SELECTIONS:
-            raise ConfigError("data.train_split", f"{self.train_split!r}, expected one of {', '.join(SPLIT_SELECTIONS)}")
+            raise ConfigError(
+                "data.train_split", f"{self.train_split!r}, expected one of {', '.join(SPLIT_SELECTIONS)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -66,9 +68,15 @@ class Corpus:
         """Open ``corpus.zarr`` read-only, checking its metadata and layout (``formats.corpus_zarr.open_corpus``;
         ``validate_corpus`` also reads every sample value)."""
         meta, layout, arrays = open_corpus(path)
-        return cls(path=Path(path), samples=arrays, categories=tuple(meta["categories"]),
-                   held_out_category=meta["held_out_category"], num_samples=layout.num_samples,
-                   split=np.asarray(arrays["split"][:]), category=np.asarray(arrays["category"][:]))
+        return cls(
+            path=Path(path),
+            samples=arrays,
+            categories=tuple(meta["categories"]),
+            held_out_category=meta["held_out_category"],
+            num_samples=layout.num_samples,
+            split=np.asarray(arrays["split"][:]),
+            category=np.asarray(arrays["category"][:]),
+        )
 
     def indices(self, split: str) -> npt.NDArray[np.int64]:
         """Sorted row indices of ``split`` (``train``, ``val``, ``test_unseen_shapes``, ``test_unseen_category``, ``test``)."""
@@ -103,24 +111,43 @@ def unit_sphere_transform(points: npt.NDArray[np.floating]) -> tuple[npt.NDArray
     return centre, max(scale, 1e-9)
 
 
-def normalize_input(input_points: npt.NDArray[np.float32], object_points: npt.NDArray[np.float32],
-                    num_input_points: int, rng: np.random.Generator
-                    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float64], float]:
+def normalize_input(
+    input_points: npt.NDArray[np.float32],
+    object_points: npt.NDArray[np.float32],
+    num_input_points: int,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float64], float]:
     """FPS the input to ``num_input_points`` and move input and object into its unit-sphere frame."""
     start = int(rng.integers(len(input_points)))
     subsampled = input_points[farthest_point_sample(input_points, num_input_points, start_index=start)]
     centre, scale = unit_sphere_transform(subsampled)
-    return (((subsampled - centre) / scale).astype(np.float32), ((object_points - centre) / scale).astype(np.float32),
-            centre, scale)
+    return (
+        ((subsampled - centre) / scale).astype(np.float32),
+        ((object_points - centre) / scale).astype(np.float32),
+        centre,
+        scale,
+    )
 
 
-def prepare_sample(input_points: npt.NDArray[np.float32], object_points: npt.NDArray[np.float32],
-                   config: CorpusDataConfig, rng: np.random.Generator) -> PretrainSample:
+def prepare_sample(
+    input_points: npt.NDArray[np.float32],
+    object_points: npt.NDArray[np.float32],
+    config: CorpusDataConfig,
+    rng: np.random.Generator,
+) -> PretrainSample:
     """A training sample from one corpus row: subsample, normalise, then make the queries (queries.py)."""
-    inputs, objects, centre, scale = normalize_input(input_points, object_points, config.num_input_points, rng)
+    inputs, objects, centre, scale = normalize_input(
+        input_points, object_points, config.num_input_points, rng
+    )
     queries = make_queries(inputs, objects, config.queries, rng)
-    return PretrainSample(input_points=inputs, object_points=objects, query_points=queries.points,
-                          labels=queries.labels, centre=centre, scale=scale)
+    return PretrainSample(
+        input_points=inputs,
+        object_points=objects,
+        query_points=queries.points,
+        labels=queries.labels,
+        centre=centre,
+        scale=scale,
+    )
 
 
 def sample_rng(seed: int, position: int) -> np.random.Generator:
@@ -147,19 +174,31 @@ class PretrainBatches:
         self.corpus, self.config, self.batch_size, self.seed = corpus, config, batch_size, seed
         self.train_rows = corpus.indices(config.train_split)
         if len(self.train_rows) == 0:
-            raise FormatError(corpus.path, "samples/split", f"no rows in split {config.train_split!r}",
-                              "at least one training sample")
+            raise FormatError(
+                corpus.path,
+                "samples/split",
+                f"no rows in split {config.train_split!r}",
+                "at least one training sample",
+            )
 
     def batch(self, step: int, rank: int = 0, world_size: int = 1) -> PretrainBatch:
         positions = batch_positions(step, self.batch_size, rank, world_size)
         inputs, objects = self.corpus.read(rows_at(positions, self.train_rows, self.seed))
-        samples = [prepare_sample(i, o, self.config, sample_rng(self.seed, int(p)))
-                   for i, o, p in zip(inputs, objects, positions)]
-        return PretrainBatch(points=torch.from_numpy(np.stack([s.input_points for s in samples])),
-                             queries=torch.from_numpy(np.stack([s.query_points for s in samples])),
-                             labels=torch.from_numpy(np.stack([s.labels for s in samples]).astype(np.int64)))
+        samples = [
+            prepare_sample(i, o, self.config, sample_rng(self.seed, int(p)))
+            for i, o, p in zip(inputs, objects, positions)
+        ]
+        return PretrainBatch(
+            points=torch.from_numpy(np.stack([s.input_points for s in samples])),
+            queries=torch.from_numpy(np.stack([s.query_points for s in samples])),
+            labels=torch.from_numpy(np.stack([s.labels for s in samples]).astype(np.int64)),
+        )
 
     def state(self, step: int) -> dict[str, Any]:
         """The data-order state after ``step`` steps (what a checkpoint records)."""
-        return {"seed": self.seed, "steps_done": step, "batch_size": self.batch_size,
-                "train_rows": int(len(self.train_rows))}
+        return {
+            "seed": self.seed,
+            "steps_done": step,
+            "batch_size": self.batch_size,
+            "train_rows": int(len(self.train_rows)),
+        }

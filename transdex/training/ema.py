@@ -30,7 +30,9 @@ class EMAConfig:
         if self.power <= 0 or self.inv_gamma <= 0:
             raise ConfigError("ema", f"power {self.power}, inv_gamma {self.inv_gamma}, expected > 0")
         if not 0 <= self.min_value <= self.max_value < 1:
-            raise ConfigError("ema", f"min_value {self.min_value}, max_value {self.max_value}, expected 0 <= min <= max < 1")
+            raise ConfigError(
+                "ema", f"min_value {self.min_value}, max_value {self.max_value}, expected 0 <= min <= max < 1"
+            )
 
 
 class EMA:

@@ -21,20 +21,32 @@ logger = logging.getLogger(__name__)
 
 
 @torch.no_grad()
-def cache_frozen_features(model: nn.Module, arrays: Mapping[str, Any], batch_size: int,
-                          device: torch.device | str = "cpu") -> dict[str, Any]:
+def cache_frozen_features(
+    model: nn.Module, arrays: Mapping[str, Any], batch_size: int, device: torch.device | str = "cpu"
+) -> dict[str, Any]:
     """``arrays`` with each frozen input (T_total, ...) replaced by its feature array (T_total, F) float32."""
     out = dict(arrays)
     was_training = model.training
     model.eval()
     for key, feature_key in model.frozen_features().items():
         frames = arrays[key]
-        chunks = [model.encode_frozen(key, torch.from_numpy(np.asarray(frames[first: first + batch_size],
-                                                                       dtype=np.float32)).to(device)).cpu().numpy()
-                  for first in range(0, len(frames), batch_size)]
+        chunks = [
+            model.encode_frozen(
+                key,
+                torch.from_numpy(np.asarray(frames[first : first + batch_size], dtype=np.float32)).to(device),
+            )
+            .cpu()
+            .numpy()
+            for first in range(0, len(frames), batch_size)
+        ]
         out[feature_key] = np.concatenate(chunks).astype(np.float32, copy=False)
         del out[key]
-        logger.info("encoded %d frames of %s once (frozen) -> %s %s", len(frames), key, feature_key,
-                    out[feature_key].shape)
+        logger.info(
+            "encoded %d frames of %s once (frozen) -> %s %s",
+            len(frames),
+            key,
+            feature_key,
+            out[feature_key].shape,
+        )
     model.train(was_training)
     return out

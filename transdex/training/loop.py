@@ -90,7 +90,9 @@ class StepResult:
 
 
 StepFn = Callable[[nn.Module, int, torch.Generator], StepResult]
-EvalFn = Callable[[nn.Module, int], dict[str, float]]  # (the weights of the step, steps done) -> scalars to log
+EvalFn = Callable[
+    [nn.Module, int], dict[str, float]
+]  # (the weights of the step, steps done) -> scalars to log
 ProgressFn = Callable[[int, int, dict[str, float]], None]
 
 
@@ -115,7 +117,9 @@ def distributed(device: str) -> Iterator[DistContext]:
         yield DistContext(rank=0, world_size=1, device=torch.device(device))
         return
     is_cuda = torch.device(device).type == "cuda"
-    torch_device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}") if is_cuda else torch.device(device)
+    torch_device = (
+        torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}") if is_cuda else torch.device(device)
+    )
     joined = not dist.is_initialized()
     if joined:
         dist.init_process_group(backend="nccl" if is_cuda else "gloo")
@@ -145,10 +149,14 @@ def cosine_lr(step: int, total_steps: int, optim: OptimConfig) -> float:
 def make_optimizer(model: nn.Module, optim: OptimConfig) -> torch.optim.AdamW:
     """AdamW with weight decay on weight matrices only (biases, norms, tokens: none)."""
     params = [p for p in model.parameters() if p.requires_grad]
-    return torch.optim.AdamW([
-        {"params": [p for p in params if p.ndim >= 2], "weight_decay": optim.weight_decay},
-        {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0},
-    ], lr=optim.lr, betas=optim.betas)
+    return torch.optim.AdamW(
+        [
+            {"params": [p for p in params if p.ndim >= 2], "weight_decay": optim.weight_decay},
+            {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0},
+        ],
+        lr=optim.lr,
+        betas=optim.betas,
+    )
 
 
 def weights_digest(model: nn.Module) -> str:
@@ -175,11 +183,23 @@ class LoopSummary:
     plot_path: Path
 
 
-def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: LoopConfig, run_dir: Path,
-               kind: str, config: dict[str, Any], data_state: Callable[[int], dict[str, Any]], ctx: DistContext,
-               resume: bool = False, max_steps: int | None = None,
-               progress: ProgressFn | None = None, ema: EMA | None = None,
-               evaluate: EvalFn | None = None) -> LoopSummary:
+def train_loop(
+    model: nn.Module,
+    step_fn: StepFn,
+    *,
+    optim: OptimConfig,
+    loop: LoopConfig,
+    run_dir: Path,
+    kind: str,
+    config: dict[str, Any],
+    data_state: Callable[[int], dict[str, Any]],
+    ctx: DistContext,
+    resume: bool = False,
+    max_steps: int | None = None,
+    progress: ProgressFn | None = None,
+    ema: EMA | None = None,
+    evaluate: EvalFn | None = None,
+) -> LoopSummary:
     """Train ``model`` from step 0 (or from ``run_dir/checkpoint.pt`` with ``resume``) to ``max_steps``.
 
     ``max_steps`` (default ``loop.total_steps``) only stops the run early: the schedule always spans
@@ -189,7 +209,11 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
     each logged step after its update (the EMA's when there is one, as exported) and on every rank.
     """
     run_dir = Path(run_dir)
-    checkpoint_path, metrics_path, plot_path = run_dir / CHECKPOINT_NAME, run_dir / METRICS_NAME, run_dir / PLOT_NAME
+    checkpoint_path, metrics_path, plot_path = (
+        run_dir / CHECKPOINT_NAME,
+        run_dir / METRICS_NAME,
+        run_dir / PLOT_NAME,
+    )
     stop = loop.total_steps if max_steps is None else min(max_steps, loop.total_steps)
     model.to(ctx.device)
     optimizer = make_optimizer(model, optim)
@@ -197,7 +221,10 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
     if resume:
         checkpoint = load_checkpoint(checkpoint_path, kind=kind, map_location=ctx.device)
         if checkpoint.config != config:
-            raise ConfigError("config", f"differs from the one in {checkpoint_path.name}, expected the same config to resume")
+            raise ConfigError(
+                "config",
+                f"differs from the one in {checkpoint_path.name}, expected the same config to resume",
+            )
         model.load_state_dict(checkpoint.state_dict)
         optimizer.load_state_dict(checkpoint.optimizer)
         if ema is not None:
@@ -208,8 +235,11 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
         logger.info("resumed %s at step %d", checkpoint_path, start)
     elif ctx.is_main and metrics_path.exists():
         metrics_path.unlink()
-    trained = DistributedDataParallel(model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None) \
-        if ctx.world_size > 1 else model
+    trained = (
+        DistributedDataParallel(model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None)
+        if ctx.world_size > 1
+        else model
+    )
     trained.train()
     last: dict[str, float] = {}
     began, window_start, window_steps = time.perf_counter(), time.perf_counter(), 0
@@ -229,19 +259,37 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
         if done % loop.log_every == 0 or done == stop:
             evaluated = {} if evaluate is None else evaluate(model if ema is None else ema.averaged, done)
             now = time.perf_counter()
-            last = _mean_over_ranks({"loss": float(result.loss.detach()), **result.metrics, **evaluated,
-                                     "grad_norm": grad_norm}, ctx)
-            last = {"step": done, "lr": lr, **last,
-                    "samples_per_s": window_steps * loop.batch_size * ctx.world_size / max(now - window_start, 1e-9)}
+            last = _mean_over_ranks(
+                {"loss": float(result.loss.detach()), **result.metrics, **evaluated, "grad_norm": grad_norm},
+                ctx,
+            )
+            last = {
+                "step": done,
+                "lr": lr,
+                **last,
+                "samples_per_s": window_steps
+                * loop.batch_size
+                * ctx.world_size
+                / max(now - window_start, 1e-9),
+            }
             window_start, window_steps = now, 0
             if ctx.is_main:
                 append_metrics(metrics_path, last)
         if ctx.is_main and (done % loop.checkpoint_every == 0 or done == stop):
-            save_checkpoint(checkpoint_path, Checkpoint(
-                kind=kind, config=config, state_dict=model.state_dict(), step=done,
-                optimizer=optimizer.state_dict(), scheduler={"name": "cosine_warmup", "step": done},
-                rng={"seed": loop.seed, "scheme": "step_generator(seed, step, rank)"}, data=data_state(done),
-                ema_state_dict={} if ema is None else ema.averaged.state_dict()))
+            save_checkpoint(
+                checkpoint_path,
+                Checkpoint(
+                    kind=kind,
+                    config=config,
+                    state_dict=model.state_dict(),
+                    step=done,
+                    optimizer=optimizer.state_dict(),
+                    scheduler={"name": "cosine_warmup", "step": done},
+                    rng={"seed": loop.seed, "scheme": "step_generator(seed, step, rank)"},
+                    data=data_state(done),
+                    ema_state_dict={} if ema is None else ema.averaged.state_dict(),
+                ),
+            )
             plot_metrics(metrics_path, plot_path)
         if progress is not None:
             progress(done, stop, last)
@@ -250,10 +298,17 @@ def train_loop(model: nn.Module, step_fn: StepFn, *, optim: OptimConfig, loop: L
         dist.barrier()
     steps_run = max(stop - start, 0)
     logger.info("trained steps %d..%d in %.1f s", start, stop, elapsed)
-    return LoopSummary(start_step=start, step=max(stop, start), total_steps=loop.total_steps, last_metrics=last,
-                       samples_per_s=steps_run * loop.batch_size * ctx.world_size / max(elapsed, 1e-9),
-                       weights_sha256=weights_digest(model), checkpoint_path=checkpoint_path,
-                       metrics_path=metrics_path, plot_path=plot_path)
+    return LoopSummary(
+        start_step=start,
+        step=max(stop, start),
+        total_steps=loop.total_steps,
+        last_metrics=last,
+        samples_per_s=steps_run * loop.batch_size * ctx.world_size / max(elapsed, 1e-9),
+        weights_sha256=weights_digest(model),
+        checkpoint_path=checkpoint_path,
+        metrics_path=metrics_path,
+        plot_path=plot_path,
+    )
 
 
 def _mean_over_ranks(values: dict[str, float], ctx: DistContext) -> dict[str, float]:

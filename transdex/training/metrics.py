@@ -57,7 +57,9 @@ def read_metrics(path: str | Path) -> list[dict[str, float]]:
         try:
             records.append(json.loads(line))
         except json.JSONDecodeError:
-            raise FormatError(path, f"line {number}", "not a JSON object", "one JSON object per line") from None
+            raise FormatError(
+                path, f"line {number}", "not a JSON object", "one JSON object per line"
+            ) from None
     return records
 
 

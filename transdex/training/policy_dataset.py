@@ -60,20 +60,40 @@ def open_arrays(reader: DatasetReader, obs_keys: tuple[str, ...], load: Load = "
     wanted = tuple(key for key in (*obs_keys, keys.ACTION) if key not in derived)
     for key in wanted:
         if key not in reader.data:
-            raise FormatError(reader.path, f"data/{key}", "missing", f"the keys this policy reads: {', '.join(wanted)}")
+            raise FormatError(
+                reader.path, f"data/{key}", "missing", f"the keys this policy reads: {', '.join(wanted)}"
+            )
     nbytes = sum(reader.data[k].nbytes for k in wanted)
     in_memory = load == "memory" or (load == "auto" and nbytes < AUTO_MEMORY_BYTES)
-    logger.info("%s %d arrays of %s (%.1f MB)", "loading" if in_memory else "lazily reading", len(wanted),
-                reader.path.name, nbytes / 1e6)
-    return derived | {key: np.asarray(reader.data[key][:]) if in_memory else reader.data[key] for key in wanted}
+    logger.info(
+        "%s %d arrays of %s (%.1f MB)",
+        "loading" if in_memory else "lazily reading",
+        len(wanted),
+        reader.path.name,
+        nbytes / 1e6,
+    )
+    return derived | {
+        key: np.asarray(reader.data[key][:]) if in_memory else reader.data[key] for key in wanted
+    }
 
 
 def dataset_stats(reader: DatasetReader, arrays: Mapping[str, Any]) -> dict[str, Any]:
     """The dataset's statistics, plus min / max / mean / std of the derived arrays (for the normalizers)."""
-    derived = {key: np.asarray(arrays[key], dtype=np.float64).reshape(-1, arrays[key].shape[-1])
-               for key in arrays if key in DERIVED}
-    return dict(reader.stats) | {key: {"min": v.min(0).tolist(), "max": v.max(0).tolist(), "mean": v.mean(0).tolist(),
-                                       "std": v.std(0).tolist()} for key, v in derived.items() if len(v)}
+    derived = {
+        key: np.asarray(arrays[key], dtype=np.float64).reshape(-1, arrays[key].shape[-1])
+        for key in arrays
+        if key in DERIVED
+    }
+    return dict(reader.stats) | {
+        key: {
+            "min": v.min(0).tolist(),
+            "max": v.max(0).tolist(),
+            "mean": v.mean(0).tolist(),
+            "std": v.std(0).tolist(),
+        }
+        for key, v in derived.items()
+        if len(v)
+    }
 
 
 def _gather(array: Any, frames: npt.NDArray[np.int64]) -> np.ndarray:
@@ -87,8 +107,14 @@ def _gather(array: Any, frames: npt.NDArray[np.int64]) -> np.ndarray:
 class PolicyWindows:
     """The samples of some episodes of a dataset; ``batch(samples)`` gives the policies' batch dict."""
 
-    def __init__(self, arrays: Mapping[str, Any], table: npt.NDArray[np.int64], spec: WindowSpec,
-                 episode_ends: npt.NDArray[np.int64], arm_dim: int = 6):
+    def __init__(
+        self,
+        arrays: Mapping[str, Any],
+        table: npt.NDArray[np.int64],
+        spec: WindowSpec,
+        episode_ends: npt.NDArray[np.int64],
+        arm_dim: int = 6,
+    ):
         # Use PolicyWindows.build; this only stores what it computed.
         self.arrays = arrays
         self.table = table  # (N, obs_T + horizon) global frame indices
@@ -98,11 +124,24 @@ class PolicyWindows:
         self.sample_episodes = episode_of(episode_ends, self.current_frames)  # (N,)
 
     @classmethod
-    def build(cls, reader: DatasetReader, arrays: Mapping[str, Any], spec: WindowSpec,
-              episode_mask: npt.NDArray[np.bool_] | None = None, arm_dim: int = 6) -> PolicyWindows:
+    def build(
+        cls,
+        reader: DatasetReader,
+        arrays: Mapping[str, Any],
+        spec: WindowSpec,
+        episode_mask: npt.NDArray[np.bool_] | None = None,
+        arm_dim: int = 6,
+    ) -> PolicyWindows:
         """Windows of the episodes of ``reader`` selected by ``episode_mask`` (default: all)."""
-        table = sequence_indices(reader.episode_ends, spec.obs_T, spec.horizon, spec.action_offset,
-                                 spec.pad_before, spec.pad_after, episode_mask)
+        table = sequence_indices(
+            reader.episode_ends,
+            spec.obs_T,
+            spec.horizon,
+            spec.action_offset,
+            spec.pad_before,
+            spec.pad_after,
+            episode_mask,
+        )
         return cls(arrays, table, spec, reader.episode_ends, arm_dim)
 
     def __len__(self) -> int:
@@ -117,11 +156,13 @@ class PolicyWindows:
     def batch(self, samples: npt.ArrayLike) -> dict[str, torch.Tensor]:
         """Observations (B, obs_T, ...) per key and targets (B, horizon, ...): float32, masks stay bool."""
         rows = self.table[np.asarray(samples, dtype=np.int64)]
-        obs_frames, target_frames = rows[:, : self.spec.obs_T], rows[:, self.spec.obs_T:]
+        obs_frames, target_frames = rows[:, : self.spec.obs_T], rows[:, self.spec.obs_T :]
         out = {}
         for key, array in self.arrays.items():
             values = _gather(array, target_frames if key == keys.ACTION else obs_frames)
-            out[key] = torch.from_numpy(values if values.dtype == np.bool_ else values.astype(np.float32, copy=False))
+            out[key] = torch.from_numpy(
+                values if values.dtype == np.bool_ else values.astype(np.float32, copy=False)
+            )
         action = out[keys.ACTION]  # (B, horizon, 22)
-        out[keys.ARM_ACTION], out[keys.HAND_ACTION] = action[..., : self.arm_dim], action[..., self.arm_dim:]
+        out[keys.ARM_ACTION], out[keys.HAND_ACTION] = action[..., : self.arm_dim], action[..., self.arm_dim :]
         return out

@@ -23,8 +23,15 @@ def window_offsets(obs_T: int, horizon: int, action_offset: int) -> npt.NDArray[
     return np.concatenate([np.arange(-(obs_T - 1), 1), np.arange(horizon) - action_offset]).astype(np.int64)
 
 
-def sequence_indices(episode_ends: npt.ArrayLike, obs_T: int, horizon: int, action_offset: int, pad_before: int,
-                     pad_after: int, episode_mask: npt.ArrayLike | None = None) -> npt.NDArray[np.int64]:
+def sequence_indices(
+    episode_ends: npt.ArrayLike,
+    obs_T: int,
+    horizon: int,
+    action_offset: int,
+    pad_before: int,
+    pad_after: int,
+    episode_mask: npt.ArrayLike | None = None,
+) -> npt.NDArray[np.int64]:
     """Frame indices (N, obs_T + horizon) int64 of every sample: obs_T observation frames, then horizon targets.
 
     ``episode_ends``: cumulative exclusive ends (the dataset's ``meta/episode_ends``); indices are global frame
@@ -37,7 +44,9 @@ def sequence_indices(episode_ends: npt.ArrayLike, obs_T: int, horizon: int, acti
     if not 0 <= action_offset < horizon:
         raise ConfigError("action_offset", f"{action_offset}, expected in [0, horizon={horizon})")
     if pad_before < 0 or pad_after < 0:
-        raise ConfigError("pad_before", f"pad_before {pad_before} and pad_after {pad_after}, expected both >= 0")
+        raise ConfigError(
+            "pad_before", f"pad_before {pad_before} and pad_after {pad_after}, expected both >= 0"
+        )
     ends = np.asarray(episode_ends, dtype=np.int64)
     starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
     keep = np.ones(len(ends), dtype=bool) if episode_mask is None else np.asarray(episode_mask, dtype=bool)
@@ -58,7 +67,9 @@ def sequence_indices(episode_ends: npt.ArrayLike, obs_T: int, horizon: int, acti
 
 def episode_of(episode_ends: npt.ArrayLike, frames: npt.ArrayLike) -> npt.NDArray[np.int64]:
     """Episode index of each global frame index (same shape as ``frames``)."""
-    return np.searchsorted(np.asarray(episode_ends, dtype=np.int64), np.asarray(frames), side="right").astype(np.int64)
+    return np.searchsorted(np.asarray(episode_ends, dtype=np.int64), np.asarray(frames), side="right").astype(
+        np.int64
+    )
 
 
 # Which of a run's episodes an evaluation reads: those train_val_split held out, those it trained on, or every one.
@@ -92,7 +103,9 @@ def batch_positions(step: int, batch_size: int, rank: int, world_size: int) -> n
     return np.arange(first, first + batch_size, dtype=np.int64)
 
 
-def rows_at(positions: npt.NDArray[np.int64], train_rows: npt.NDArray[np.int64], seed: int) -> npt.NDArray[np.int64]:
+def rows_at(
+    positions: npt.NDArray[np.int64], train_rows: npt.NDArray[np.int64], seed: int
+) -> npt.NDArray[np.int64]:
     """Rows (of a corpus, or sample indices) at global ``positions`` of the endless sequence of shuffled epochs."""
     epochs, offsets = np.divmod(positions, len(train_rows))
     out = np.empty(len(positions), dtype=np.int64)

@@ -69,12 +69,21 @@ def _load_policy(checkpoint: Path, device: str) -> Any:
     try:
         from transdex.inference import Policy
     except ImportError:
-        raise TransDexError("policy module transdex.inference is unavailable, expected it to show a policy") from None
+        raise TransDexError(
+            "policy module transdex.inference is unavailable, expected it to show a policy"
+        ) from None
     return Policy.from_checkpoint(checkpoint, device=device)
 
 
-def write_episode_view(dataset_path: str | Path, episode: int, out_rrd: str | Path,
-                       policy_checkpoint: str | Path | None = None, *, device: str = "cpu", meshes: bool = True) -> Path:
+def write_episode_view(
+    dataset_path: str | Path,
+    episode: int,
+    out_rrd: str | Path,
+    policy_checkpoint: str | Path | None = None,
+    *,
+    device: str = "cpu",
+    meshes: bool = True,
+) -> Path:
     """Write a Rerun view of episode ``episode`` of the dataset at ``dataset_path`` to ``out_rrd``; returns it.
 
     ``policy_checkpoint``: a policy checkpoint (``transdex.inference.save_policy``) whose predicted
@@ -82,7 +91,9 @@ def write_episode_view(dataset_path: str | Path, episode: int, out_rrd: str | Pa
     """
     reader = DatasetReader.open(dataset_path)
     if not 0 <= episode < reader.num_episodes:
-        raise ConfigError("episode", f"{episode}, expected 0 <= episode < {reader.num_episodes} ({reader.path.name})")
+        raise ConfigError(
+            "episode", f"{episode}, expected 0 <= episode < {reader.num_episodes} ({reader.path.name})"
+        )
     policy = _load_policy(Path(policy_checkpoint), device) if policy_checkpoint is not None else None
     rig = reader.rig()
     model = RobotModel.from_rig(rig)
@@ -90,8 +101,12 @@ def write_episode_view(dataset_path: str | Path, episode: int, out_rrd: str | Pa
     data = reader.get_episode(episode)
     session_time = data[keys.TIMESTAMP] if keys.TIMESTAMP in data else None
     indexes = time_columns(np.arange(frames.start, frames.stop), session_time)
-    policy_digest = hashlib.sha256(Path(policy_checkpoint).read_bytes()).hexdigest() if policy_checkpoint else ""
-    identity = recording_id("episode", reader.path.name, episode, reader.episodes[episode].source_checksum, policy_digest)
+    policy_digest = (
+        hashlib.sha256(Path(policy_checkpoint).read_bytes()).hexdigest() if policy_checkpoint else ""
+    )
+    identity = recording_id(
+        "episode", reader.path.name, episode, reader.episodes[episode].source_checksum, policy_digest
+    )
     blueprint = episode_blueprint([pad.name for pad in rig.tactile.pads], with_policy=policy is not None)
     out_rrd = Path(out_rrd)
     with open_recording(out_rrd, identity, blueprint):
@@ -108,11 +123,19 @@ def write_episode_view(dataset_path: str | Path, episode: int, out_rrd: str | Pa
     return out_rrd
 
 
-def _log_points(entity: str, positions: npt.NDArray[np.floating], counts: npt.NDArray[np.int64],
-                indexes: list[rr.TimeColumn], colors: npt.NDArray[np.uint8] | None = None) -> None:
+def _log_points(
+    entity: str,
+    positions: npt.NDArray[np.floating],
+    counts: npt.NDArray[np.int64],
+    indexes: list[rr.TimeColumn],
+    colors: npt.NDArray[np.uint8] | None = None,
+) -> None:
     """Clouds of ``counts`` (F,) points each, concatenated in ``positions`` (sum counts, 3), sent in bulk."""
-    rr.send_columns(entity, indexes=indexes,
-                    columns=rr.Points3D.columns(positions=positions, colors=colors).partition(counts))
+    rr.send_columns(
+        entity,
+        indexes=indexes,
+        columns=rr.Points3D.columns(positions=positions, colors=colors).partition(counts),
+    )
 
 
 def log_clouds(data: dict[str, np.ndarray], indexes: list[rr.TimeColumn]) -> None:
@@ -135,16 +158,23 @@ def log_tactile(data: dict[str, np.ndarray], rig: Rig, indexes: list[rr.TimeColu
     if keys.TACTILE_POINTS in data and keys.TACTILE_POINTS_MASK in data:
         mask = np.asarray(data[keys.TACTILE_POINTS_MASK], dtype=bool)  # (T, 50)
         points = np.asarray(data[keys.TACTILE_POINTS])[mask]
-        magnitude = (np.linalg.norm(np.asarray(data[keys.TACTILE_POINT_FORCES])[mask], axis=-1)
-                     if keys.TACTILE_POINT_FORCES in data else np.zeros(len(points)))
+        magnitude = (
+            np.linalg.norm(np.asarray(data[keys.TACTILE_POINT_FORCES])[mask], axis=-1)
+            if keys.TACTILE_POINT_FORCES in data
+            else np.zeros(len(points))
+        )
         entity = f"{WORLD}/{keys.TACTILE_POINTS}"
         rr.log(entity, rr.Points3D.from_fields(radii=TACTILE_RADIUS_M), static=True)
         high = float(rig.tactile.force_ranges[2, 1])  # the normal-force range's top, 25 N
         _log_points(entity, points, mask.sum(axis=1), indexes, scalar_colors(magnitude, 0.0, high, "inferno"))
     if keys.FORCE_IMAGE in data:
-        rgb = force_image_colors(data[keys.FORCE_IMAGE], float(rig.tactile.force_ranges[2, 1]))  # (T, 22, 30, 3)
+        rgb = force_image_colors(
+            data[keys.FORCE_IMAGE], float(rig.tactile.force_ranges[2, 1])
+        )  # (T, 22, 30, 3)
         for pad in rig.tactile.pads:
-            pixels = rgb[:, pad.image_row:pad.image_row + pad.rows, pad.image_col:pad.image_col + pad.cols]
+            pixels = rgb[
+                :, pad.image_row : pad.image_row + pad.rows, pad.image_col : pad.image_col + pad.cols
+            ]
             log_image_columns(f"{TACTILE_ROOT}/{pad.name}", pixels, indexes)
 
 
@@ -153,7 +183,9 @@ def log_episode_series(data: dict[str, np.ndarray], rig: Rig, indexes: list[rr.T
     if keys.JOINT_POSITIONS in data:
         log_joint_series(keys.JOINT_POSITIONS, rig.joint_names, data[keys.JOINT_POSITIONS], indexes)
     if keys.STATE in data:
-        log_series(f"{SERIES}/{keys.STATE}", EE_POSE_NAMES + rig.hand_action_joints, data[keys.STATE], indexes)
+        log_series(
+            f"{SERIES}/{keys.STATE}", EE_POSE_NAMES + rig.hand_action_joints, data[keys.STATE], indexes
+        )
     log_action_series(data.get(keys.ARM_ACTION), data.get(keys.HAND_ACTION), rig.hand_action_joints, indexes)
 
 
@@ -165,7 +197,10 @@ def log_policy(policy: Any, data: dict[str, np.ndarray], rig: Rig, indexes: list
     session_times = np.asarray(indexes[1].times) if len(indexes) > 1 else None
     predicted_arm = np.full((num_frames, 6), np.nan)
     predicted_hand = np.full((num_frames, len(rig.hand_action_joints)), np.nan)
-    policy_entity, recorded_entity = f"{WORLD}/policy/{keys.ARM_ACTION}", f"{WORLD}/recorded/{keys.ARM_ACTION}"
+    policy_entity, recorded_entity = (
+        f"{WORLD}/policy/{keys.ARM_ACTION}",
+        f"{WORLD}/recorded/{keys.ARM_ACTION}",
+    )
     for entity, color in ((policy_entity, POLICY_COLOR), (recorded_entity, RECORDED_COLOR)):
         rr.log(entity, rr.LineStrips3D.from_fields(colors=color, radii=0.002), static=True)
     chunks = 0

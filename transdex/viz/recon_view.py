@@ -80,8 +80,9 @@ class ReconView:
     scores: list[SampleScore]
 
 
-def _patch_membership(network: ReconstructionNetwork, points: torch.Tensor, visible: torch.Tensor
-                      ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+def _patch_membership(
+    network: ReconstructionNetwork, points: torch.Tensor, visible: torch.Tensor
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """(in a visible patch, in a masked patch only) per input point (n,), with the encoder's grouping."""
     config = network.config
     centers = gather_points(points, batched_farthest_point_sample(points, config.num_groups))  # (1, c, 3)
@@ -96,10 +97,17 @@ def _patch_membership(network: ReconstructionNetwork, points: torch.Tensor, visi
 
 
 @torch.no_grad()
-def reconstruct_sample(network: ReconstructionNetwork, points: npt.NDArray[np.float32], mask_ratio: float,
-                       config: ReconEvalConfig, rng: np.random.Generator, generator: torch.Generator, device: str
-                       ) -> tuple[npt.NDArray[np.float32], int, npt.NDArray[np.float32], npt.NDArray[np.bool_],
-                                  npt.NDArray[np.bool_]]:
+def reconstruct_sample(
+    network: ReconstructionNetwork,
+    points: npt.NDArray[np.float32],
+    mask_ratio: float,
+    config: ReconEvalConfig,
+    rng: np.random.Generator,
+    generator: torch.Generator,
+    device: str,
+) -> tuple[
+    npt.NDArray[np.float32], int, npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.bool_]
+]:
     """``evaluation.recon.reconstruct`` (points (r, 3), queries kept) plus what it does not return: the
     confidence (r,) of each reconstructed point and the patch membership (n,) of each input point.
 
@@ -108,12 +116,19 @@ def reconstruct_sample(network: ReconstructionNetwork, points: npt.NDArray[np.fl
     state = generator.get_state()
     prediction, kept = reconstruct(network, points, mask_ratio, config, rng, generator, device)
     tensor = torch.from_numpy(points)[None].to(device)
-    visible = random_visible(1, network.config.num_groups, mask_ratio, torch.Generator().set_state(state), tensor.device)
+    visible = random_visible(
+        1, network.config.num_groups, mask_ratio, torch.Generator().set_state(state), tensor.device
+    )
     visible_points, masked_points = _patch_membership(network, tensor, visible)
     confidence = np.zeros(0, dtype=np.float32)
     if len(prediction):
-        logits = network.decode(tensor, torch.from_numpy(prediction)[None].to(device), mask_ratio,
-                                generator=torch.Generator().set_state(state), chunk=config.query_chunk)[0]
+        logits = network.decode(
+            tensor,
+            torch.from_numpy(prediction)[None].to(device),
+            mask_ratio,
+            generator=torch.Generator().set_state(state),
+            chunk=config.query_chunk,
+        )[0]
         confidence = torch.sigmoid(logits).cpu().numpy().astype(np.float32)
     return prediction.astype(np.float32), kept, confidence, visible_points, masked_points
 
@@ -135,9 +150,16 @@ def _digest(path: Path) -> str:
         return hashlib.file_digest(handle, "sha256").hexdigest()
 
 
-def write_recon_view(checkpoint: str | Path, corpus_path: str | Path, indices: Sequence[int], out_rrd: str | Path,
-                     mask_ratio: float | None = None, *, config: ReconEvalConfig = ReconEvalConfig(),
-                     device: str = "cpu") -> ReconView:
+def write_recon_view(
+    checkpoint: str | Path,
+    corpus_path: str | Path,
+    indices: Sequence[int],
+    out_rrd: str | Path,
+    mask_ratio: float | None = None,
+    *,
+    config: ReconEvalConfig = ReconEvalConfig(),
+    device: str = "cpu",
+) -> ReconView:
     """Reconstruct corpus rows ``indices`` with a pre-training checkpoint and write their view to ``out_rrd``.
 
     ``mask_ratio`` None: the model's evaluation ratio (0.7). ``config``: queries, threshold and seed,
@@ -152,35 +174,64 @@ def write_recon_view(checkpoint: str | Path, corpus_path: str | Path, indices: S
         raise ConfigError("indices", "empty, expected at least one corpus row")
     outside = [row for row in rows if not 0 <= row < corpus.num_samples]
     if outside:
-        raise ConfigError("indices", f"row {outside[0]}, expected 0 <= row < {corpus.num_samples} ({corpus.path.name})")
+        raise ConfigError(
+            "indices", f"row {outside[0]}, expected 0 <= row < {corpus.num_samples} ({corpus.path.name})"
+        )
     samples = []
     for row in rows:
         inputs, objects = corpus.read(np.array([row]))
         is_object = np.asarray(corpus.samples["input_is_object"][row], dtype=bool)
         rng, generator = _sample_generators(config, row)
-        points, ground_truth, centre, scale = normalize_input(inputs[0], objects[0], run_config.data.num_input_points, rng)
-        prediction, kept, confidence, visible, masked = reconstruct_sample(network, points, ratio, config, rng,
-                                                                           generator, device)
+        points, ground_truth, centre, scale = normalize_input(
+            inputs[0], objects[0], run_config.data.num_input_points, rng
+        )
+        prediction, kept, confidence, visible, masked = reconstruct_sample(
+            network, points, ratio, config, rng, generator, device
+        )
         category = corpus.categories[int(corpus.category[row])]
         if len(prediction):
-            score = SampleScore(row, category, chamfer_l2(prediction, ground_truth),
-                                f_score(prediction, ground_truth, config.fscore_threshold).f_score, kept)
+            score = SampleScore(
+                row,
+                category,
+                chamfer_l2(prediction, ground_truth),
+                f_score(prediction, ground_truth, config.fscore_threshold).f_score,
+                kept,
+            )
             title = f"row {row} ({category}): CD-L2 {score.cd_l2:.3g}"
         else:
             score = SampleScore(row, category, float("nan"), float("nan"), 0)
             title = f"row {row} ({category}): empty reconstruction"
         noisy = ((inputs[0][is_object] - centre) / scale).astype(np.float32)
-        samples.append(ReconSample(f"sample_{row}", title, points, visible, masked, prediction, confidence, noisy,
-                                   ground_truth, score))
+        samples.append(
+            ReconSample(
+                f"sample_{row}",
+                title,
+                points,
+                visible,
+                masked,
+                prediction,
+                confidence,
+                noisy,
+                ground_truth,
+                score,
+            )
+        )
     identity = recording_id("recon", _digest(checkpoint), corpus.path.name, rows, ratio, config)
     path = _write(out_rrd, identity, samples, config.threshold)
     logger.info("reconstruction view of %d corpus samples at mask ratio %.2f", len(rows), ratio)
     return ReconView(path, ratio, [s.score for s in samples if s.score is not None])
 
 
-def write_recon_frame_view(checkpoint: str | Path, dataset_path: str | Path, frame: int, out_rrd: str | Path,
-                           mask_ratio: float | None = None, *, config: ReconEvalConfig = ReconEvalConfig(),
-                           device: str = "cpu") -> ReconView:
+def write_recon_frame_view(
+    checkpoint: str | Path,
+    dataset_path: str | Path,
+    frame: int,
+    out_rrd: str | Path,
+    mask_ratio: float | None = None,
+    *,
+    config: ReconEvalConfig = ReconEvalConfig(),
+    device: str = "cpu",
+) -> ReconView:
     """Reconstruct the ``hand_object_cloud`` of dataset frame ``frame`` (real-world input, no ground truth)."""
     checkpoint = Path(checkpoint)
     network, run_config, _ = load_network(checkpoint, device)
@@ -191,14 +242,28 @@ def write_recon_frame_view(checkpoint: str | Path, dataset_path: str | Path, fra
     cloud = np.asarray(reader.data[keys.HAND_OBJECT_CLOUD][frame], dtype=np.float32)
     needed = run_config.data.num_input_points
     if len(cloud) < needed:
-        raise ConfigError("frame", f"{keys.HAND_OBJECT_CLOUD} has {len(cloud)} points, expected >= {needed} "
-                                   "(the checkpoint's num_input_points)")
+        raise ConfigError(
+            "frame",
+            f"{keys.HAND_OBJECT_CLOUD} has {len(cloud)} points, expected >= {needed} "
+            "(the checkpoint's num_input_points)",
+        )
     rng, generator = _sample_generators(config, frame)
     points, _, _, _ = normalize_input(cloud, np.zeros((0, 3), np.float32), needed, rng)
-    prediction, _, confidence, visible, masked = reconstruct_sample(network, points, ratio, config, rng, generator,
-                                                                    device)
-    sample = ReconSample(f"frame_{frame}", f"{reader.path.name} frame {frame}: {len(prediction)} points", points,
-                         visible, masked, prediction, confidence, None, None, None)
+    prediction, _, confidence, visible, masked = reconstruct_sample(
+        network, points, ratio, config, rng, generator, device
+    )
+    sample = ReconSample(
+        f"frame_{frame}",
+        f"{reader.path.name} frame {frame}: {len(prediction)} points",
+        points,
+        visible,
+        masked,
+        prediction,
+        confidence,
+        None,
+        None,
+        None,
+    )
     identity = recording_id("recon_frame", _digest(checkpoint), reader.path.name, frame, ratio, config)
     path = _write(out_rrd, identity, [sample], config.threshold)
     return ReconView(path, ratio, [])
@@ -206,7 +271,9 @@ def write_recon_frame_view(checkpoint: str | Path, dataset_path: str | Path, fra
 
 def _write(out_rrd: str | Path, identity: str, samples: list[ReconSample], threshold: float) -> Path:
     scored = [s for s in samples if s.score is not None]
-    blueprint = recon_blueprint([s.name for s in samples], [s.title for s in samples], with_scores=bool(scored))
+    blueprint = recon_blueprint(
+        [s.name for s in samples], [s.title for s in samples], with_scores=bool(scored)
+    )
     out_rrd = Path(out_rrd)
     with open_recording(out_rrd, identity, blueprint):
         for sample in samples:
@@ -221,27 +288,48 @@ def log_recon_sample(sample: ReconSample, threshold: float) -> None:
     root = sample.name
     for column, offset in (("input", 0.0), ("patches", COLUMN_SPACING), ("output", 2 * COLUMN_SPACING)):
         rr.log(f"{root}/{column}", rr.Transform3D(translation=[offset, 0.0, 0.0]), static=True)
-    rr.log(f"{root}/input/{keys.HAND_OBJECT_CLOUD}",
-           rr.Points3D(sample.input_points, colors=INPUT_COLOR, radii=RADIUS), static=True)
+    rr.log(
+        f"{root}/input/{keys.HAND_OBJECT_CLOUD}",
+        rr.Points3D(sample.input_points, colors=INPUT_COLOR, radii=RADIUS),
+        static=True,
+    )
     if sample.noisy_object_points is not None:
-        rr.log(f"{root}/input/noisy_object_points",
-               rr.Points3D(sample.noisy_object_points, colors=NOISY_OBJECT_COLOR, radii=RADIUS * 0.8), static=True)
-    rr.log(f"{root}/patches/visible", rr.Points3D(sample.input_points[sample.visible], colors=VISIBLE_COLOR,
-                                                  radii=RADIUS), static=True)
-    rr.log(f"{root}/patches/masked", rr.Points3D(sample.input_points[sample.masked], colors=MASKED_COLOR,
-                                                 radii=RADIUS), static=True)
-    rr.log(f"{root}/output/reconstruction",
-           rr.Points3D(sample.reconstruction, colors=scalar_colors(sample.confidence, threshold, 1.0), radii=RADIUS),
-           static=True)
+        rr.log(
+            f"{root}/input/noisy_object_points",
+            rr.Points3D(sample.noisy_object_points, colors=NOISY_OBJECT_COLOR, radii=RADIUS * 0.8),
+            static=True,
+        )
+    rr.log(
+        f"{root}/patches/visible",
+        rr.Points3D(sample.input_points[sample.visible], colors=VISIBLE_COLOR, radii=RADIUS),
+        static=True,
+    )
+    rr.log(
+        f"{root}/patches/masked",
+        rr.Points3D(sample.input_points[sample.masked], colors=MASKED_COLOR, radii=RADIUS),
+        static=True,
+    )
+    rr.log(
+        f"{root}/output/reconstruction",
+        rr.Points3D(
+            sample.reconstruction, colors=scalar_colors(sample.confidence, threshold, 1.0), radii=RADIUS
+        ),
+        static=True,
+    )
     if sample.ground_truth is not None:
-        rr.log(f"{root}/output/ground_truth",
-               rr.Points3D(sample.ground_truth, colors=GROUND_TRUTH_COLOR, radii=RADIUS * 0.6), static=True)
+        rr.log(
+            f"{root}/output/ground_truth",
+            rr.Points3D(sample.ground_truth, colors=GROUND_TRUTH_COLOR, radii=RADIUS * 0.6),
+            static=True,
+        )
 
 
 def log_scores(samples: list[ReconSample]) -> None:
     """The CD-L2 of every sample as a Markdown table and a bar chart (in the order shown), static."""
     lines = ["| sample | category | CD-L2 | F-score | queries kept |", "|---|---|---|---|---|"]
-    lines += [f"| {s.score.row} | {s.score.category} | {s.score.cd_l2:.4g} | {s.score.f_score:.3f} | {s.score.num_kept} |"
-              for s in samples]
+    lines += [
+        f"| {s.score.row} | {s.score.category} | {s.score.cd_l2:.4g} | {s.score.f_score:.3f} | {s.score.num_kept} |"
+        for s in samples
+    ]
     rr.log("scores/table", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
     rr.log("scores/cd_l2", rr.BarChart([s.score.cd_l2 for s in samples]), static=True)

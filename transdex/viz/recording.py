@@ -38,7 +38,9 @@ def recording_id(view: str, *parts: object) -> str:
 
 
 @contextlib.contextmanager
-def open_recording(out_rrd: str | Path, recording: str, blueprint: rrb.Blueprint) -> Iterator[rr.RecordingStream]:
+def open_recording(
+    out_rrd: str | Path, recording: str, blueprint: rrb.Blueprint
+) -> Iterator[rr.RecordingStream]:
     """Open a recording saved to ``out_rrd`` (temporary file, renamed into place once complete).
 
     Inside the block the recording is the thread's active one, so ``rr.log`` and ``rr.send_columns``
@@ -55,7 +57,9 @@ def open_recording(out_rrd: str | Path, recording: str, blueprint: rrb.Blueprint
     logger.info("wrote %s", out_rrd)
 
 
-def time_columns(frame: npt.ArrayLike | None = None, session_time_s: npt.ArrayLike | None = None) -> list[rr.TimeColumn]:
+def time_columns(
+    frame: npt.ArrayLike | None = None, session_time_s: npt.ArrayLike | None = None
+) -> list[rr.TimeColumn]:
     """The index columns of a batch of rows: frame numbers (F,) and/or session times (F,) in s."""
     columns = []
     if frame is not None:
@@ -73,7 +77,9 @@ def set_time(frame: int | None = None, session_time_s: float | None = None) -> N
         rr.set_time(SESSION_TIMELINE, duration=float(session_time_s))
 
 
-def log_series(entity: str, names: Sequence[str], values: npt.ArrayLike, indexes: list[rr.TimeColumn]) -> None:
+def log_series(
+    entity: str, names: Sequence[str], values: npt.ArrayLike, indexes: list[rr.TimeColumn]
+) -> None:
     """One line per column of ``values`` (F, C) at ``entity``: names once (static), then the rows in bulk.
 
     Non-finite values are left out as gaps (a NaN scalar draws nothing).
@@ -86,7 +92,9 @@ def log_series(entity: str, names: Sequence[str], values: npt.ArrayLike, indexes
     rr.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
 
 
-def scalar_colors(values: npt.ArrayLike, low: float, high: float, colormap: str = "viridis") -> npt.NDArray[np.uint8]:
+def scalar_colors(
+    values: npt.ArrayLike, low: float, high: float, colormap: str = "viridis"
+) -> npt.NDArray[np.uint8]:
     """RGB (N, 3) uint8 of ``values`` (N,) through a matplotlib colormap over [low, high] (clipped)."""
     from matplotlib import colormaps
 
@@ -107,10 +115,16 @@ def force_image_colors(image: npt.ArrayLike, high_n: float) -> npt.NDArray[np.ui
 def log_image_columns(entity: str, images: npt.NDArray[np.uint8], indexes: list[rr.TimeColumn]) -> None:
     """RGB images (F, H, W, 3) uint8 at ``entity``, one per row of ``indexes``, sent in bulk."""
     count, height, width = images.shape[:3]
-    image_format = rr.components.ImageFormat(width=width, height=height, channel_datatype="U8", color_model="RGB")
-    rr.send_columns(entity, indexes=indexes,
-                    columns=rr.Image.columns(buffer=np.ascontiguousarray(images).reshape(count, -1),
-                                             format=[image_format] * count))
+    image_format = rr.components.ImageFormat(
+        width=width, height=height, channel_datatype="U8", color_model="RGB"
+    )
+    rr.send_columns(
+        entity,
+        indexes=indexes,
+        columns=rr.Image.columns(
+            buffer=np.ascontiguousarray(images).reshape(count, -1), format=[image_format] * count
+        ),
+    )
 
 
 def open_viewer(rrd: str | Path, serve: bool = False, web_port: int = 9090) -> subprocess.Popen[bytes]:

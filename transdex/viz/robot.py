@@ -54,14 +54,18 @@ def _mesh_path(model: RobotModel, filename: str) -> Path | None:
     return None
 
 
-def _log_geometry(entity: str, geometry: Geometry, model: RobotModel, meshes: bool, on_pad_link: bool) -> None:
+def _log_geometry(
+    entity: str, geometry: Geometry, model: RobotModel, meshes: bool, on_pad_link: bool
+) -> None:
     pose = geometry.link_from_geometry
     size = geometry.size
     # A box on a link that carries a tactile pad is that pad's module (docs/rig.md).
     color = PAD_COLOR if geometry.kind == "box" and on_pad_link else LINK_COLOR
     if geometry.kind == "capsule":
         # URDF capsules are centred on their origin; Rerun's start there and run along +z.
-        shape = rr.Capsules3D(lengths=[size[1]], radii=[size[0]], translations=[[0.0, 0.0, -size[1] / 2]], colors=[color])
+        shape = rr.Capsules3D(
+            lengths=[size[1]], radii=[size[0]], translations=[[0.0, 0.0, -size[1] / 2]], colors=[color]
+        )
     elif geometry.kind == "box":
         shape = rr.Boxes3D(half_sizes=[np.asarray(size) / 2], colors=[color], fill_mode="solid")
     elif geometry.kind == "cylinder":
@@ -74,7 +78,9 @@ def _log_geometry(entity: str, geometry: Geometry, model: RobotModel, meshes: bo
             return
         shape = rr.Asset3D(path=path, albedo_factor=LINK_COLOR)
     scale = size if geometry.kind == "mesh" else None
-    rr.log(entity, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3], scale=scale), shape, static=True)
+    rr.log(
+        entity, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3], scale=scale), shape, static=True
+    )
 
 
 def log_robot_shapes(model: RobotModel, meshes: bool = True) -> None:
@@ -87,17 +93,26 @@ def log_robot_shapes(model: RobotModel, meshes: bool = True) -> None:
 
 def link_pose_blocks(model: RobotModel, q: npt.NDArray[np.floating]) -> npt.NDArray[np.float64]:
     """Base-frame link poses (F, L, 4, 4) for joints q (F, 23) rad, computed block by block."""
-    blocks = [model.link_poses(q[start:start + FK_BLOCK_FRAMES]) for start in range(0, len(q), FK_BLOCK_FRAMES)]
+    blocks = [
+        model.link_poses(q[start : start + FK_BLOCK_FRAMES]) for start in range(0, len(q), FK_BLOCK_FRAMES)
+    ]
     return np.concatenate(blocks) if blocks else np.zeros((0, len(model.link_names), 4, 4))
 
 
 def log_transforms(entity: str, poses: npt.NDArray[np.floating], indexes: list[rr.TimeColumn]) -> None:
     """Poses (F, 4, 4) of ``entity`` relative to its parent, one per row of ``indexes``, sent in bulk."""
-    rr.send_columns(entity, indexes=indexes, columns=rr.Transform3D.columns(
-        translation=poses[:, :3, 3], quaternion=quat_from_matrix(poses[:, :3, :3])))
+    rr.send_columns(
+        entity,
+        indexes=indexes,
+        columns=rr.Transform3D.columns(
+            translation=poses[:, :3, 3], quaternion=quat_from_matrix(poses[:, :3, :3])
+        ),
+    )
 
 
-def log_robot_motion(model: RobotModel, q: npt.NDArray[np.floating], indexes: list[rr.TimeColumn]) -> npt.NDArray[np.float64]:
+def log_robot_motion(
+    model: RobotModel, q: npt.NDArray[np.floating], indexes: list[rr.TimeColumn]
+) -> npt.NDArray[np.float64]:
     """Pose every link by forward kinematics of q (F, 23) rad; returns the link poses (F, L, 4, 4)."""
     poses = link_pose_blocks(model, np.asarray(q, dtype=np.float64))
     for i, link in enumerate(model.link_names):
@@ -106,13 +121,20 @@ def log_robot_motion(model: RobotModel, q: npt.NDArray[np.floating], indexes: li
     return poses
 
 
-def log_joint_series(entity: str, joint_names: Sequence[str], values: npt.ArrayLike, indexes: list[rr.TimeColumn]) -> None:
+def log_joint_series(
+    entity: str, joint_names: Sequence[str], values: npt.ArrayLike, indexes: list[rr.TimeColumn]
+) -> None:
     """Joint angles (F, J) rad as one line per joint at ``series/<entity>``."""
     log_series(f"{SERIES}/{entity}", joint_names, values, indexes)
 
 
-def log_action_series(arm_action: npt.ArrayLike | None, hand_action: npt.ArrayLike | None, hand_joint_names: Sequence[str],
-                      indexes: list[rr.TimeColumn], prefix: str = "") -> None:
+def log_action_series(
+    arm_action: npt.ArrayLike | None,
+    hand_action: npt.ArrayLike | None,
+    hand_joint_names: Sequence[str],
+    indexes: list[rr.TimeColumn],
+    prefix: str = "",
+) -> None:
     """Arm actions (F, 6) and hand actions (F, 16) at ``series/<prefix>arm_action`` and ``.../hand_action``."""
     if arm_action is not None:
         log_series(f"{SERIES}/{prefix}{keys.ARM_ACTION}", EE_POSE_NAMES, arm_action, indexes)

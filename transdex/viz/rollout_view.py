@@ -23,8 +23,9 @@ from transdex.viz.robot import log_robot_motion, log_robot_shapes, log_world
 logger = logging.getLogger(__name__)
 
 
-def write_rollout_view(data: dict[str, npt.NDArray], rig: Rig, out_rrd: str | Path, identity: str,
-                       meshes: bool = True) -> Path:
+def write_rollout_view(
+    data: dict[str, npt.NDArray], rig: Rig, out_rrd: str | Path, identity: str, meshes: bool = True
+) -> Path:
     """Write the rollout ``data`` (key -> (F, ...) per frame, ``timestamp`` in s) to ``out_rrd``; returns it.
 
     ``identity`` (e.g. seed and outcome) makes the recording id, so the same rollout gives the same id.
@@ -33,8 +34,11 @@ def write_rollout_view(data: dict[str, npt.NDArray], rig: Rig, out_rrd: str | Pa
     indexes = time_columns(np.arange(frames), data[keys.TIMESTAMP])
     model = RobotModel.from_rig(rig)
     out_rrd = Path(out_rrd)
-    with open_recording(out_rrd, recording_id("rollout", rig.name, identity),
-                        episode_blueprint([pad.name for pad in rig.tactile.pads], with_policy=False)):
+    with open_recording(
+        out_rrd,
+        recording_id("rollout", rig.name, identity),
+        episode_blueprint([pad.name for pad in rig.tactile.pads], with_policy=False),
+    ):
         log_world()
         log_robot_shapes(model, meshes)
         log_clouds(data, indexes)

@@ -80,17 +80,25 @@ def write_session_view(session_dir: str | Path, out_rrd: str | Path, *, meshes: 
     session = read_session(session_dir)
     rig = read_rig(session.rig_path)
     model = RobotModel.from_rig(rig)
-    series = [name for stream, names in ((keys.STREAM_ROBOT, (keys.JOINT_POSITIONS, HAND_TARGETS, TARGET_EE)),
-                                         (keys.STREAM_GLOVE, (keys.GLOVE,)), (keys.STREAM_TACTILE, (TOTAL_FORCE,)))
-              if stream in session.streams for name in names]
+    series = [
+        name
+        for stream, names in (
+            (keys.STREAM_ROBOT, (keys.JOINT_POSITIONS, HAND_TARGETS, TARGET_EE)),
+            (keys.STREAM_GLOVE, (keys.GLOVE,)),
+            (keys.STREAM_TACTILE, (TOTAL_FORCE,)),
+        )
+        if stream in session.streams
+        for name in names
+    ]
     pads = [pad.name for pad in rig.tactile.pads] if keys.STREAM_TACTILE in session.streams else []
     blueprint = session_blueprint(session.camera_names, pads, series)
     out_rrd = Path(out_rrd)
     with open_recording(out_rrd, recording_id("session", session_checksum(session)), blueprint):
         log_world()
         log_robot_shapes(model, meshes)
-        robot_t, link_poses = (log_robot_stream(session, rig, model) if keys.STREAM_ROBOT in session.streams
-                               else (None, None))
+        robot_t, link_poses = (
+            log_robot_stream(session, rig, model) if keys.STREAM_ROBOT in session.streams else (None, None)
+        )
         if keys.STREAM_MOCAP in session.streams:
             log_mocap_stream(session, rig)
         if keys.STREAM_GLOVE in session.streams:
@@ -104,7 +112,9 @@ def write_session_view(session_dir: str | Path, out_rrd: str | Path, *, meshes: 
     return out_rrd
 
 
-def log_robot_stream(session: Session, rig: Rig, model: RobotModel) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+def log_robot_stream(
+    session: Session, rig: Rig, model: RobotModel
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Links from FK of the measured joints, and the joint and command series; returns (robot times (N,) s,
     link poses (N, L, 4, 4))."""
     entry = session.streams[keys.STREAM_ROBOT]
@@ -118,30 +128,56 @@ def log_robot_stream(session: Session, rig: Rig, model: RobotModel) -> tuple[npt
     return t_s, poses
 
 
-def log_camera_stream(session: Session, rig: Rig, model: RobotModel, name: str,
-                      robot_t: npt.NDArray[np.float64] | None, link_poses: npt.NDArray[np.float64] | None) -> None:
+def log_camera_stream(
+    session: Session,
+    rig: Rig,
+    model: RobotModel,
+    name: str,
+    robot_t: npt.NDArray[np.float64] | None,
+    link_poses: npt.NDArray[np.float64] | None,
+) -> None:
     """Frustum, pose, depth and color images of camera ``name`` on its own timestamps."""
     entry = session.streams[f"{keys.CAMERA_STREAM_PREFIX}{name}"]
     spec = next((camera for camera in rig.cameras if camera.name == name), None)
     if spec is None:
-        raise FormatError(session.manifest_path, f"streams.{entry.name}", f"camera {name!r} is not in the rig",
-                          f"one of {[camera.name for camera in rig.cameras]}")
+        raise FormatError(
+            session.manifest_path,
+            f"streams.{entry.name}",
+            f"camera {name!r} is not in the rig",
+            f"one of {[camera.name for camera in rig.cameras]}",
+        )
     entity = f"{CAMERA_ROOT}/{name}"
     parent_from_camera = spec.parent_from_camera.matrix()
     if spec.parent == "base":
-        rr.log(entity, rr.Transform3D(translation=parent_from_camera[:3, 3], mat3x3=parent_from_camera[:3, :3]),
-               static=True)
+        rr.log(
+            entity,
+            rr.Transform3D(translation=parent_from_camera[:3, 3], mat3x3=parent_from_camera[:3, :3]),
+            static=True,
+        )
     elif robot_t is not None and link_poses is not None:
         base_from_parent = link_poses[:, model.link_names.index(spec.parent)]
         log_transforms(entity, base_from_parent @ parent_from_camera, time_columns(session_time_s=robot_t))
     else:
-        logger.warning("%s: no robot stream, so camera %r on link %r is left at the base", session.root.name, name,
-                       spec.parent)
+        logger.warning(
+            "%s: no robot stream, so camera %r on link %r is left at the base",
+            session.root.name,
+            name,
+            spec.parent,
+        )
     with open_realsense_bag(entry.path) as bag:
         k = bag.intrinsics
-        rr.log(entity, rr.Pinhole(focal_length=[k.fx, k.fy], principal_point=[k.cx, k.cy], width=k.width,
-                                  height=k.height, camera_xyz=rr.ViewCoordinates.RDF,
-                                  image_plane_distance=FRUSTUM_DEPTH_M), static=True)
+        rr.log(
+            entity,
+            rr.Pinhole(
+                focal_length=[k.fx, k.fy],
+                principal_point=[k.cx, k.cy],
+                width=k.width,
+                height=k.height,
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=FRUSTUM_DEPTH_M,
+            ),
+            static=True,
+        )
         meter = 1.0 / bag.depth_scale_m  # depth units per metre
         for t_s, depth in bag.iter_depth():
             set_time(session_time_s=t_s + entry.clock_offset_s)
@@ -149,7 +185,9 @@ def log_camera_stream(session: Session, rig: Rig, model: RobotModel, name: str,
         for t_s, color in bag.iter_color():
             set_time(session_time_s=t_s + entry.clock_offset_s)
             rr.log(f"{entity}/color", rr.Image(color, color_model="RGB"))
-        logger.debug("camera %s: %d depth, %d color frames", name, len(bag.depth_stamps_s), len(bag.color_stamps_s))
+        logger.debug(
+            "camera %s: %d depth, %d color frames", name, len(bag.depth_stamps_s), len(bag.color_stamps_s)
+        )
 
 
 def _valid_runs(valid: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
@@ -164,30 +202,50 @@ def log_mocap_stream(session: Session, rig: Rig) -> None:
     take = read_motive_csv(entry.path)
     body = take.rigid_bodies.get(rig.mocap.rigid_body)
     if body is None:
-        raise FormatError(entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body")
+        raise FormatError(
+            entry.path, None, f"no rigid body {rig.mocap.rigid_body!r}", "the rig's mocap rigid body"
+        )
     base_from_mocap = rig.mocap.base_from_mocap.matrix()
-    rr.log(MOCAP, rr.Transform3D(translation=base_from_mocap[:3, 3], mat3x3=base_from_mocap[:3, :3]), static=True)
+    rr.log(
+        MOCAP, rr.Transform3D(translation=base_from_mocap[:3, 3], mat3x3=base_from_mocap[:3, :3]), static=True
+    )
     t_s = take.t_s + entry.clock_offset_s
     valid = np.isfinite(body.position_m).all(axis=1) & np.isfinite(body.quat_xyzw).all(axis=1)
     entity = f"{MOCAP}/{body.name}"
     if valid.any():
-        rr.send_columns(entity, indexes=time_columns(session_time_s=t_s[valid]),
-                        columns=rr.Transform3D.columns(translation=body.position_m[valid],
-                                                       quaternion=body.quat_xyzw[valid]))
+        rr.send_columns(
+            entity,
+            indexes=time_columns(session_time_s=t_s[valid]),
+            columns=rr.Transform3D.columns(
+                translation=body.position_m[valid], quaternion=body.quat_xyzw[valid]
+            ),
+        )
     # Occluded frames keep the last pose but draw no axes: the gap shows in the 3-D view.
-    rr.send_columns(entity, indexes=time_columns(session_time_s=t_s),
-                    columns=rr.TransformAxes3D.columns(axis_length=np.where(valid, MOCAP_AXIS_LENGTH_M, 0.0)))
+    rr.send_columns(
+        entity,
+        indexes=time_columns(session_time_s=t_s),
+        columns=rr.TransformAxes3D.columns(axis_length=np.where(valid, MOCAP_AXIS_LENGTH_M, 0.0)),
+    )
     strips = [body.position_m[start:stop] for start, stop in _valid_runs(valid)]
     rr.log(f"{MOCAP}/trail", rr.LineStrips3D(strips, colors=[(90, 200, 250)], radii=0.002), static=True)
-    log_series(f"{SERIES}/{keys.MOCAP_VALID}", [keys.MOCAP_VALID], valid.astype(np.float64),
-               time_columns(session_time_s=t_s))
+    log_series(
+        f"{SERIES}/{keys.MOCAP_VALID}",
+        [keys.MOCAP_VALID],
+        valid.astype(np.float64),
+        time_columns(session_time_s=t_s),
+    )
 
 
 def log_glove_stream(session: Session) -> None:
     """The 20 Manus ergonomics channels (degrees) as series."""
     entry = session.streams[keys.STREAM_GLOVE]
     glove = read_manus_csv(entry.path)
-    log_series(f"{SERIES}/{keys.GLOVE}", glove.channels, glove.values_deg, time_columns(session_time_s=glove.t_s + entry.clock_offset_s))
+    log_series(
+        f"{SERIES}/{keys.GLOVE}",
+        glove.channels,
+        glove.values_deg,
+        time_columns(session_time_s=glove.t_s + entry.clock_offset_s),
+    )
 
 
 def log_tactile_stream(session: Session, rig: Rig) -> None:
@@ -196,17 +254,27 @@ def log_tactile_stream(session: Session, rig: Rig) -> None:
     log = read_tactile_log(entry.path)
     layout = rig.tactile
     if log.forces.shape[1] != layout.taxel_count:
-        raise FormatError(entry.path, None, f"{log.forces.shape[1]} taxels", f"{layout.taxel_count} as in the rig")
+        raise FormatError(
+            entry.path, None, f"{log.forces.shape[1]} taxels", f"{layout.taxel_count} as in the rig"
+        )
     t_s = log.t_s + entry.clock_offset_s
     starts = np.cumsum([0] + [pad.taxel_count for pad in layout.pads])
     totals = np.empty((len(t_s), len(layout.pads)))
     for first in range(0, len(t_s), TACTILE_BLOCK_FRAMES):
         block = slice(first, first + TACTILE_BLOCK_FRAMES)
         forces = np.asarray(log.forces[block])
-        rgb = force_image_colors(forces_to_image(forces, layout), float(layout.force_ranges[2, 1]))  # (B, 22, 30, 3)
+        rgb = force_image_colors(
+            forces_to_image(forces, layout), float(layout.force_ranges[2, 1])
+        )  # (B, 22, 30, 3)
         indexes = time_columns(session_time_s=t_s[block])
         for i, pad in enumerate(layout.pads):
-            pixels = rgb[:, pad.image_row:pad.image_row + pad.rows, pad.image_col:pad.image_col + pad.cols]
+            pixels = rgb[
+                :, pad.image_row : pad.image_row + pad.rows, pad.image_col : pad.image_col + pad.cols
+            ]
             log_image_columns(f"{TACTILE_ROOT}/{pad.name}", pixels, indexes)
-            totals[block, i] = np.linalg.norm(forces[:, starts[i]:starts[i + 1]].sum(axis=1, dtype=np.float64), axis=-1)
-    log_series(f"{SERIES}/{TOTAL_FORCE}", [pad.name for pad in layout.pads], totals, time_columns(session_time_s=t_s))
+            totals[block, i] = np.linalg.norm(
+                forces[:, starts[i] : starts[i + 1]].sum(axis=1, dtype=np.float64), axis=-1
+            )
+    log_series(
+        f"{SERIES}/{TOTAL_FORCE}", [pad.name for pad in layout.pads], totals, time_columns(session_time_s=t_s)
+    )

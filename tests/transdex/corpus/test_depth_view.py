@@ -29,8 +29,9 @@ def views():
         centre = transform_points(grasp.palm_from_object, np.array([[0.0, 0.0, 0.05]]))[0]
 
         def view(seed: int) -> np.ndarray:
-            return viewer.object_points(sim.client, sim.object_body, centre, 512, (0.3, 0.8), 0.001,
-                                        np.random.default_rng(seed))
+            return viewer.object_points(
+                sim.client, sim.object_body, centre, 512, (0.3, 0.8), 0.001, np.random.default_rng(seed)
+            )
 
         yield spec, grasp, view(0), view(0), view(1)
 

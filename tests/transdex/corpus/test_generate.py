@@ -13,9 +13,16 @@ from formats.errors import ConfigError
 from transdex.corpus.depth_view import DepthViewConfig
 from transdex.corpus.generate import CorpusConfig, generate_corpus, grasp_object, split_code
 
-CONFIG = CorpusConfig(num_input_points=256, num_object_points=128, variants_per_grasp=2, chunk_grasps=2,
-                      categories=("water_cup", "beaker", "wine_glass"), held_out_category="wine_glass",
-                      shapes_per_category=10, hand_pool_points=4096)
+CONFIG = CorpusConfig(
+    num_input_points=256,
+    num_object_points=128,
+    variants_per_grasp=2,
+    chunk_grasps=2,
+    categories=("water_cup", "beaker", "wine_glass"),
+    held_out_category="wine_glass",
+    shapes_per_category=10,
+    hand_pool_points=4096,
+)
 GRASPS, SEED = 4, 3
 
 
@@ -38,7 +45,9 @@ def test_corpus_validates_and_matches_the_contract(reference):
     info = validate_corpus(reference)
     assert info.complete and info.layout.num_samples == 8
     root = zarr.open_group(reference, mode="r")
-    assert root["samples/input_points"].shape == (8, 256, 3) and root["samples/input_points"].dtype == np.float32
+    assert (
+        root["samples/input_points"].shape == (8, 256, 3) and root["samples/input_points"].dtype == np.float32
+    )
     assert root["samples/object_points"].shape == (8, 128, 3)
     labels = root["samples/input_is_object"][:]
     assert labels.dtype == bool and (labels.sum(axis=1) == 128).all()
@@ -100,7 +109,9 @@ def test_config_round_trips_and_rejects_unknown_keys():
     assert CorpusConfig.from_dict(CONFIG.to_dict()) == CONFIG
     depth = replace(CONFIG, depth_view=DepthViewConfig(enabled=True, window_px=128))
     assert CorpusConfig.from_dict(json.loads(json.dumps(depth.to_dict()))) == depth
-    with pytest.raises(ConfigError, match=r"^config: depth_view\.corruption\.bogus: unknown key, expected one of "):
+    with pytest.raises(
+        ConfigError, match=r"^config: depth_view\.corruption\.bogus: unknown key, expected one of "
+    ):
         CorpusConfig.from_dict({**CONFIG.to_dict(), "depth_view": {"corruption": {"bogus": 1}}})
     with pytest.raises(ConfigError, match=r"^config: grasp\.bogus: unknown key, expected one of "):
         CorpusConfig.from_dict({**CONFIG.to_dict(), "grasp": {"bogus": 1}})

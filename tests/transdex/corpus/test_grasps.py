@@ -30,7 +30,9 @@ def test_cup_grasps_are_accepted_with_finger_contacts(hand_setup):
     config = GraspConfig()
     stats = AttemptStats()
     with GraspSimulator(hand, config) as sim:
-        grasps = [synthesize_grasp(sim, spheres, sample_glass("water_cup", i, 0), 0, i, stats) for i in range(2)]
+        grasps = [
+            synthesize_grasp(sim, spheres, sample_glass("water_cup", i, 0), 0, i, stats) for i in range(2)
+        ]
     for grasp in grasps:
         fingers = [part for part in grasp.fingers_in_contact if part in FINGERS]
         assert len(fingers) >= config.min_fingers

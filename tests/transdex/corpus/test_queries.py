@@ -26,18 +26,22 @@ def test_paper_rule_flips_surface_negatives_and_keeps_far_ones(sphere):
     object_points, positives, directions = sphere
     near = np.concatenate([directions * (1 + 1e-4), directions * (1 - 1e-4)])
     far = np.concatenate([directions * 1.5, directions * 0.3, np.zeros((1, 3), np.float32)])
-    labels = label_negatives(np.concatenate([near, far]), positives, object_points, QueryConfig(rule="relabel"))
+    labels = label_negatives(
+        np.concatenate([near, far]), positives, object_points, QueryConfig(rule="relabel")
+    )
     assert (labels[: len(near)] == POSITIVE).all()
-    assert (labels[len(near):] == NEGATIVE).all()
+    assert (labels[len(near) :] == NEGATIVE).all()
 
 
 def test_authors_rule_ignores_surface_negatives_and_keeps_far_ones(sphere):
     object_points, positives, directions = sphere
     near = directions * (1 + 1e-3)
     far = directions * 1.3
-    labels = label_negatives(np.concatenate([near, far]), positives, object_points, QueryConfig(rule="ignore"))
+    labels = label_negatives(
+        np.concatenate([near, far]), positives, object_points, QueryConfig(rule="ignore")
+    )
     assert (labels[: len(near)] == IGNORED).all()
-    assert (labels[len(near):] == NEGATIVE).all()
+    assert (labels[len(near) :] == NEGATIVE).all()
 
 
 def test_relabel_threshold_is_the_minimum_positive_spacing():
@@ -62,7 +66,10 @@ def test_make_queries_counts_box_and_determinism():
     assert (a.labels[:100] == POSITIVE).all()
     # Positives are object points; negatives lie in the padded box of input + object.
     assert np.isin(a.points[:100].view("V12"), object_points.view("V12")).all()
-    low, high = np.minimum(inputs.min(0), object_points.min(0)), np.maximum(inputs.max(0), object_points.max(0))
+    low, high = (
+        np.minimum(inputs.min(0), object_points.min(0)),
+        np.maximum(inputs.max(0), object_points.max(0)),
+    )
     pad = 0.1 * (high - low)
     assert (a.points[100:] >= low - pad - 1e-6).all() and (a.points[100:] <= high + pad + 1e-6).all()
     # With 100 FPS positives on this sphere the relabelled shell is about 10% of the box volume.

@@ -61,17 +61,27 @@ def demos(tmp_path_factory: pytest.TempPathFactory):
 
     def demo(task: str, seed: int) -> DatasetReader:
         if (task, seed) not in made:
-            summary = record_session(task, root / f"{task}-seed{seed}", seed, RecordConfig(camera_rate_hz=10.0), rig)
+            summary = record_session(
+                task, root / f"{task}-seed{seed}", seed, RecordConfig(camera_rate_hz=10.0), rig
+            )
             assert summary.outcome.success, summary.outcome
-            convert_sessions([root / f"{task}-seed{seed}"], root / f"{task}-seed{seed}.zarr", None, ConvertConfig())
+            convert_sessions(
+                [root / f"{task}-seed{seed}"], root / f"{task}-seed{seed}.zarr", None, ConvertConfig()
+            )
             made[task, seed] = DatasetReader.open(root / f"{task}-seed{seed}.zarr")
         return made[task, seed]
 
     return demo
 
 
-READS = (keys.GLOBAL_CLOUD_ZARR, keys.HAND_OBJECT_CLOUD, keys.STATE, keys.TACTILE_POINTS, keys.TACTILE_POINTS_MASK,
-         keys.FORCE_IMAGE)
+READS = (
+    keys.GLOBAL_CLOUD_ZARR,
+    keys.HAND_OBJECT_CLOUD,
+    keys.STATE,
+    keys.TACTILE_POINTS,
+    keys.TACTILE_POINTS_MASK,
+    keys.FORCE_IMAGE,
+)
 
 
 @pytest.mark.parametrize("task,seed", [(t, s) for t, seeds in REPLAY_SEEDS.items() for s in seeds])
@@ -79,7 +89,9 @@ def test_the_demonstrations_own_actions_succeed_in_closed_loop(demos, task: str,
     """Replaying the recorded actions through the closed loop (actions -> executor -> IK -> physics, judged
     as a policy is) repeats the demonstration's success: the action definition and its execution carry it."""
     reader = demos(task, seed)
-    first = seed == REPLAY_SEEDS[task][0]  # the first seed's observations are compared; the others need no camera
+    first = (
+        seed == REPLAY_SEEDS[task][0]
+    )  # the first seed's observations are compared; the others need no camera
     result, replay = replay_demonstration(reader, 0, task, seed, observe=READS if first else (keys.STATE,))
     assert result.success, result
     assert result.chunks == -(-len(replay.frames_seen) // replay.action_steps)
@@ -111,19 +123,32 @@ def _assert_observations_match(reader: DatasetReader, frames: list[dict[str, np.
     # EE position m and rotation vector: up to 6.5 mm and 0.06 measured (pour's tilt turns at ~2 rad/s, and the
     # recording's frames are 4-6 ms after the closed loop's); a wrong frame or camera pose is off by decimetres.
     assert state[:, :3].max() < 0.01 and state[:, 3:6].max() < 0.1
-    assert np.percentile(state[:, 6:], 95) < 0.4  # hand joints rad: fingers blocked by the glass settle apart (0.27 in pour)
-    chamfer = [_chamfer_m(seen[keys.GLOBAL_CLOUD_ZARR][k, :, :3], episode[keys.GLOBAL_CLOUD_ZARR][k, :, :3]) for k in range(count)]
+    assert (
+        np.percentile(state[:, 6:], 95) < 0.4
+    )  # hand joints rad: fingers blocked by the glass settle apart (0.27 in pour)
+    chamfer = [
+        _chamfer_m(seen[keys.GLOBAL_CLOUD_ZARR][k, :, :3], episode[keys.GLOBAL_CLOUD_ZARR][k, :, :3])
+        for k in range(count)
+    ]
     assert np.median(chamfer) < 0.06
-    chamfer = [_chamfer_m(seen[keys.HAND_OBJECT_CLOUD][k], episode[keys.HAND_OBJECT_CLOUD][k]) for k in range(count)]
+    chamfer = [
+        _chamfer_m(seen[keys.HAND_OBJECT_CLOUD][k], episode[keys.HAND_OBJECT_CLOUD][k]) for k in range(count)
+    ]
     assert np.median(chamfer) < 0.035
     # The same frames press the pads, at the same places (mm) and with about the same total force.
     contact, recorded = seen[keys.TACTILE_POINTS_MASK].any(1), episode[keys.TACTILE_POINTS_MASK].any(1)
     assert np.mean(contact == recorded) > 0.9
-    distances = [cKDTree(episode[keys.TACTILE_POINTS][k][episode[keys.TACTILE_POINTS_MASK][k]])
-                 .query(seen[keys.TACTILE_POINTS][k][seen[keys.TACTILE_POINTS_MASK][k]])[0].mean()
-                 for k in np.flatnonzero(contact & recorded)]
+    distances = [
+        cKDTree(episode[keys.TACTILE_POINTS][k][episode[keys.TACTILE_POINTS_MASK][k]])
+        .query(seen[keys.TACTILE_POINTS][k][seen[keys.TACTILE_POINTS_MASK][k]])[0]
+        .mean()
+        for k in np.flatnonzero(contact & recorded)
+    ]
     assert np.mean(distances) < 0.015
-    force, recorded_force = seen[keys.FORCE_IMAGE][..., 2].sum((1, 2)), episode[keys.FORCE_IMAGE][..., 2].sum((1, 2))
+    force, recorded_force = (
+        seen[keys.FORCE_IMAGE][..., 2].sum((1, 2)),
+        episode[keys.FORCE_IMAGE][..., 2].sum((1, 2)),
+    )
     if recorded_force.std() > 0:
         assert np.corrcoef(force, recorded_force)[0, 1] > 0.7
 
@@ -143,10 +168,23 @@ def test_a_policy_that_holds_still_never_grasps(demos, task: str):
     reader = demos(task, seed)
     rig, convert = reader.rig(), dataset_conversion(reader)
     arrays = reader.get_episode(0, (keys.TIMESTAMP, keys.ACTION))
-    still = DemonstrationReplay(arrays[keys.TIMESTAMP], np.repeat(arrays[keys.ACTION][:1], len(arrays[keys.ACTION]), 0),
-                                1.0 / convert.fps)
-    result = _episode(still, make_expert(task), rig, RobotModel.from_rig(rig), convert, (keys.STATE,), SensorConfig(),
-                      seed, None, time_limit=1.0)
+    still = DemonstrationReplay(
+        arrays[keys.TIMESTAMP],
+        np.repeat(arrays[keys.ACTION][:1], len(arrays[keys.ACTION]), 0),
+        1.0 / convert.fps,
+    )
+    result = _episode(
+        still,
+        make_expert(task),
+        rig,
+        RobotModel.from_rig(rig),
+        convert,
+        (keys.STATE,),
+        SensorConfig(),
+        seed,
+        None,
+        time_limit=1.0,
+    )
     assert (result.success, result.reason) == (False, "never_grasped"), result
 
 
@@ -159,14 +197,20 @@ def test_chunks_join_without_a_pause(small_rig):
     with RigScene(rig, SceneConfig()) as scene:
         judge = HoldExpert(duration_s=3.0)
         judge.setup(scene, np.random.default_rng(0))
-        start = np.concatenate([pose6_from_matrix(scene.ee_pose(), rig.ee_reference),
-                                scene.joint_positions()[rig.hand_action_indices]])
+        start = np.concatenate(
+            [
+                pose6_from_matrix(scene.ee_pose(), rig.ee_reference),
+                scene.joint_positions()[rig.hand_action_indices],
+            ]
+        )
         frames_t = np.arange(40) * period
         actions = np.repeat(start[None], 40, axis=0)
         actions[:, :3] += (frames_t[:, None] + period) * speed  # action k: the target at t_k + 1/fps
         replay = DemonstrationReplay(frames_t, actions.astype(np.float32), period)
         sensors = RigSensors(scene, (), SensorConfig(), np.random.default_rng(1), np.random.default_rng(2))
-        controller = PolicyController(replay, judge, sensors, RobotModel.from_rig(rig), convert, (keys.STATE,))
+        controller = PolicyController(
+            replay, judge, sensors, RobotModel.from_rig(rig), convert, (keys.STATE,)
+        )
         ticks = np.arange(300) / rig.robot_rate_hz  # 3 s: chunk ends at 0.8, 1.6 and 2.4 s
         positions = np.array([controller.command(t, scene).base_from_ee[:3, 3] for t in ticks])
     np.testing.assert_allclose(positions - positions[0], ticks[:, None] * speed, atol=1e-5)
@@ -187,7 +231,10 @@ def test_the_privileged_pose_is_the_datasets(demos):
     reader = demos("shake", seed)
     _, replay = replay_demonstration(reader, 0, "shake", seed, observe=(keys.OBJECT_POSE,), time_limit=0.05)
     expected = episode_object_poses(reader)[0]
-    assert replay.frames_seen and all(np.array_equal(f[keys.OBJECT_POSE], expected) for f in replay.frames_seen)
+    assert replay.frames_seen and all(
+        np.array_equal(f[keys.OBJECT_POSE], expected) for f in replay.frames_seen
+    )
     with pytest.raises(ConfigError, match="object_pose"):
-        replay_demonstration(demos("pour", REPLAY_SEEDS["pour"][0]), 0, "pour", 0, observe=(keys.OBJECT_POSE,),
-                             time_limit=0.05)
+        replay_demonstration(
+            demos("pour", REPLAY_SEEDS["pour"][0]), 0, "pour", 0, observe=(keys.OBJECT_POSE,), time_limit=0.05
+        )

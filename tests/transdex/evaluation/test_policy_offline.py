@@ -45,7 +45,11 @@ def test_report_fields_files_and_determinism(overfit: Path, hold_dataset: Path, 
     report = evaluate_policy_offline(overfit / "policy.pt", hold_dataset, "train", out_dir=tmp_path)
     pred_T = policy_config("transdex", "tiny").pred_T
     assert report.policy == "transdex" and report.split == "train" and report.episodes == [0, 1]
-    assert report.steps_trained == 100 and report.pred_T == pred_T and report.num_samples == report.overall.count > 0
+    assert (
+        report.steps_trained == 100
+        and report.pred_T == pred_T
+        and report.num_samples == report.overall.count > 0
+    )
     assert set(report.per_task) == {"pour"} and report.per_task["pour"].count == report.num_samples
     for summary in (report.overall, report.per_task["pour"]):
         for metric in METRICS:
@@ -53,18 +57,24 @@ def test_report_fields_files_and_determinism(overfit: Path, hold_dataset: Path, 
             per_step = getattr(summary, f"{metric}_per_step")
             assert len(per_step) == pred_T and np.isfinite(per_step).all()
     document = json.loads(report.json_path.read_text())
-    assert document == report.to_dict() and document["overall"]["arm_position_mm"] == report.overall.arm_position_mm
+    assert (
+        document == report.to_dict()
+        and document["overall"]["arm_position_mm"] == report.overall.arm_position_mm
+    )
     assert "| step |" in report.report_path.read_text() and report.plot_path.read_bytes()[:4] == b"\x89PNG"
     again = evaluate_policy_offline(overfit / "policy.pt", hold_dataset, "all", out_dir=tmp_path / "again")
-    assert again.overall == report.overall  # the same windows (val_ratio 0: all are training episodes), same seed
+    assert (
+        again.overall == report.overall
+    )  # the same windows (val_ratio 0: all are training episodes), same seed
     with pytest.raises(ConfigError, match="'val' has no episodes"):
         evaluate_policy_offline(overfit / "policy.pt", hold_dataset, "val", out_dir=tmp_path)
     with pytest.raises(ConfigError, match="split"):
         evaluate_policy_offline(overfit / "policy.pt", hold_dataset, "test", out_dir=tmp_path)
 
 
-def test_overfit_policy_beats_an_untrained_one_on_its_training_episodes(overfit: Path, hold_dataset: Path,
-                                                                         tmp_path: Path):
+def test_overfit_policy_beats_an_untrained_one_on_its_training_episodes(
+    overfit: Path, hold_dataset: Path, tmp_path: Path
+):
     config = policy_config("transdex", "tiny")
     untrained = build_policy("transdex", config, torch.Generator().manual_seed(0))
     untrained.set_normalizer(DatasetReader.open(hold_dataset).stats)

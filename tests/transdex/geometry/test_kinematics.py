@@ -31,7 +31,9 @@ def model() -> RobotModel:
 
 def random_q(model: RobotModel, frames: int, seed: int) -> np.ndarray:
     rig = model.rig
-    return np.random.default_rng(seed).uniform(rig.joint_lower, rig.joint_upper, (frames, len(rig.joint_names)))
+    return np.random.default_rng(seed).uniform(
+        rig.joint_lower, rig.joint_upper, (frames, len(rig.joint_names))
+    )
 
 
 def test_link_poses_match_pybullet(model: RobotModel, tmp_path: Path) -> None:
@@ -39,7 +41,10 @@ def test_link_poses_match_pybullet(model: RobotModel, tmp_path: Path) -> None:
     client = pybullet.connect(pybullet.DIRECT)
     try:
         body = pybullet.loadURDF(str(path), useFixedBase=True, physicsClientId=client)
-        infos = [pybullet.getJointInfo(body, i, physicsClientId=client) for i in range(pybullet.getNumJoints(body, physicsClientId=client))]
+        infos = [
+            pybullet.getJointInfo(body, i, physicsClientId=client)
+            for i in range(pybullet.getNumJoints(body, physicsClientId=client))
+        ]
         joint_index = {info[1].decode(): info[0] for info in infos}
         link_index = {info[12].decode(): info[0] for info in infos}
         assert set(link_index) == set(model.link_names[1:])
@@ -50,10 +55,14 @@ def test_link_poses_match_pybullet(model: RobotModel, tmp_path: Path) -> None:
             for column, name in enumerate(model.rig.joint_names):
                 pybullet.resetJointState(body, joint_index[name], q[frame, column], physicsClientId=client)
             for name, index in link_index.items():
-                state = pybullet.getLinkState(body, index, computeForwardKinematics=True, physicsClientId=client)
+                state = pybullet.getLinkState(
+                    body, index, computeForwardKinematics=True, physicsClientId=client
+                )
                 ours = poses[frame, model.link_names.index(name)]
                 position_error = max(position_error, float(np.abs(np.array(state[4]) - ours[:3, 3]).max()))
-                rotation_error = max(rotation_error, float(rotation_angle_between(matrix_from_quat(state[5]), ours[:3, :3])))
+                rotation_error = max(
+                    rotation_error, float(rotation_angle_between(matrix_from_quat(state[5]), ours[:3, :3]))
+                )
     finally:
         pybullet.disconnect(client)
     assert position_error < 1e-6
@@ -64,7 +73,7 @@ def test_link_pose_and_batch_agree(model: RobotModel) -> None:
     q = random_q(model, 4, seed=1)
     all_poses = model.link_poses(q)
     for frame in range(4):
-        np.testing.assert_array_equal(model.link_poses(q[frame:frame + 1])[0], all_poses[frame])
+        np.testing.assert_array_equal(model.link_poses(q[frame : frame + 1])[0], all_poses[frame])
     np.testing.assert_array_equal(model.link_pose(q, "palm"), all_poses[:, model.link_names.index("palm")])
 
 
@@ -72,14 +81,20 @@ def test_mount_joins_palm_to_flange(model: RobotModel) -> None:
     q = random_q(model, 3, seed=2)
     tip = model.link_pose(q, "lbr_iiwa_link_7")
     palm = model.link_pose(q, "palm")
-    np.testing.assert_allclose(np.linalg.inv(tip) @ palm, np.broadcast_to(model.rig.hand.arm_tip_from_hand.matrix(), (3, 4, 4)), atol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.inv(tip) @ palm,
+        np.broadcast_to(model.rig.hand.arm_tip_from_hand.matrix(), (3, 4, 4)),
+        atol=1e-12,
+    )
 
 
 def test_ee_pose6_round_trip(model: RobotModel) -> None:
     q = random_q(model, 20, seed=3)
     pose6 = model.ee_pose6(q)
     assert pose6.shape == (20, 6)
-    np.testing.assert_allclose(matrix_from_pose6(pose6, model.rig.ee_reference), model.link_pose(q, "palm"), atol=1e-12)
+    np.testing.assert_allclose(
+        matrix_from_pose6(pose6, model.rig.ee_reference), model.link_pose(q, "palm"), atol=1e-12
+    )
 
 
 def test_pose6_is_zero_rotation_at_the_reference() -> None:
@@ -97,7 +112,9 @@ def test_rotation_conversions_round_trip() -> None:
     matrix = matrix_from_quat(quat)
     np.testing.assert_allclose(np.abs(np.sum(quat_from_matrix(matrix) * quat, axis=-1)), 1.0, atol=1e-12)
     np.testing.assert_allclose(matrix_from_rotvec(rotvec_from_matrix(matrix)), matrix, atol=1e-12)
-    np.testing.assert_allclose(matrix_from_quat(quat_multiply(quat[:100], quat[100:])), matrix[:100] @ matrix[100:], atol=1e-12)
+    np.testing.assert_allclose(
+        matrix_from_quat(quat_multiply(quat[:100], quat[100:])), matrix[:100] @ matrix[100:], atol=1e-12
+    )
     np.testing.assert_allclose(matrix_from_rotvec(np.zeros(3)), np.eye(3))
 
 

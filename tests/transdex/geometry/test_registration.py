@@ -37,7 +37,12 @@ def test_icp_recovers_a_small_rigid_motion(seed: int, point_to_plane: bool):
     target_from_source = _small_motion(rng)
     source = transform_points(np.linalg.inv(target_from_source), target)
     result = register_icp(
-        source, target, max_correspondence_m=0.05, max_iterations=100, voxel_m=None, point_to_plane=point_to_plane
+        source,
+        target,
+        max_correspondence_m=0.05,
+        max_iterations=100,
+        voxel_m=None,
+        point_to_plane=point_to_plane,
     )
     assert result.converged and result.fitness > 0.95
     error = np.linalg.inv(target_from_source) @ result.target_from_source
@@ -60,7 +65,9 @@ def test_icp_degenerate_input_returns_init_unconverged():
     init[0, 3] = 0.1
     few = np.random.default_rng(3).random((5, 3))
     for source, target in [(few, few), (np.zeros((0, 3)), few), (np.full((100, 3), np.nan), few)]:
-        result = register_icp(source, target, init=init, max_correspondence_m=0.05, max_iterations=10, voxel_m=None)
+        result = register_icp(
+            source, target, init=init, max_correspondence_m=0.05, max_iterations=10, voxel_m=None
+        )
         assert not result.converged and result.fitness == 0.0
         np.testing.assert_array_equal(result.target_from_source, init)
 

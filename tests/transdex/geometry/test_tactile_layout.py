@@ -56,8 +56,12 @@ def test_index_tip_at_zero_pose(model: RobotModel) -> None:
     # module face 9.5 + 1.5 mm out of the palmar side; rows run from the fingertip towards the palm.
     np.testing.assert_allclose(in_palm.mean(axis=0), [0.011, 0.0345, 0.180], atol=1e-12)
     np.testing.assert_allclose(in_palm[0] - in_palm[6], [0.0, 0.0, 0.0025], atol=1e-12)  # row 0 is distal
-    np.testing.assert_allclose(in_palm[1] - in_palm[0], [0.0, 0.0025, 0.0], atol=1e-12)  # columns towards the thumb
-    np.testing.assert_allclose(palm[0, :3, :3].T @ normals[0, pad_slice(model, "index_tip")][0], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(
+        in_palm[1] - in_palm[0], [0.0, 0.0025, 0.0], atol=1e-12
+    )  # columns towards the thumb
+    np.testing.assert_allclose(
+        palm[0, :3, :3].T @ normals[0, pad_slice(model, "index_tip")][0], [1.0, 0.0, 0.0], atol=1e-12
+    )
 
 
 def test_pads_lie_on_their_links_gripping_surface(model: RobotModel) -> None:
@@ -68,7 +72,9 @@ def test_pads_lie_on_their_links_gripping_surface(model: RobotModel) -> None:
     for pad in model.rig.tactile.pads:
         (box,) = [g for g in geometries[pad.link] if g.kind == "box"]
         link = model.link_pose(q, pad.link)
-        in_box = transform_points(invert_pose(link @ box.link_from_geometry), positions[:, pad_slice(model, pad.name)])[0]
+        in_box = transform_points(
+            invert_pose(link @ box.link_from_geometry), positions[:, pad_slice(model, pad.name)]
+        )[0]
         half = np.array(box.size) / 2.0
         np.testing.assert_allclose(in_box[:, 0], half[0], atol=1e-9)
         assert np.all(np.abs(in_box[:, 1:]) <= half[1:] - pad.pitch_m / 2.0 + 1e-9)
@@ -82,7 +88,9 @@ def test_thumb_pinches_index_and_middle(model: RobotModel) -> None:
         "middle": [1.36, -0.133, -0.153, -0.2, -0.309, 1.315, -0.1],
     }
     for finger, angles in pinches.items():
-        joints = [n for n in names if n.startswith("thumb_")] + [n for n in names if n.startswith(f"{finger}_")]
+        joints = [n for n in names if n.startswith("thumb_")] + [
+            n for n in names if n.startswith(f"{finger}_")
+        ]
         q = np.zeros((1, 23))
         q[0, [names.index(n) for n in joints]] = angles
         assert np.all(q[0] >= model.rig.joint_lower) and np.all(q[0] <= model.rig.joint_upper)

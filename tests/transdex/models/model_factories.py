@@ -10,13 +10,16 @@ NUM_POINTS = 64  # clouds of the tests: enough for the tiny encoder's 8 groups o
 
 def make_batch(batch: int, obs_T: int, horizon: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
     """Every key of the observation/action contract, with small clouds (64 points)."""
+
     def normal(*shape: int) -> torch.Tensor:
         return torch.randn(*shape, generator=generator)
 
     B, T = batch, obs_T
     mask = torch.rand(B, T, 50, generator=generator) < 0.3
     return {
-        "point_cloud": torch.cat([normal(B, T, NUM_POINTS, 3) * 0.3, torch.rand(B, T, NUM_POINTS, 3, generator=generator)], -1),
+        "point_cloud": torch.cat(
+            [normal(B, T, NUM_POINTS, 3) * 0.3, torch.rand(B, T, NUM_POINTS, 3, generator=generator)], -1
+        ),
         "hand_object_cloud": normal(B, T, NUM_POINTS, 3) * 0.1,
         "tactile_points": normal(B, T, 50, 3) * 0.1 * mask[..., None],
         "tactile_points_mask": mask,
@@ -40,6 +43,10 @@ def stats_of(batch: dict[str, torch.Tensor]) -> dict[str, dict[str, np.ndarray]]
         if value.dtype == torch.bool:
             continue
         flat = value.reshape(-1, value.shape[-1]).double()
-        out[key] = {"min": flat.amin(0).numpy(), "max": flat.amax(0).numpy(), "mean": flat.mean(0).numpy(),
-                    "std": flat.std(0, unbiased=False).numpy()}
+        out[key] = {
+            "min": flat.amin(0).numpy(),
+            "max": flat.amax(0).numpy(),
+            "mean": flat.mean(0).numpy(),
+            "std": flat.std(0, unbiased=False).numpy(),
+        }
     return out

@@ -19,14 +19,23 @@ def trained_model(name: str = "transdex"):
 def episode_frames(model, num_frames: int, seed: int = 1) -> list[dict[str, np.ndarray]]:
     """One episode of frames (no time axis) as a robot loop would hand them over."""
     window = make_batch(1, num_frames, model.config.horizon, torch.Generator().manual_seed(seed))
-    return [{key: value[0, t].numpy() for key, value in window.items() if key not in ("action", "arm_action", "hand_action")}
-            for t in range(num_frames)]
+    return [
+        {
+            key: value[0, t].numpy()
+            for key, value in window.items()
+            if key not in ("action", "arm_action", "hand_action")
+        }
+        for t in range(num_frames)
+    ]
 
 
 @pytest.mark.parametrize("name", ["transdex", "transdex_no_diff_pred", "dp3"])
 def test_cached_and_uncached_steps_give_the_same_actions(name):
     model = trained_model(name)
-    cached, uncached = Policy(model, seed=3, action_steps=1), Policy(model, seed=3, action_steps=1, cache=False)
+    cached, uncached = (
+        Policy(model, seed=3, action_steps=1),
+        Policy(model, seed=3, action_steps=1, cache=False),
+    )
     for frame in episode_frames(model, 5):
         a, b = cached.step(frame), uncached.step(frame)
         np.testing.assert_allclose(a.action, b.action, rtol=1e-5, atol=1e-5)
@@ -36,8 +45,12 @@ def test_first_chunk_sees_the_first_frame_repeated():
     model = trained_model()
     frame = episode_frames(model, 1)[0]
     chunk = Policy(model, seed=4).step(frame)
-    window = {key: torch.from_numpy(np.asarray(v, dtype=np.float32) if v.dtype != np.bool_ else v)[None, None]
-              .expand(1, model.config.obs_T, *v.shape) for key, v in frame.items()}
+    window = {
+        key: torch.from_numpy(np.asarray(v, dtype=np.float32) if v.dtype != np.bool_ else v)[
+            None, None
+        ].expand(1, model.config.obs_T, *v.shape)
+        for key, v in frame.items()
+    }
     with torch.inference_mode():
         expected = model.predict_action(window, torch.Generator().manual_seed(4)).action[0].numpy()
     np.testing.assert_allclose(chunk.action, expected, rtol=1e-5, atol=1e-5)

@@ -78,7 +78,9 @@ def test_frozen_encoder_gets_no_gradient():
 def test_no_pretrain_trains_the_encoder():
     policy, batch = tiny_policy("transdex_no_pretrain")
     policy.compute_loss(batch).loss.backward()
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.hand_object_encoder.encoder.parameters())
+    assert any(
+        p.grad is not None and p.grad.abs().sum() > 0 for p in policy.hand_object_encoder.encoder.parameters()
+    )
 
 
 def test_no_tactile_ignores_touch():
@@ -124,6 +126,8 @@ def test_the_no_tactile_ablation_reads_the_vision_only_crop():
     assert keys.HAND_OBJECT_CLOUD in observation_keys(policy_config("transdex", "tiny"))
     policy, batch = tiny_policy("transdex_no_tactile")
     base = policy.encode_frames({k: batch[k] for k in reads}).tokens
-    other = torch.randn(batch[keys.HAND_OBJECT_CLOUD_VISION].shape, generator=torch.Generator().manual_seed(5))
+    other = torch.randn(
+        batch[keys.HAND_OBJECT_CLOUD_VISION].shape, generator=torch.Generator().manual_seed(5)
+    )
     moved = dict(batch, **{keys.HAND_OBJECT_CLOUD_VISION: other})  # another shape (the encoder is scale-free)
     assert not torch.allclose(policy.encode_frames({k: moved[k] for k in reads}).tokens, base)

@@ -18,8 +18,16 @@ from transdex.models.reconstruction import (
     random_visible,
 )
 
-TINY = ReconstructionConfig(num_points=128, num_groups=8, group_size=16, embed_dim=32, depth=2, num_heads=2,
-                            pre_encoder_width=32, moco_queue=8)
+TINY = ReconstructionConfig(
+    num_points=128,
+    num_groups=8,
+    group_size=16,
+    embed_dim=32,
+    depth=2,
+    num_heads=2,
+    pre_encoder_width=32,
+    moco_queue=8,
+)
 
 
 def _inputs(batch: int = 2, queries: int = 50):
@@ -55,7 +63,9 @@ def test_forward_shapes_loss_terms_and_seeded_masks():
     b = network(points, queries, labels, generator=torch.Generator().manual_seed(3))
     assert a.logits.shape == (2, 50) and a.cls.shape == (2, 32)
     assert torch.equal(a.loss, b.loss)
-    assert float(a.loss.detach()) == pytest.approx(float(a.recon_loss + TINY.contrastive_weight * a.contrastive_loss), rel=1e-6)
+    assert float(a.loss.detach()) == pytest.approx(
+        float(a.recon_loss + TINY.contrastive_weight * a.contrastive_loss), rel=1e-6
+    )
     a.loss.backward()
     assert all(p.grad is not None for p in network.parameters() if p.requires_grad)
 
@@ -75,7 +85,9 @@ def test_nt_xent_prefers_matching_views():
 
 
 def test_moco_fills_its_queue_and_updates_the_key_encoder():
-    network = ReconstructionNetwork(dataclasses.replace(TINY, contrastive="moco"), torch.Generator().manual_seed(1))
+    network = ReconstructionNetwork(
+        dataclasses.replace(TINY, contrastive="moco"), torch.Generator().manual_seed(1)
+    )
     points, queries = _inputs(batch=3)
     labels = torch.zeros(3, 50, dtype=torch.long)
     before = network.key_encoder.cls_token.clone()
@@ -96,9 +108,12 @@ def test_encoder_exports_and_loads_alone(tmp_path):
     a, b = network.encoder.encode(points * 0.1 + 3.0), loaded.encode(points * 0.1 + 3.0)
     assert torch.equal(a.cls, b.cls) and a.tokens.shape == (2, 8, 32) and a.centers.shape == (2, 8, 3)
     # encode normalises to the unit sphere first: a moved and scaled cloud encodes the same.
-    torch.testing.assert_close(loaded.encode(points).cls, loaded.encode(points * 0.05 - 1).cls, atol=2e-5, rtol=1e-4)
+    torch.testing.assert_close(
+        loaded.encode(points).cls, loaded.encode(points * 0.05 - 1).cls, atol=2e-5, rtol=1e-4
+    )
     with pytest.raises(FormatError, match="kind"):
         from transdex.checkpoint import load_checkpoint
+
         load_checkpoint(path, kind="pretrain_run")
 
 
@@ -109,9 +124,13 @@ def test_fourier_features_of_the_queries():
     angles = torch.pi * torch.tensor([0.25, -0.5, 1.0, 0.5, -1.0, 2.0])
     torch.testing.assert_close(features, torch.cat([points[0], angles.sin(), angles.cos()])[None])
     # The decoder takes them: a network with octaves trains like the plain one.
-    network = ReconstructionNetwork(dataclasses.replace(TINY, query_frequencies=4), generator=torch.Generator().manual_seed(1))
+    network = ReconstructionNetwork(
+        dataclasses.replace(TINY, query_frequencies=4), generator=torch.Generator().manual_seed(1)
+    )
     points, queries = _inputs()
-    out = network(points, queries, torch.ones(2, 50, dtype=torch.long), generator=torch.Generator().manual_seed(3))
+    out = network(
+        points, queries, torch.ones(2, 50, dtype=torch.long), generator=torch.Generator().manual_seed(3)
+    )
     assert out.logits.shape == (2, 50)
     out.loss.backward()
     assert network.decoder.query_embed.net[0].weight.grad.shape == (128, 3 + 6 * 4)
@@ -133,5 +152,7 @@ def test_gpu_forward_matches_cpu():
     network = ReconstructionNetwork(TINY, generator=torch.Generator().manual_seed(1)).eval()
     points, queries = _inputs()
     cpu_out = network(points, queries, mask_ratio=0.5, generator=torch.Generator().manual_seed(3))
-    gpu_out = network.cuda()(points.cuda(), queries.cuda(), mask_ratio=0.5, generator=torch.Generator().manual_seed(3))
+    gpu_out = network.cuda()(
+        points.cuda(), queries.cuda(), mask_ratio=0.5, generator=torch.Generator().manual_seed(3)
+    )
     torch.testing.assert_close(gpu_out.logits.cpu(), cpu_out.logits, atol=1e-3, rtol=1e-3)

@@ -50,7 +50,10 @@ def test_ddim_step_is_the_closed_form_update():
     config = SchedulerConfig(prediction_type="epsilon", clip_sample=False)
     scheduler = NoiseScheduler(config)
     g = torch.Generator().manual_seed(2)
-    xk, eps = torch.randn(3, 8, 4, generator=g, dtype=torch.float64), torch.randn(3, 8, 4, generator=g, dtype=torch.float64)
+    xk, eps = (
+        torch.randn(3, 8, 4, generator=g, dtype=torch.float64),
+        torch.randn(3, 8, 4, generator=g, dtype=torch.float64),
+    )
     k, prev = 50, 40  # 100 train / 10 inference steps: stride 10
     a, a_prev = scheduler.alphas_cumprod[k].double(), scheduler.alphas_cumprod[prev].double()
     x0 = (xk - (1 - a).sqrt() * eps) / a.sqrt()
@@ -72,7 +75,9 @@ def test_ddim_with_an_oracle_lands_on_x0():
 def test_clip_sample_bounds_the_predicted_x0():
     scheduler = NoiseScheduler(SchedulerConfig(prediction_type="sample", clip_sample=True))
     x = torch.zeros(1, 8, 2)
-    out = scheduler.ddim_step(torch.full((1, 8, 2), 5.0), 0, x)  # last step: alpha_bar_prev = 1, x_prev = x0_hat
+    out = scheduler.ddim_step(
+        torch.full((1, 8, 2), 5.0), 0, x
+    )  # last step: alpha_bar_prev = 1, x_prev = x0_hat
     assert out.max().item() == pytest.approx(1.0)
 
 

@@ -22,7 +22,11 @@ def test_output_shape_is_the_input_shape():
 def test_condition_and_step_change_the_output():
     net = ConditionalUNet1D(CONFIG)
     g = torch.Generator().manual_seed(1)
-    x, c1, c2 = torch.randn(1, 8, 16, generator=g), torch.randn(1, 12, generator=g), torch.randn(1, 12, generator=g)
+    x, c1, c2 = (
+        torch.randn(1, 8, 16, generator=g),
+        torch.randn(1, 12, generator=g),
+        torch.randn(1, 12, generator=g),
+    )
     k = torch.tensor([3])
     base = net(x, k, net.condition(c1))
     assert not torch.allclose(base, net(x, k, net.condition(c2)))
@@ -53,7 +57,9 @@ def test_rejects_groups_that_do_not_divide():
 def test_temporal_conv_is_a_same_length_conv1d(T: int):
     conv = TemporalConv(6, 5, kernel_size=5)
     x = torch.randn(3, 6, T, generator=torch.Generator().manual_seed(3))
-    expected = F.conv1d(x, conv.weight.permute(0, 2, 1), conv.bias, padding=2)  # weight stored (C_out, K, C_in)
+    expected = F.conv1d(
+        x, conv.weight.permute(0, 2, 1), conv.bias, padding=2
+    )  # weight stored (C_out, K, C_in)
     torch.testing.assert_close(conv(x), expected, atol=1e-5, rtol=1e-5)
 
 

@@ -72,7 +72,9 @@ def test_linear_interpolation_of_a_line_is_exact():
 def test_linear_never_extrapolates_and_marks_far_neighbours():
     stream_t = np.array([0.0, 0.1, 0.2, 0.5, 0.6])
     values = stream_t[:, None] * 10
-    aligned = interpolate_linear(stream_t, values, np.array([-0.05, 0.0, 0.15, 0.3, 0.6, 0.65]), 0.15, stream="robot")
+    aligned = interpolate_linear(
+        stream_t, values, np.array([-0.05, 0.0, 0.15, 0.3, 0.6, 0.65]), 0.15, stream="robot"
+    )
     assert aligned.valid.tolist() == [False, True, True, False, True, False]
     np.testing.assert_allclose(aligned.values[aligned.valid, 0], [0.0, 1.5, 6.0])
     assert np.isnan(aligned.values[~aligned.valid]).all()

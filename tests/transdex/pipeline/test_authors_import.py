@@ -46,7 +46,9 @@ def test_the_dataset_opens_with_one_episode_of_three_frames(converted: Path):
     assert (info.source_session, info.task, info.success) == ("fixtures/authors_ep000", "pour", True)
     assert info.extra["source"] == "authors-layout" and info.extra["source_start_s"] == pytest.approx(1.7e9)
     assert zarr.open_group(converted, mode="r")["data/point_cloud"].shape == (3, 1024, 6)
-    np.testing.assert_allclose(reader.get_episode(0, keys=[keys.TIMESTAMP])[keys.TIMESTAMP], [0.0, 0.1, 0.2], atol=1e-6)
+    np.testing.assert_allclose(
+        reader.get_episode(0, keys=[keys.TIMESTAMP])[keys.TIMESTAMP], [0.0, 0.1, 0.2], atol=1e-6
+    )
 
 
 def test_red_points_become_the_tactile_points(converted: Path):
@@ -59,7 +61,9 @@ def test_red_points_become_the_tactile_points(converted: Path):
         np.testing.assert_allclose(data[keys.TACTILE_POINTS][t, :5], np.asarray(raw.points)[red], atol=1e-6)
         assert not data[keys.TACTILE_POINTS][t, 5:].any()
         cloud = data[keys.GLOBAL_CLOUD_ZARR][t]
-        assert not np.any(np.all(cloud[:, 3:] == [1.0, 0.0, 0.0], axis=1)), "no red point left in the global cloud"
+        assert not np.any(np.all(cloud[:, 3:] == [1.0, 0.0, 0.0], axis=1)), (
+            "no red point left in the global cloud"
+        )
         assert len(np.unique(cloud[:, :3], axis=0)) == 40, "every non-red point, repeated up to 1024 by FPS"
 
 
@@ -78,7 +82,9 @@ def test_state_and_actions_follow_the_documented_reading(converted: Path):
     # The fixture's orientation is the rig's ee_reference: zero rotation vector in our 6-D pose.
     np.testing.assert_allclose(data[keys.STATE][:, 3:6], 0.0, atol=1e-5)
     np.testing.assert_allclose(data[keys.HAND_ACTION], joints[[1, 2, 2], 7:], atol=1e-6)
-    np.testing.assert_array_equal(data[keys.ACTION], np.concatenate([data[keys.ARM_ACTION], data[keys.HAND_ACTION]], 1))
+    np.testing.assert_array_equal(
+        data[keys.ACTION], np.concatenate([data[keys.ARM_ACTION], data[keys.HAND_ACTION]], 1)
+    )
     assert not data[keys.GLOVE_VALID].any() and not data[keys.MOCAP_VALID].any()
 
 
@@ -105,7 +111,9 @@ def test_red_points_on_taxels_take_their_forces():
     pressed = [2 * 6 + 1, 100, 3]  # taxel indices; 13 lies under the fixture's thumb-tip press
     points = tuple(taxels[t, pressed].astype(np.float32) for t in range(3))
     arrays = episode_arrays(dataclasses.replace(episode, tactile_points=points), rig, ConvertConfig())
-    assert {key: arrays[key].shape[1:] for key in arrays} == {k: s for k, (s, _) in shape_meta(rig, ConvertConfig()).items()}
+    assert {key: arrays[key].shape[1:] for key in arrays} == {
+        k: s for k, (s, _) in shape_meta(rig, ConvertConfig()).items()
+    }
     forces = arrays[keys.TACTILE_POINT_FORCES]
     np.testing.assert_allclose(forces[:, 0], arrays[keys.TACTILE_FORCES][:, 13], atol=1e-6)
     assert forces[0, 0, 2] > forces[0, 1, 2], "strongest normal force first"
@@ -115,17 +123,28 @@ def test_red_points_on_taxels_take_their_forces():
 def test_explicit_sources_and_a_bad_source(tmp_path: Path):
     summary = convert_sessions([FIXTURE], tmp_path / "a.zarr", None, ConvertConfig(), source="session")
     assert summary.sessions[0].status == "failed"
-    assert summary.sessions[0].error == "authors_ep000: no session.json, expected a session folder with a manifest"
-    summary = convert_sessions([tmp_path], tmp_path / "b.zarr", None, ConvertConfig(), source="authors-layout")
-    assert summary.sessions[0].error.startswith(f"{tmp_path.name}: no meta.npz, expected an authors' episode folder")
-    with pytest.raises(ConfigError, match="config: source: 'lerobot', expected one of auto, session, authors-layout"):
+    assert (
+        summary.sessions[0].error
+        == "authors_ep000: no session.json, expected a session folder with a manifest"
+    )
+    summary = convert_sessions(
+        [tmp_path], tmp_path / "b.zarr", None, ConvertConfig(), source="authors-layout"
+    )
+    assert summary.sessions[0].error.startswith(
+        f"{tmp_path.name}: no meta.npz, expected an authors' episode folder"
+    )
+    with pytest.raises(
+        ConfigError, match="config: source: 'lerobot', expected one of auto, session, authors-layout"
+    ):
         convert_sessions([FIXTURE], tmp_path / "c.zarr", None, ConvertConfig(), source="lerobot")
 
 
 def test_a_rig_with_another_joint_vector_is_refused():
     rig = load_default_rig()
     odd = dataclasses.replace(rig, joint_names=rig.joint_names[7:] + rig.joint_names[:7])  # hand first
-    with pytest.raises(FormatError, match=r"^default.yaml: joints: 23 joints, hand_action_joints at q\[0, 1, "):
+    with pytest.raises(
+        FormatError, match=r"^default.yaml: joints: 23 joints, hand_action_joints at q\[0, 1, "
+    ):
         episode_arrays(read_authors_episode(FIXTURE), odd, ConvertConfig())
 
 
@@ -135,7 +154,13 @@ def test_cli_converts_the_fixture(tmp_path: Path):
     result = runner.invoke(app, ["convert", str(FIXTURE), "--zarr", str(out), "--json", "--task", "shake"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    assert (summary["converted"], summary["frames"], summary["sessions"][0]["source"]) == (1, 3, "authors-layout")
+    assert (summary["converted"], summary["frames"], summary["sessions"][0]["source"]) == (
+        1,
+        3,
+        "authors-layout",
+    )
     assert DatasetReader.open(out).episodes[0].task == "shake"
-    again = runner.invoke(app, ["convert", str(FIXTURE), "--zarr", str(out), "--from", "authors-layout", "--append", "--json"])
+    again = runner.invoke(
+        app, ["convert", str(FIXTURE), "--zarr", str(out), "--from", "authors-layout", "--append", "--json"]
+    )
     assert again.exit_code == 0 and json.loads(again.stdout)["skipped"] == 1

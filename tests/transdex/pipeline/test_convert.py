@@ -26,7 +26,11 @@ RERUN = Path(sys.executable).with_name("rerun")
 
 
 def _digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +57,9 @@ def test_frames_hold_the_papers_observations(converted: tuple[Path, Path]):
     reader = DatasetReader.open(converted[0])
     data = reader.get_episode(0)
     cloud = data[keys.GLOBAL_CLOUD_ZARR]
-    assert np.all(cloud[..., 2] >= ConvertConfig().workspace_lo[2] - 1e-6), "the workspace crop removes the table top"
+    assert np.all(cloud[..., 2] >= ConvertConfig().workspace_lo[2] - 1e-6), (
+        "the workspace crop removes the table top"
+    )
     assert np.all((cloud[..., 3:] >= 0) & (cloud[..., 3:] <= 1))
     assert data[keys.HAND_OBJECT_CLOUD].shape[1:] == (1024, 3)
     assert data[keys.FORCE_IMAGE].shape[1:] == (22, 30, 3)
@@ -67,13 +73,19 @@ def test_frames_hold_the_papers_observations(converted: tuple[Path, Path]):
 def test_mcap_passes_rerun_check(converted: tuple[Path, Path]):
     mcap = converted[1] / "hold-seed0.mcap"
     summary = summarize_mcap(mcap)
-    assert {"/global_cloud", "/hand_object_cloud", "/tactile_points", "/tf", "/camera/wrist/depth"} <= set(summary.channels)
+    assert {"/global_cloud", "/hand_object_cloud", "/tactile_points", "/tf", "/camera/wrist/depth"} <= set(
+        summary.channels
+    )
     assert {"rig", "manifest"} <= set(summary.metadata)
-    check = subprocess.run([str(RERUN), "mcap", "check", str(mcap)], capture_output=True, text=True, timeout=120)
+    check = subprocess.run(
+        [str(RERUN), "mcap", "check", str(mcap)], capture_output=True, text=True, timeout=120
+    )
     assert check.returncode == 0, check.stdout + check.stderr
 
 
-def test_same_inputs_same_bytes_whatever_the_workers(tmp_path: Path, hold_session: Path, converted: tuple[Path, Path]):
+def test_same_inputs_same_bytes_whatever_the_workers(
+    tmp_path: Path, hold_session: Path, converted: tuple[Path, Path]
+):
     convert_sessions([hold_session], tmp_path / "data.zarr", tmp_path / "mcap", ConvertConfig(), workers=2)
     assert _digest(tmp_path / "data.zarr") == _digest(converted[0])
     assert _digest(tmp_path / "mcap") == _digest(converted[1])
@@ -84,7 +96,10 @@ def test_append_converts_only_what_is_missing(tmp_path: Path, small_rig: Path, h
     convert_sessions([hold_session], dataset, None, ConvertConfig())
     second = record_hold_session(tmp_path / "hold-seed1", small_rig, seed=1)
     summary = convert_sessions([hold_session, second], dataset, None, ConvertConfig(), append=True)
-    assert {s.session: s.status for s in summary.sessions} == {"hold-seed0": "skipped", "hold-seed1": "converted"}
+    assert {s.session: s.status for s in summary.sessions} == {
+        "hold-seed0": "skipped",
+        "hold-seed1": "converted",
+    }
     reader = DatasetReader.open(dataset)
     assert [e.source_session for e in reader.episodes] == ["hold-seed0", "hold-seed1"]
 

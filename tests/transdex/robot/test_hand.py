@@ -16,14 +16,19 @@ from transdex.robot.urdf import parse_urdf
 def generated(tmp_path: Path) -> Path:
     rig = load_default_rig()
     path = tmp_path / "hand.urdf"
-    path.write_text(hand_urdf(rig.hand.generator, {n: (lo, hi) for n, lo, hi in rig.joints}), encoding="utf-8")
+    path.write_text(
+        hand_urdf(rig.hand.generator, {n: (lo, hi) for n, lo, hi in rig.joints}), encoding="utf-8"
+    )
     return path
 
 
 def test_same_dimensions_give_identical_bytes() -> None:
     rig = load_default_rig()
     limits = {n: (lo, hi) for n, lo, hi in rig.joints}
-    assert hand_urdf(rig.hand.generator, limits).encode() == hand_urdf(load_default_rig().hand.generator, dict(limits)).encode()
+    assert (
+        hand_urdf(rig.hand.generator, limits).encode()
+        == hand_urdf(load_default_rig().hand.generator, dict(limits)).encode()
+    )
 
 
 def test_hand_joints_are_the_rigs_hand_joints(tmp_path: Path) -> None:
@@ -55,8 +60,14 @@ def test_pybullet_loads_it_and_it_holds_position(tmp_path: Path) -> None:
         target = 0.3 * rig.joint_lower[7:] + 0.7 * rig.joint_upper[7:]  # a closed-ish, asymmetric pose
         for index, angle in zip(revolute, target):
             pybullet.resetJointState(body, index, angle, physicsClientId=client)
-        pybullet.setJointMotorControlArray(body, revolute, pybullet.POSITION_CONTROL, targetPositions=target.tolist(),
-                                           forces=[2.0] * len(revolute), physicsClientId=client)
+        pybullet.setJointMotorControlArray(
+            body,
+            revolute,
+            pybullet.POSITION_CONTROL,
+            targetPositions=target.tolist(),
+            forces=[2.0] * len(revolute),
+            physicsClientId=client,
+        )
         for _ in range(200):
             pybullet.stepSimulation(physicsClientId=client)
         states = pybullet.getJointStates(body, revolute, physicsClientId=client)

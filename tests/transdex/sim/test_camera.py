@@ -27,7 +27,9 @@ def _add_box(client, half_extents, position):
 def _backproject(render, mask, intrinsics):
     v, u = np.nonzero(mask)
     z = render.depth_m[mask].astype(np.float64)
-    return np.stack([(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
+    return np.stack(
+        [(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z, z], axis=1
+    )
 
 
 def test_object_on_optical_axis_appears_at_principal_point(client):
@@ -55,11 +57,13 @@ def test_backprojected_box_face_lies_on_the_true_surface(client):
     points = _backproject(render, mask, INTRINSICS) @ base_from_camera[:3, :3].T + base_from_camera[:3, 3]
     # Every point lies on one of the box faces the camera can see: top (z = 0.06) or a side.
     distance_to_box_surface = np.min(
-        np.stack([
-            np.abs(points[:, 2] - 0.06),
-            np.abs(np.abs(points[:, 0]) - half[0]) + 10 * (points[:, 2] > 0.06 + 1e-3),
-            np.abs(np.abs(points[:, 1]) - half[1]) + 10 * (points[:, 2] > 0.06 + 1e-3),
-        ]),
+        np.stack(
+            [
+                np.abs(points[:, 2] - 0.06),
+                np.abs(np.abs(points[:, 0]) - half[0]) + 10 * (points[:, 2] > 0.06 + 1e-3),
+                np.abs(np.abs(points[:, 1]) - half[1]) + 10 * (points[:, 2] > 0.06 + 1e-3),
+            ]
+        ),
         axis=0,
     )
     inside_footprint = (np.abs(points[:, 0]) <= half[0] + 2e-3) & (np.abs(points[:, 1]) <= half[1] + 2e-3)
@@ -86,4 +90,6 @@ def test_intrinsics_reject_bad_values():
     with pytest.raises(ConfigError, match="config: fx"):
         CameraIntrinsics(fx=0.0, fy=1.0, cx=0.0, cy=0.0, width=4, height=4)
     with pytest.raises(ConfigError, match="config: near_m"):
-        projection_matrix(CameraIntrinsics(fx=1.0, fy=1.0, cx=0.0, cy=0.0, width=4, height=4), near_m=2.0, far_m=1.0)
+        projection_matrix(
+            CameraIntrinsics(fx=1.0, fy=1.0, cx=0.0, cy=0.0, width=4, height=4), near_m=2.0, far_m=1.0
+        )

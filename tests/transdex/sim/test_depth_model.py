@@ -12,7 +12,9 @@ from transdex.sim.depth_model import (
     tint_glass,
 )
 
-FOCAL_PX = 444.0  # D435 depth at 848 px over 87 degrees: the focal length behind the numbers in docs/sources.md
+FOCAL_PX = (
+    444.0  # D435 depth at 848 px over 87 degrees: the focal length behind the numbers in docs/sources.md
+)
 HEIGHT, WIDTH = 480, 640
 
 
@@ -65,7 +67,9 @@ def test_holes_are_blobs_not_salt_noise():
     from scipy import ndimage
 
     depth, mask, background = _scene()
-    out = corrupt_depth(depth, mask, FOCAL_PX, np.random.default_rng(2), severity=0.5, background_depth_m=background)
+    out = corrupt_depth(
+        depth, mask, FOCAL_PX, np.random.default_rng(2), severity=0.5, background_depth_m=background
+    )
     holes = mask & (out == 0)
     _, count = ndimage.label(holes)
     assert holes.sum() / count > 20  # mean blob area in pixels
@@ -73,7 +77,9 @@ def test_holes_are_blobs_not_salt_noise():
 
 def test_non_glass_pixels_never_get_transparent_corruption():
     depth, mask, background = _scene()
-    out = corrupt_depth(depth, mask, FOCAL_PX, np.random.default_rng(3), severity=1.0, background_depth_m=background)
+    out = corrupt_depth(
+        depth, mask, FOCAL_PX, np.random.default_rng(3), severity=1.0, background_depth_m=background
+    )
     sigma = axial_noise_std_m(0.8, FOCAL_PX, D435NoiseConfig())
     assert np.all(out[~mask] > 0)
     assert np.max(np.abs(out[~mask] - depth[~mask])) < 6 * sigma
@@ -82,8 +88,15 @@ def test_non_glass_pixels_never_get_transparent_corruption():
 def test_wrong_pixels_show_the_background():
     depth, mask, background = _scene()
     corruption = TransparentCorruptionConfig(hole_share=0.0, edge_width_px=0.0)
-    out = corrupt_depth(depth, mask, FOCAL_PX, np.random.default_rng(4), corruption=corruption, severity=1.0,
-                        background_depth_m=background)
+    out = corrupt_depth(
+        depth,
+        mask,
+        FOCAL_PX,
+        np.random.default_rng(4),
+        corruption=corruption,
+        severity=1.0,
+        background_depth_m=background,
+    )
     assert np.abs(out[mask] - 0.8).max() < 0.02
 
 

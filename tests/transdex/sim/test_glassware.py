@@ -56,7 +56,9 @@ def test_sampling_is_deterministic_and_indices_differ():
         again = sample_glass(category, 7, seed=11)
         assert first == again
         assert first.object_id == f"{category}-0007"
-        assert glassware.glass_mesh(first).vertices.tobytes() == glassware.glass_mesh(again).vertices.tobytes()
+        assert (
+            glassware.glass_mesh(first).vertices.tobytes() == glassware.glass_mesh(again).vertices.tobytes()
+        )
         assert sample_glass(category, 8, seed=11).outer_profile != first.outer_profile
         assert sample_glass(category, 7, seed=12).outer_profile != first.outer_profile
 
@@ -106,7 +108,9 @@ def test_particles_stay_inside_upright_glass(world, category):
     for _ in range(240):
         pybullet.stepSimulation(physicsClientId=world)
     pose = glass_body.base_from_glass(world, body)
-    centres = np.array([pybullet.getBasePositionAndOrientation(p, physicsClientId=world)[0] for p in particles])
+    centres = np.array(
+        [pybullet.getBasePositionAndOrientation(p, physicsClientId=world)[0] for p in particles]
+    )
     local = (centres - pose[:3, 3]) @ pose[:3, :3]
     radial = np.hypot(local[:, 0], local[:, 1])
     assert np.all(radial < glassware.inner_radius_at(spec, local[:, 2]))

@@ -40,12 +40,14 @@ def test_inside_container_counts_only_the_cavity() -> None:
     pose = np.eye(4)
     pose[:3, 3] = [0.6, 0.2, 0.0]
     radius, rim = spec.outer_profile[-1]
-    points = np.array([
-        [0.6, 0.2, 0.5 * rim],  # centre of the cavity
-        [0.6 + radius + 0.01, 0.2, 0.5 * rim],  # beside the cup
-        [0.6, 0.2, rim + 0.01],  # above the rim
-        [0.6, 0.2, 0.5 * spec.cavity_floor_m],  # inside the floor
-    ])
+    points = np.array(
+        [
+            [0.6, 0.2, 0.5 * rim],  # centre of the cavity
+            [0.6 + radius + 0.01, 0.2, 0.5 * rim],  # beside the cup
+            [0.6, 0.2, rim + 0.01],  # above the rim
+            [0.6, 0.2, 0.5 * spec.cavity_floor_m],  # inside the floor
+        ]
+    )
     assert inside_container(spec, pose, points).tolist() == [True, False, False, False]
 
 

@@ -28,7 +28,11 @@ def test_each_episode_carries_its_sessions_pose(hold_dataset: Path):
     poses = episode_object_poses(reader)
     assert poses.shape == (reader.episode_ends[-1], 4)
     first, second = poses[0], poses[-1]
-    assert np.all(poses[: reader.episode_ends[0]] == first) and first[0] == np.float32(0.62) and first[1] != second[1]
+    assert (
+        np.all(poses[: reader.episode_ends[0]] == first)
+        and first[0] == np.float32(0.62)
+        and first[1] != second[1]
+    )
     arrays = open_arrays(reader, (keys.OBJECT_POSE, keys.STATE))
     assert np.array_equal(arrays[keys.OBJECT_POSE], poses)
     stats = dataset_stats(reader, arrays)[keys.OBJECT_POSE]
@@ -37,8 +41,10 @@ def test_each_episode_carries_its_sessions_pose(hold_dataset: Path):
 
 def test_a_session_without_a_pose_is_named(hold_dataset: Path, monkeypatch: pytest.MonkeyPatch):
     reader = DatasetReader.open(hold_dataset)
-    bare = [type(info)(info.source_session, info.task, info.success, info.source_checksum, {"operator": "lab"})
-            for info in reader.episodes]
+    bare = [
+        type(info)(info.source_session, info.task, info.success, info.source_checksum, {"operator": "lab"})
+        for info in reader.episodes
+    ]
     monkeypatch.setattr(reader, "episodes", bare)
     with pytest.raises(FormatError, match=r"episodes\[0\]\.extra\.session_source.*no object pose"):
         episode_object_poses(reader)

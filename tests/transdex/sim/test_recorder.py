@@ -11,7 +11,11 @@ from transdex.inspection import inspect_session
 
 
 def _digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_session_is_valid_and_has_every_stream(hold_session: Path):
@@ -19,7 +23,11 @@ def test_session_is_valid_and_has_every_stream(hold_session: Path):
     names = {s.name for s in report.streams}
     assert names == {"robot", "glove", "mocap", "tactile", "camera/wrist", "camera/table"}
     rates = {s.name: s.rate_hz for s in report.streams}
-    assert abs(rates["robot"] - 100) < 3 and abs(rates["tactile"] - 30) < 2 and abs(rates["camera/table"] - 10) < 1
+    assert (
+        abs(rates["robot"] - 100) < 3
+        and abs(rates["tactile"] - 30) < 2
+        and abs(rates["camera/table"] - 10) < 1
+    )
     assert report.facts["success"] is True
 
 
@@ -48,12 +56,23 @@ def test_dart_perturbation_pushes_the_robot_and_records_the_experts_command(tmp_
     rig = read_rig(small_rig)
     model = RobotModel.from_rig(rig)
     offsets = {}
-    for name, perturbation in (("still", None), ("pushed", PerturbationConfig(position_std_m=0.01, time_constant_s=0.3))):
-        record_session("pour", tmp_path / name, 0, RecordConfig(camera_rate_hz=5.0, perturbation=perturbation), small_rig,
-                       expert=HoldExpert(2.0))
+    for name, perturbation in (
+        ("still", None),
+        ("pushed", PerturbationConfig(position_std_m=0.01, time_constant_s=0.3)),
+    ):
+        record_session(
+            "pour",
+            tmp_path / name,
+            0,
+            RecordConfig(camera_rate_hz=5.0, perturbation=perturbation),
+            small_rig,
+            expert=HoldExpert(2.0),
+        )
         log = read_robot_csv(tmp_path / name / "robot.csv", rig.joint_names, rig.hand_action_joints)
         assert np.ptp(log.target_ee, axis=0).max() < 1e-9  # the expert's own constant command
         reached = model.link_pose(log.joint_positions, rig.ee_link)[:, :3, 3]
-        offsets[name] = np.linalg.norm(reached - log.target_ee[:, :3], axis=1)[len(reached) // 4:]  # after settling
+        offsets[name] = np.linalg.norm(reached - log.target_ee[:, :3], axis=1)[
+            len(reached) // 4 :
+        ]  # after settling
     assert np.median(offsets["still"]) < 0.002
     assert 0.004 < np.median(offsets["pushed"]) < 0.03

@@ -26,8 +26,12 @@ def _turn_cup(scene: RigScene, expert: RotateExpert, yaw_rad: float, tilt_rad: f
     tilt = np.array([np.sin(tilt_rad / 2), 0.0, 0.0, np.cos(tilt_rad / 2)])
     orientation = pybullet.multiplyTransforms([0, 0, 0], tilt, [0, 0, 0], yaw)[1]
     com = pybullet.getDynamicsInfo(expert.body, -1, physicsClientId=scene.client)[3]
-    centre = np.asarray(position) + np.asarray(pybullet.getMatrixFromQuaternion(orientation)).reshape(3, 3) @ com
-    pybullet.resetBasePositionAndOrientation(expert.body, centre.tolist(), orientation, physicsClientId=scene.client)
+    centre = (
+        np.asarray(position) + np.asarray(pybullet.getMatrixFromQuaternion(orientation)).reshape(3, 3) @ com
+    )
+    pybullet.resetBasePositionAndOrientation(
+        expert.body, centre.tolist(), orientation, physicsClientId=scene.client
+    )
 
 
 def test_seeded_episode_turns_the_cup_past_90_degrees():

@@ -27,7 +27,9 @@ def pad_centre_and_normal(model: RobotModel, q: np.ndarray, name: str) -> tuple[
     positions, normals = model.taxels(q[None])
     palm_from_base = invert_pose(model.link_pose(q[None], model.rig.ee_link)[0])
     taxels = slice(start, start + pad.taxel_count)
-    return transform_points(palm_from_base, positions[0, taxels]).mean(0), palm_from_base[:3, :3] @ normals[0, start]
+    return transform_points(palm_from_base, positions[0, taxels]).mean(0), palm_from_base[:3, :3] @ normals[
+        0, start
+    ]
 
 
 @pytest.mark.parametrize("radius_m", [0.011, 0.025])  # the narrowest and widest necks

@@ -13,8 +13,8 @@ from transdex.training.ema import EMA, EMAConfig
 def test_decay_follows_the_power_schedule():
     ema = EMA(nn.Linear(2, 2))
     assert ema.decay(1) == 0.0  # the first update copies the weights
-    assert ema.decay(2) == pytest.approx(1 - 2 ** -0.75)
-    assert ema.decay(101) == pytest.approx(1 - 101 ** -0.75)
+    assert ema.decay(2) == pytest.approx(1 - 2**-0.75)
+    assert ema.decay(101) == pytest.approx(1 - 101**-0.75)
     assert ema.decay(10**9) == 0.9999  # capped at max_value
     with pytest.raises(ConfigError, match="ema"):
         EMAConfig(max_value=1.0)

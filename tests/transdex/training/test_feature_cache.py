@@ -41,7 +41,9 @@ def test_cached_frozen_features_give_the_same_loss_and_actions(hold_dataset: Pat
     assert model.frozen_features() == {keys.HAND_OBJECT_CLOUD: keys.HAND_OBJECT_CLS}
     raw, cached = _windows(reader, model, False), _windows(reader, model, True)
     assert keys.HAND_OBJECT_CLOUD not in cached.arrays and cached.arrays[keys.HAND_OBJECT_CLS].shape == (
-        reader.episode_ends[-1], model.config.encoder.embed_dim)
+        reader.episode_ends[-1],
+        model.config.encoder.embed_dim,
+    )
     samples = [0, 4, len(raw) - 1]
     raw_batch, cached_batch = raw.batch(samples), cached.batch(samples)
     with torch.no_grad():

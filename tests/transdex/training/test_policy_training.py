@@ -36,7 +36,9 @@ def test_windows_follow_the_policy_contract(hold_dataset: Path):
         batch, read_lazily = windows.batch([0, 3, len(windows) - 1]), lazy.batch([0, 3, len(windows) - 1])
         assert set(batch) == set(observation_keys(config)) | {keys.ACTION, keys.ARM_ACTION, keys.HAND_ACTION}
         for key, value in batch.items():
-            frames = config.horizon if key in (keys.ACTION, keys.ARM_ACTION, keys.HAND_ACTION) else config.obs_T
+            frames = (
+                config.horizon if key in (keys.ACTION, keys.ARM_ACTION, keys.HAND_ACTION) else config.obs_T
+            )
             assert value.shape[:2] == (3, frames), key
             assert torch.equal(value, read_lazily[key]), key
         assert batch[keys.ARM_ACTION].shape[-1] == 6 and batch[keys.HAND_ACTION].shape[-1] == 16
@@ -53,12 +55,18 @@ def test_every_policy_trains_and_writes_its_run(name: str, hold_dataset: Path, t
     records = read_metrics(summary.metrics_path)
     assert [r["step"] for r in records] == [1, 2]
     assert all(np.isfinite(r["loss"]) and np.isfinite(r["val_loss"]) for r in records)
-    assert summary.train_episodes and summary.val_episodes and not set(summary.train_episodes) & set(summary.val_episodes)
+    assert (
+        summary.train_episodes
+        and summary.val_episodes
+        and not set(summary.train_episodes) & set(summary.val_episodes)
+    )
     for path in (summary.checkpoint_path, summary.policy_path, summary.plot_path, summary.config_path):
         assert path.is_file(), path
     assert json.loads(summary.config_path.read_text())["policy"] == name
     policy = Policy.from_checkpoint(summary.policy_path)  # the robot loop's reader of policy.pt
-    arrays = open_arrays(DatasetReader.open(hold_dataset), observation_keys(policy.model.config))  # derived keys too
+    arrays = open_arrays(
+        DatasetReader.open(hold_dataset), observation_keys(policy.model.config)
+    )  # derived keys too
     chunk = policy.step({key: value[0] for key, value in arrays.items() if key != keys.ACTION})
     assert chunk.action.shape == (policy.model.config.pred_T, 22) and np.isfinite(chunk.action).all()
 
@@ -70,16 +78,18 @@ def test_resume_continues_the_same_loss_curve(hold_dataset: Path, tmp_path: Path
     resumed = train_policy(None, hold_dataset, tmp_path / "resumed", resume=True)
     assert resumed.start_step == 3 and resumed.step == 6
     assert read_metrics(resumed.metrics_path) == [
-        {**r, "samples_per_s": s["samples_per_s"]} for r, s in
-        zip(read_metrics(straight.metrics_path), read_metrics(resumed.metrics_path))]
+        {**r, "samples_per_s": s["samples_per_s"]}
+        for r, s in zip(read_metrics(straight.metrics_path), read_metrics(resumed.metrics_path))
+    ]
     assert resumed.weights_sha256 == straight.weights_sha256
     # policy.pt holds the weights' moving average, which the checkpoint carries across the resume.
     exported = [Policy.from_checkpoint(run.policy_path).model.state_dict() for run in (straight, resumed)]
     for name, value in exported[0].items():
         torch.testing.assert_close(exported[1][name], value, rtol=0, atol=0)
     trained = torch.load(straight.checkpoint_path, weights_only=True)
-    assert trained["ema_state_dict"] and any(not torch.equal(trained["state_dict"][k], v)
-                                             for k, v in trained["ema_state_dict"].items())
+    assert trained["ema_state_dict"] and any(
+        not torch.equal(trained["state_dict"][k], v) for k, v in trained["ema_state_dict"].items()
+    )
 
 
 def test_val_loss_scores_the_weights_of_its_step(hold_dataset: Path, tmp_path: Path):
@@ -89,9 +99,12 @@ def test_val_loss_scores_the_weights_of_its_step(hold_dataset: Path, tmp_path: P
     summary = train_policy(config, hold_dataset, tmp_path / "run")
     model = Policy.from_checkpoint(summary.policy_path).model
     reader = DatasetReader.open(hold_dataset)
-    val = PolicyWindows.build(reader, open_arrays(reader, observation_keys(model.config)),
-                              WindowSpec.for_policy(model.config),
-                              train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed))
+    val = PolicyWindows.build(
+        reader,
+        open_arrays(reader, observation_keys(model.config)),
+        WindowSpec.for_policy(model.config),
+        train_val_split(reader.num_episodes, config.data.val_ratio, config.data.split_seed),
+    )
     samples = val.evenly_spaced(config.data.max_val_samples)
     scored = validation_loss(model, val, samples, config.loop.batch_size, torch.device("cpu"))
     assert read_metrics(summary.metrics_path)[-1]["val_loss"] == scored
@@ -120,8 +133,12 @@ def test_configs_are_checked(hold_dataset: Path, tmp_path: Path):
     with pytest.raises(ConfigError, match="differs"):  # resuming with another config
         base = tiny_run_config("dp3", tmp_path / "encoder.pt", total_steps=2)
         train_policy(base, hold_dataset, tmp_path / "run", max_steps=1)
-        train_policy(dataclasses.replace(base, loop=LoopConfig(total_steps=3, batch_size=4)), hold_dataset,
-                     tmp_path / "run", resume=True)
+        train_policy(
+            dataclasses.replace(base, loop=LoopConfig(total_steps=3, batch_size=4)),
+            hold_dataset,
+            tmp_path / "run",
+            resume=True,
+        )
 
 
 def test_the_policy_takes_the_encoders_architecture_from_its_file(hold_dataset: Path, tmp_path: Path):

@@ -24,13 +24,16 @@ def brute_force(ends, obs_T, horizon, offset, pad_before, pad_after, mask=None):
     return np.array(rows, dtype=np.int64).reshape(-1, obs_T + horizon)
 
 
-@pytest.mark.parametrize("obs_T, horizon, offset, pad_before, pad_after", [
-    (3, 8, 0, 2, 7),  # TransDex: targets from the current frame on, diffusion_policy's padding
-    (2, 16, 1, 1, 7),  # DP3: targets from the first observed frame on
-    (2, 4, 1, 0, 0),  # no padding at all
-    (1, 1, 0, 0, 0),
-    (3, 4, 0, 10, 10),  # more padding allowed than a window can use
-])
+@pytest.mark.parametrize(
+    "obs_T, horizon, offset, pad_before, pad_after",
+    [
+        (3, 8, 0, 2, 7),  # TransDex: targets from the current frame on, diffusion_policy's padding
+        (2, 16, 1, 1, 7),  # DP3: targets from the first observed frame on
+        (2, 4, 1, 0, 0),  # no padding at all
+        (1, 1, 0, 0, 0),
+        (3, 4, 0, 10, 10),  # more padding allowed than a window can use
+    ],
+)
 def test_index_table_matches_brute_force(obs_T, horizon, offset, pad_before, pad_after):
     table = sequence_indices(ENDS, obs_T, horizon, offset, pad_before, pad_after)
     np.testing.assert_array_equal(table, brute_force(ENDS, obs_T, horizon, offset, pad_before, pad_after))

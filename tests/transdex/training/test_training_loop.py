@@ -35,6 +35,7 @@ def corpus(tmp_path: Path) -> Path:
 
 # ---------------------------------------------------------------- schedule, data order
 
+
 def test_cosine_schedule_warms_up_then_decays_to_the_floor():
     optim = OptimConfig(lr=1.0, warmup_steps=4, min_lr_ratio=0.1)
     lrs = [cosine_lr(s, 20, optim) for s in range(21)]
@@ -55,7 +56,9 @@ def test_corpus_reader_rejects_a_wrong_version_and_a_wrong_dtype(tmp_path):
     path = write_toy_corpus(tmp_path / "c.zarr", num_samples=4)
     root = zarr.open_group(path, mode="a")
     root.attrs["transdex_corpus"] = {**root.attrs["transdex_corpus"], "format_version": 2}
-    with pytest.raises(FormatError, match=r"^c\.zarr: attrs\.transdex_corpus\.format_version: 2, expected 1$"):
+    with pytest.raises(
+        FormatError, match=r"^c\.zarr: attrs\.transdex_corpus\.format_version: 2, expected 1$"
+    ):
         Corpus.open(path)
     root.attrs["transdex_corpus"] = {**root.attrs["transdex_corpus"], "format_version": 1}
     root["samples"].create_array("split", shape=(4,), dtype=np.int32, overwrite=True)
@@ -67,7 +70,11 @@ def test_batches_are_normalised_and_pure_functions_of_the_step(corpus):
     config = tiny_pretrain_config()
     batches = PretrainBatches(Corpus.open(corpus), config.data, batch_size=4, seed=3)
     a, b = batches.batch(2), batches.batch(2)
-    assert torch.equal(a.points, b.points) and torch.equal(a.queries, b.queries) and torch.equal(a.labels, b.labels)
+    assert (
+        torch.equal(a.points, b.points)
+        and torch.equal(a.queries, b.queries)
+        and torch.equal(a.labels, b.labels)
+    )
     assert a.points.shape == (4, 128, 3) and a.queries.shape == (4, 128, 3)
     radius = a.points.norm(dim=-1)
     torch.testing.assert_close(radius.amax(dim=1), torch.ones(4))
@@ -77,22 +84,32 @@ def test_batches_are_normalised_and_pure_functions_of_the_step(corpus):
 
 # ---------------------------------------------------------------- the loop
 
+
 def test_resume_continues_the_same_loss_curve_bit_for_bit(corpus, tmp_path):
     straight = train_pretrain(tiny_pretrain_config(), corpus, tmp_path / "straight")
     train_pretrain(tiny_pretrain_config(), corpus, tmp_path / "split", max_steps=3)
     resumed = train_pretrain(None, corpus, tmp_path / "split", resume=True)
     assert resumed.start_step == 3 and resumed.step == 6
-    losses = [[r["loss"] for r in read_metrics(run / "metrics.jsonl")] for run in (tmp_path / "straight", tmp_path / "split")]
+    losses = [
+        [r["loss"] for r in read_metrics(run / "metrics.jsonl")]
+        for run in (tmp_path / "straight", tmp_path / "split")
+    ]
     assert len(losses[0]) == 6 and losses[0] == losses[1]
     assert straight.weights_sha256 == resumed.weights_sha256
     assert (tmp_path / "split" / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert json.loads((tmp_path / "split" / "config.json").read_text()) == config_to_dict(tiny_pretrain_config())
+    assert json.loads((tmp_path / "split" / "config.json").read_text()) == config_to_dict(
+        tiny_pretrain_config()
+    )
     # The exported encoder loads alone and encodes a raw (unnormalised) cloud.
     encoder = ReconstructionEncoder.load(export_encoder(tmp_path / "split"))
     assert encoder.encode(torch.rand(2, 128, 3)).cls.shape == (2, 32)
     with pytest.raises(ConfigError, match="differs"):
-        train_pretrain(dataclasses.replace(tiny_pretrain_config(), optim=OptimConfig(lr=0.5)), corpus, tmp_path / "split",
-                       resume=True)
+        train_pretrain(
+            dataclasses.replace(tiny_pretrain_config(), optim=OptimConfig(lr=0.5)),
+            corpus,
+            tmp_path / "split",
+            resume=True,
+        )
 
 
 def _free_port() -> int:
@@ -103,9 +120,11 @@ def _free_port() -> int:
 
 def _ddp_worker(rank: int, port: int, corpus: str, out: str) -> None:
     import os
+
     torch.set_num_threads(1)
-    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2", MASTER_ADDR="127.0.0.1",
-                      MASTER_PORT=str(port))
+    os.environ.update(
+        RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2", MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port)
+    )
     summary = train_pretrain(tiny_pretrain_config(total_steps=2), corpus, Path(out) / "run")
     (Path(out) / f"rank{rank}.txt").write_text(summary.weights_sha256)
 

@@ -26,5 +26,3 @@ def session_dir(tmp_path: Path) -> Path:
 @pytest.fixture
 def dataset_path(tmp_path: Path) -> Path:
     return write_dataset(tmp_path / "pour.zarr")
-
-

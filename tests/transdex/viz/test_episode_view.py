@@ -21,37 +21,59 @@ def test_episode_is_logged_on_frame_and_session_time_and_verifies(dataset_path, 
     assert result.returncode == 0, result.stderr
     paths = entity_paths(out)
     rig = load_default_rig()
-    assert {"/world/global_cloud", "/world/hand_object_cloud", "/world/tactile_points", "/world/robot/palm",
-            "/series/joint_positions", "/series/state", "/series/arm_action", "/series/hand_action"} <= paths
+    assert {
+        "/world/global_cloud",
+        "/world/hand_object_cloud",
+        "/world/tactile_points",
+        "/world/robot/palm",
+        "/series/joint_positions",
+        "/series/state",
+        "/series/arm_action",
+        "/series/hand_action",
+    } <= paths
     assert {f"/tactile/{pad.name}" for pad in rig.tactile.pads} <= paths
     assert not any(path.startswith("/world/policy") for path in paths)
     # Episode 1 holds dataset frames 6..10; its timestamps are 10.0 + k / 10 s.
     assert read_column(out, "world/global_cloud", "frame") == [6, 7, 8, 9, 10]
-    assert np.allclose(read_column(out, "world/global_cloud", "session_time"), (10.0 + np.arange(5) / 10) * 1e9)
+    assert np.allclose(
+        read_column(out, "world/global_cloud", "session_time"), (10.0 + np.arange(5) / 10) * 1e9
+    )
     reader = DatasetReader.open(dataset_path)
     mask = reader.data["tactile_points_mask"][6:11]
-    assert [len(points) for points in read_column(out, "world/tactile_points", "Points3D:positions")] == mask.sum(1).tolist()
+    assert [
+        len(points) for points in read_column(out, "world/tactile_points", "Points3D:positions")
+    ] == mask.sum(1).tolist()
 
 
 def test_policy_chunks_are_shown_beside_the_recorded_actions(dataset_path, tmp_path):
     checkpoint = write_policy_checkpoint(tmp_path / "policy.pt", dataset_path)
-    out = write_episode_view(dataset_path, 0, tmp_path / "episode.rrd", policy_checkpoint=checkpoint, meshes=False)
+    out = write_episode_view(
+        dataset_path, 0, tmp_path / "episode.rrd", policy_checkpoint=checkpoint, meshes=False
+    )
     assert rrd_verify(out).returncode == 0
     paths = entity_paths(out)
-    assert {"/world/policy/arm_action", "/world/recorded/arm_action", "/series/policy/arm_action",
-            "/series/policy/hand_action"} <= paths
+    assert {
+        "/world/policy/arm_action",
+        "/world/recorded/arm_action",
+        "/series/policy/arm_action",
+        "/series/policy/hand_action",
+    } <= paths
     # The tiny policy predicts pred_T = 4 actions: chunks at frames 0 and 4 of the 6-frame episode.
     assert read_column(out, "world/policy/arm_action", "frame") == [0, 4]
     strips = read_column(out, "world/policy/arm_action", "LineStrips3D:strips")
     assert [len(strip[0]) for strip in strips] == [4, 4]
-    assert [len(strip[0]) for strip in read_column(out, "world/recorded/arm_action", "LineStrips3D:strips")] == [4, 2]
+    assert [
+        len(strip[0]) for strip in read_column(out, "world/recorded/arm_action", "LineStrips3D:strips")
+    ] == [4, 2]
     assert len(read_column(out, "series/policy/arm_action", "Scalars:scalars")) == 6
 
 
 def test_without_the_policy_module_the_error_is_one_line(dataset_path, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "transdex.inference", None)  # makes `import transdex.inference` fail
     with pytest.raises(TransDexError) as info:
-        write_episode_view(dataset_path, 0, tmp_path / "episode.rrd", policy_checkpoint=tmp_path / "policy.pt")
+        write_episode_view(
+            dataset_path, 0, tmp_path / "episode.rrd", policy_checkpoint=tmp_path / "policy.pt"
+        )
     assert str(info.value) == "policy module transdex.inference is unavailable, expected it to show a policy"
     assert not (tmp_path / "episode.rrd").exists()
 

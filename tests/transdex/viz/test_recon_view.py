@@ -34,9 +34,14 @@ def test_samples_side_by_side_with_the_scores_of_eval_recon(trained, tmp_path):
     assert result.returncode == 0, result.stderr
     paths = entity_paths(view.path)
     for row in (4, 5, 1):
-        assert {f"/sample_{row}/input/hand_object_cloud", f"/sample_{row}/input/noisy_object_points",
-                f"/sample_{row}/patches/visible", f"/sample_{row}/patches/masked",
-                f"/sample_{row}/output/reconstruction", f"/sample_{row}/output/ground_truth"} <= paths
+        assert {
+            f"/sample_{row}/input/hand_object_cloud",
+            f"/sample_{row}/input/noisy_object_points",
+            f"/sample_{row}/patches/visible",
+            f"/sample_{row}/patches/masked",
+            f"/sample_{row}/output/reconstruction",
+            f"/sample_{row}/output/ground_truth",
+        } <= paths
     assert {"/scores/table", "/scores/cd_l2"} <= paths
     report = evaluate_recon(checkpoint, corpus, "test", config=FAST, sweep=False, out_dir=tmp_path / "eval")
     assert view.mask_ratio == report.mask_ratio == 0.7
@@ -52,7 +57,8 @@ def test_visible_and_masked_patches_split_the_input(trained):
     rng = np.random.default_rng(0)
     points, _, _, _ = normalize_input(inputs[0], objects[0], run_config.data.num_input_points, rng)
     prediction, kept, confidence, visible, masked = reconstruct_sample(
-        network, points, 0.5, FAST, rng, torch.Generator().manual_seed(1), "cpu")
+        network, points, 0.5, FAST, rng, torch.Generator().manual_seed(1), "cpu"
+    )
     assert not (visible & masked).any() and visible.any() and masked.any()
     assert len(confidence) == len(prediction) <= FAST.num_points
     assert kept >= len(prediction) and (confidence > FAST.threshold).all()
@@ -66,7 +72,11 @@ def test_a_dataset_frame_is_reconstructed_without_ground_truth(trained, tmp_path
     view = write_recon_frame_view(checkpoint, dataset, 2, tmp_path / "frame.rrd", mask_ratio=0.5, config=FAST)
     assert rrd_verify(view.path).returncode == 0 and view.scores == [] and view.mask_ratio == 0.5
     paths = entity_paths(view.path)
-    assert {"/frame_2/input/hand_object_cloud", "/frame_2/patches/visible", "/frame_2/output/reconstruction"} <= paths
+    assert {
+        "/frame_2/input/hand_object_cloud",
+        "/frame_2/patches/visible",
+        "/frame_2/output/reconstruction",
+    } <= paths
     assert not any("ground_truth" in path or path.startswith("/scores") for path in paths)
 
 

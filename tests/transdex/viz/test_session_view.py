@@ -21,10 +21,21 @@ def test_every_stream_is_logged_and_the_file_verifies(session_dir, tmp_path):
     assert "1 file verified without error" in result.stdout + result.stderr
     paths = entity_paths(out)
     rig = load_default_rig()
-    expected = {"/world/robot/palm", "/world/robot/lbr_iiwa_link_7", "/world/robot/index_distal/collision_0",
-                "/world/camera/wrist", "/world/camera/wrist/depth", "/world/camera/table/color",
-                "/world/mocap/RightWrist", "/world/mocap/trail", "/series/glove", "/series/joint_positions",
-                "/series/hand_targets", "/series/target_ee", "/series/tactile_total_force"}
+    expected = {
+        "/world/robot/palm",
+        "/world/robot/lbr_iiwa_link_7",
+        "/world/robot/index_distal/collision_0",
+        "/world/camera/wrist",
+        "/world/camera/wrist/depth",
+        "/world/camera/table/color",
+        "/world/mocap/RightWrist",
+        "/world/mocap/trail",
+        "/series/glove",
+        "/series/joint_positions",
+        "/series/hand_targets",
+        "/series/target_ee",
+        "/series/tactile_total_force",
+    }
     expected |= {f"/tactile/{pad.name}" for pad in rig.tactile.pads}
     assert expected <= paths
 
@@ -66,8 +77,10 @@ def test_a_camera_missing_from_the_rig_is_one_line_error(session_dir, tmp_path):
     manifest.write_text(json.dumps(document))
     with pytest.raises(FormatError) as info:
         write_session_view(session_dir, tmp_path / "session.rrd")
-    assert str(info.value) == ("session.json: streams.camera/side: camera 'side' is not in the rig, "
-                               "expected one of ['wrist', 'table']")
+    assert str(info.value) == (
+        "session.json: streams.camera/side: camera 'side' is not in the rig, "
+        "expected one of ['wrist', 'table']"
+    )
     assert not (tmp_path / "session.rrd").exists()
 
 

@@ -37,7 +37,9 @@ logger = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 PHASES = ("wait", "approach", "reach", "close", "lift", "carry", "tilt", "pour", "return")
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
-GLASS_DRAWS = 100  # glasses drawn before giving up on min_rim_height_m (about 70 % of water cups and beakers pass)
+GLASS_DRAWS = (
+    100  # glasses drawn before giving up on min_rim_height_m (about 70 % of water cups and beakers pass)
+)
 
 
 @dataclass(frozen=True)
@@ -68,10 +70,18 @@ class PourConfig:
     end_margin_s: float = 0.3  # after the return: the outcome is judged at rest
     palm_half_thickness_m: float = 0.016  # palm_size_m[0] / 2 of the default rig
     palm_gap_m: tuple[float, float] = (0.008, 0.012)  # palm surface to glass before closing
-    near_edge_m: tuple[float, float] = (0.045, 0.055)  # palm z of the glass's wrist-side edge, on the palm's mid-line
-    pitch_rad: tuple[float, float] = (0.2, 0.3)  # fingers point down this much: the iiwa's wrist stays off the table
+    near_edge_m: tuple[float, float] = (
+        0.045,
+        0.055,
+    )  # palm z of the glass's wrist-side edge, on the palm's mid-line
+    pitch_rad: tuple[float, float] = (
+        0.2,
+        0.3,
+    )  # fingers point down this much: the iiwa's wrist stays off the table
     grasp_height_fraction: tuple[float, float] = (0.5, 0.6)
-    min_palm_height_m: float = 0.085  # lower, and the iiwa's joint-6 housing (~9 cm below the flange axis) hits the table
+    min_palm_height_m: float = (
+        0.085  # lower, and the iiwa's joint-6 housing (~9 cm below the flange axis) hits the table
+    )
     ready_back_m: float = 0.08  # ready pose: this far out along -palm normal, and up
     ready_up_m: float = 0.05
     reach_back_m: float = 0.03
@@ -83,7 +93,9 @@ class PourConfig:
     # grips there (without them 9 of 20 glasses slid out); at 100-109 deg the steadied glasses poured too little.
     tilt_rad: tuple[float, float] = (2.0, 2.2)
     quick_tilt_rad: float = 1.0  # turned in the first third of the tilt; the water stays in until ~70 degrees
-    pour_drop_m: float = 0.7  # fraction of the glass's depth below its lip that the lip descends while tilting
+    pour_drop_m: float = (
+        0.7  # fraction of the glass's depth below its lip that the lip descends while tilting
+    )
     flow_lead_m: float = 0.05  # the lip is held this far short of the target's centre, against the flow
     # Closed-loop aim while tilted: the glass still turns a little in hand, so once its axis is this far from
     # vertical the arm moves the lip, by this fraction of its error per tick, to where its flow lands in the target.
@@ -124,14 +136,20 @@ def sample_target(rng: np.random.Generator, config: PourConfig, index: int) -> G
     height = rng.uniform(*config.target_height_m)
     fillet = 0.5 * config.target_floor_m
     return GlassSpec(
-        object_id=f"measuring_cup-{index:04d}", category="beaker", shape_index=index, seed=config.glass_seed,
+        object_id=f"measuring_cup-{index:04d}",
+        category="beaker",
+        shape_index=index,
+        seed=config.glass_seed,
         outer_profile=((radius - fillet, 0.0), (radius, fillet), (radius, height)),
-        wall_thickness_m=config.target_wall_m, cavity_floor_m=config.target_floor_m,
+        wall_thickness_m=config.target_wall_m,
+        cavity_floor_m=config.target_floor_m,
         parameters=(("diameter_m", 2 * radius), ("height_m", height)),
     )
 
 
-def inside_container(spec: GlassSpec, base_from_container: FloatArray, points: FloatArray) -> npt.NDArray[np.bool_]:
+def inside_container(
+    spec: GlassSpec, base_from_container: FloatArray, points: FloatArray
+) -> npt.NDArray[np.bool_]:
     """Which world points (n, 3) lie in the container's cavity: above its floor, below its rim,
     within its inner radius."""
     local = transform_points(invert_pose(base_from_container), points)
@@ -165,28 +183,58 @@ class PourExpert:
         c = self.config
         client = scene.client
         self.spec = self._sample_glass(rng)
-        self.rim = self._revolved(np.array([[mouth_radius(self.spec), rim_height(self.spec)]]))  # object frame
+        self.rim = self._revolved(
+            np.array([[mouth_radius(self.spec), rim_height(self.spec)]])
+        )  # object frame
         jitter = rng.uniform(-c.position_jitter_m, c.position_jitter_m, size=2)
         glass_xy = np.asarray(c.glass_xy_m) + jitter
         yaw = rng.uniform(-np.pi, np.pi)
-        self.glass = create_glass_body(client, self.spec, [*glass_xy, 0.0], quat_from_matrix(matrix_from_axis_angle([0, 0, 1], yaw)))
-        pybullet.changeDynamics(self.glass, -1, lateralFriction=c.glass_friction,
-                                frictionAnchor=int(self.scene_config.friction_anchor), physicsClientId=client)
+        self.glass = create_glass_body(
+            client, self.spec, [*glass_xy, 0.0], quat_from_matrix(matrix_from_axis_angle([0, 0, 1], yaw))
+        )
+        pybullet.changeDynamics(
+            self.glass,
+            -1,
+            lateralFriction=c.glass_friction,
+            frictionAnchor=int(self.scene_config.friction_anchor),
+            physicsClientId=client,
+        )
         self.target_spec = sample_target(rng, c, int(rng.integers(c.shape_indices)))
         target_xy = glass_xy + [rng.uniform(*c.target_offset_x_m), rng.uniform(*c.target_offset_y_m)]
         self.target = create_glass_body(client, self.target_spec, [*target_xy, 0.0])
         opaque = bool(rng.uniform() < c.opaque_probability)
         if opaque:
-            pybullet.changeVisualShape(self.target, -1, rgbaColor=[0.92, 0.92, 0.88, 1.0], physicsClientId=client)
+            pybullet.changeVisualShape(
+                self.target, -1, rgbaColor=[0.92, 0.92, 0.88, 1.0], physicsClientId=client
+            )
         count = int(rng.integers(c.particles[0], c.particles[1] + 1))
         self.particles = add_particles(client, self.glass, self.spec, count, c.particle_radius_m, rng)
         self.objects = [
-            SceneObject(self.glass, "glass", True, {"object_id": self.spec.object_id, "category": self.spec.category,
-                                                   "shape_index": self.spec.shape_index, "yaw_rad": float(yaw)}),
-            SceneObject(self.target, "target", not opaque, {"object_id": self.target_spec.object_id,
-                                                           "opaque": opaque, **dict(self.target_spec.parameters)}),
+            SceneObject(
+                self.glass,
+                "glass",
+                True,
+                {
+                    "object_id": self.spec.object_id,
+                    "category": self.spec.category,
+                    "shape_index": self.spec.shape_index,
+                    "yaw_rad": float(yaw),
+                },
+            ),
+            SceneObject(
+                self.target,
+                "target",
+                not opaque,
+                {
+                    "object_id": self.target_spec.object_id,
+                    "opaque": opaque,
+                    **dict(self.target_spec.parameters),
+                },
+            ),
         ]
-        durations = np.asarray(c.phase_s) * rng.uniform(1 - c.phase_jitter, 1 + c.phase_jitter, size=len(PHASES))
+        durations = np.asarray(c.phase_s) * rng.uniform(
+            1 - c.phase_jitter, 1 + c.phase_jitter, size=len(PHASES)
+        )
         self.phase_end = dict(zip(PHASES, np.cumsum(durations)))
         self.duration_s = float(self.phase_end["return"] + c.end_margin_s)
         self._plan_grasp(scene, glass_xy, rng)
@@ -195,30 +243,46 @@ class PourExpert:
         # Let the glass and the water settle on the table before the episode starts.
         scene.step(int(0.3 / scene.config.time_step_s))
         self._reset_tracking(scene)
-        logger.debug("pour: %s, %d particles, target %s, tilt %.0f deg", self.spec.object_id, count,
-                     self.target_spec.object_id, np.degrees(self.tilt))
+        logger.debug(
+            "pour: %s, %d particles, target %s, tilt %.0f deg",
+            self.spec.object_id,
+            count,
+            self.target_spec.object_id,
+            np.degrees(self.tilt),
+        )
 
     def _sample_glass(self, rng: np.random.Generator) -> GlassSpec:
         """A random glass of the task's categories that is at least ``min_rim_height_m`` tall."""
         c = self.config
         for _ in range(GLASS_DRAWS):
-            spec = sample_glass(str(rng.choice(c.categories)), int(rng.integers(c.shape_indices)), c.glass_seed)
+            spec = sample_glass(
+                str(rng.choice(c.categories)), int(rng.integers(c.shape_indices)), c.glass_seed
+            )
             if rim_height(spec) >= c.min_rim_height_m:
                 return spec
-        raise ConfigError("min_rim_height_m",
-                          f"no {'/'.join(c.categories)} of {GLASS_DRAWS} drawn is {c.min_rim_height_m} m tall")
+        raise ConfigError(
+            "min_rim_height_m",
+            f"no {'/'.join(c.categories)} of {GLASS_DRAWS} drawn is {c.min_rim_height_m} m tall",
+        )
 
     def _plan_grasp(self, scene: RigScene, glass_xy: FloatArray, rng: np.random.Generator) -> None:
         """Grasp, reach and ready EE poses: palm facing the glass, fingers pitched down, glass axis past the thumb."""
         c = self.config
         yaw = rng.uniform(-c.approach_yaw_rad, c.approach_yaw_rad)
         pitch = rng.uniform(*c.pitch_rad)
-        rotation = matrix_from_axis_angle([0, 0, 1], yaw) @ matrix_from_axis_angle([0, 1, 0], pitch) @ scene.rig.ee_reference
+        rotation = (
+            matrix_from_axis_angle([0, 0, 1], yaw)
+            @ matrix_from_axis_angle([0, 1, 0], pitch)
+            @ scene.rig.ee_reference
+        )
         normal, fingers = rotation[:, 0], rotation[:, 2]
         gap = rng.uniform(*c.palm_gap_m)
         radius = self._radius_at(0.55 * rim_height(self.spec))
         depth = rng.uniform(*c.near_edge_m) + radius / np.cos(pitch)
-        height = max(rng.uniform(*c.grasp_height_fraction) * rim_height(self.spec), c.min_palm_height_m - depth * np.sin(pitch))
+        height = max(
+            rng.uniform(*c.grasp_height_fraction) * rim_height(self.spec),
+            c.min_palm_height_m - depth * np.sin(pitch),
+        )
         radius = self._radius_at(height)
         axis_point = np.array([*glass_xy, height])
         self.grasp_height_m = height
@@ -247,7 +311,9 @@ class PourExpert:
         self.stop = np.zeros(len(FINGERS))  # synergy parameter per finger, 0 open .. 1 closed
         self.touched = np.zeros(len(FINGERS), dtype=bool)
         self.ee_from_glass: FloatArray | None = None  # the plan's grasp, measured at the end of the lift
-        self.gripped_at: FloatArray | None = None  # the judge's: palm-from-glass when the glass was first lifted
+        self.gripped_at: FloatArray | None = (
+            None  # the judge's: palm-from-glass when the glass was first lifted
+        )
         self.aim_offset = np.zeros(3)  # closed-loop correction of the EE position while tilted
         self.last_t = 0.0
         self.max_slip_m = 0.0
@@ -257,9 +323,11 @@ class PourExpert:
         self.max_tilt_rad = 0.0
         self.glass_z0 = float(base_from_glass(scene.client, self.glass)[2, 3])
         self.target_xy_start = base_from_glass(scene.client, self.target)[:2, 3].copy()
-        self.finger_of_link = {scene.link_indices[name]: FINGERS.index(name.split("_")[0])
-                               for name in scene.link_indices
-                               if name.split("_")[0] in FINGERS and name.split("_")[1] in ("proximal", "distal")}
+        self.finger_of_link = {
+            scene.link_indices[name]: FINGERS.index(name.split("_")[0])
+            for name in scene.link_indices
+            if name.split("_")[0] in FINGERS and name.split("_")[1] in ("proximal", "distal")
+        }
 
     # -- control -----------------------------------------------------------------------------
 
@@ -285,7 +353,11 @@ class PourExpert:
             if phase == "wait":
                 ee = self.base_from_ready
             else:
-                start, end = (self.base_from_ready, self.base_from_reach) if phase == "approach" else (self.base_from_reach, self.base_from_grasp)
+                start, end = (
+                    (self.base_from_ready, self.base_from_reach)
+                    if phase == "approach"
+                    else (self.base_from_reach, self.base_from_grasp)
+                )
                 ee = _translate(start, s * (end[:3, 3] - start[:3, 3]))
             return Command(ee, hand)
         if phase == "close":
@@ -299,8 +371,12 @@ class PourExpert:
             self._plan_pour(scene, lifted)
         if phase == "carry":
             return Command(_translate(lifted, s * (self.base_from_pour[:3, 3] - lifted[:3, 3])), hand)
-        angle = {"tilt": self._tilt_angle(u), "pour": self.tilt, "return": (1.0 - s) * self.tilt}.get(phase, 0.0)
-        drop = {"tilt": _smooth(min(1.0, 1.5 * u)), "pour": 1.0, "return": 1.0 - s}.get(phase, 0.0) * self.drop_m
+        angle = {"tilt": self._tilt_angle(u), "pour": self.tilt, "return": (1.0 - s) * self.tilt}.get(
+            phase, 0.0
+        )
+        drop = {"tilt": _smooth(min(1.0, 1.5 * u)), "pour": 1.0, "return": 1.0 - s}.get(
+            phase, 0.0
+        ) * self.drop_m
         pivot = self.pivot - [0, 0, drop]
         if phase in ("tilt", "pour"):
             self._aim(scene)
@@ -351,8 +427,9 @@ class PourExpert:
         """Object-frame points (n * 16, 3) of (r, z) profile points revolved about the glass axis."""
         angles = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
         r, z = points_rz[:, :1], points_rz[:, 1:]
-        return np.stack([r * np.cos(angles), r * np.sin(angles), np.broadcast_to(z, r.shape * np.array([1, 16]))],
-                        axis=-1).reshape(-1, 3)
+        return np.stack(
+            [r * np.cos(angles), r * np.sin(angles), np.broadcast_to(z, r.shape * np.array([1, 16]))], axis=-1
+        ).reshape(-1, 3)
 
     def _plan_pour(self, scene: RigScene, lifted: FloatArray) -> None:
         """Fix the grasp as measured now, and the pose over the target: the lip the water will leave by
@@ -405,17 +482,28 @@ class PourExpert:
         """Where the water is at the end: at least ``min_poured_fraction`` in the target, with the glass
         still held; ``timeout`` when most of it is still in the glass."""
         c = self.config
-        positions = np.array([pybullet.getBasePositionAndOrientation(b, physicsClientId=scene.client)[0]
-                              for b in self.particles])
+        positions = np.array(
+            [
+                pybullet.getBasePositionAndOrientation(b, physicsClientId=scene.client)[0]
+                for b in self.particles
+            ]
+        )
         glass = base_from_glass(scene.client, self.glass)
         inside = inside_container(self.target_spec, base_from_glass(scene.client, self.target), positions)
         fraction = float(inside.mean()) if len(inside) else 0.0
         kept = float(inside_container(self.spec, glass, positions).mean()) if len(inside) else 0.0
         held = bool(scene.object_contacts(self.glass)) and float(glass[2, 3]) > c.min_glass_height_m
-        metrics = {"poured_fraction": fraction, "kept_fraction": kept, "particles": float(len(inside)),
-                   "max_slip_m": self.max_slip_m, "max_tilt_deg": float(np.degrees(self.max_tilt_rad)),
-                   "glass_height_m": float(glass[2, 3]),
-                   "target_moved_m": float(np.linalg.norm(base_from_glass(scene.client, self.target)[:2, 3] - self.target_xy_start))}
+        metrics = {
+            "poured_fraction": fraction,
+            "kept_fraction": kept,
+            "particles": float(len(inside)),
+            "max_slip_m": self.max_slip_m,
+            "max_tilt_deg": float(np.degrees(self.max_tilt_rad)),
+            "glass_height_m": float(glass[2, 3]),
+            "target_moved_m": float(
+                np.linalg.norm(base_from_glass(scene.client, self.target)[:2, 3] - self.target_xy_start)
+            ),
+        }
         if self.gripped_at is None:
             reason = "knocked_over" if self.knocked_over else "never_grasped"
         elif self.dropped or not held:

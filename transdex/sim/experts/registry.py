@@ -10,7 +10,11 @@ from transdex.sim.experts.base import Expert
 
 # Per task, glassware categories none of its expert's episodes hold (closed-loop evaluation on unseen
 # objects): a vase to pour from, a bottle's neck to pinch and shake, a beaker to rotate.
-UNSEEN_CATEGORIES: dict[str, tuple[str, ...]] = {"pour": ("vase",), "shake": ("bottle",), "rotate": ("beaker",)}
+UNSEEN_CATEGORIES: dict[str, tuple[str, ...]] = {
+    "pour": ("vase",),
+    "shake": ("bottle",),
+    "rotate": ("beaker",),
+}
 
 
 def make_expert(task: str, categories: tuple[str, ...] | None = None) -> Expert:
@@ -19,11 +23,15 @@ def make_expert(task: str, categories: tuple[str, ...] | None = None) -> Expert:
     if task == "pour":
         from transdex.sim.experts.pour import PourConfig, PourExpert
 
-        return PourExpert(PourConfig() if categories is None else replace(PourConfig(), categories=categories))
+        return PourExpert(
+            PourConfig() if categories is None else replace(PourConfig(), categories=categories)
+        )
     if task == "shake":
         from transdex.sim.experts.shake import ShakeConfig, ShakeExpert
 
-        return ShakeExpert(ShakeConfig() if categories is None else replace(ShakeConfig(), categories=categories))
+        return ShakeExpert(
+            ShakeConfig() if categories is None else replace(ShakeConfig(), categories=categories)
+        )
     if task == "rotate":
         from transdex.sim.experts.rotate import RotateConfig, RotateExpert
 

@@ -55,8 +55,12 @@ class RotateConfig:
     position_jitter_m: float = 0.02
     # Hand pre-shape (synergy 0) and a closure past any cup (synergy 1), in hand-action order;
     # found by forward kinematics: the open thumb and index tip pads are ~100 mm apart.
-    hand_open: tuple[float, ...] = (1.3, -0.35, -0.2, -0.2) + (-0.25, 0.2, 0.0) * 2 + (0.0, 0.0, 0.0) + (0.3, 0.0, 0.0)
-    hand_close: tuple[float, ...] = (1.3, 0.5, 0.4, 0.4) + (-0.25, 1.4, 0.8) * 2 + (0.0, 0.0, 0.0) + (0.3, 0.0, 0.0)
+    hand_open: tuple[float, ...] = (
+        (1.3, -0.35, -0.2, -0.2) + (-0.25, 0.2, 0.0) * 2 + (0.0, 0.0, 0.0) + (0.3, 0.0, 0.0)
+    )
+    hand_close: tuple[float, ...] = (
+        (1.3, 0.5, 0.4, 0.4) + (-0.25, 1.4, 0.8) * 2 + (0.0, 0.0, 0.0) + (0.3, 0.0, 0.0)
+    )
     # Palm-frame z of the cup's axis: the middle of the open thumb and index tip pads (FK); its palm x
     # is the cup radius plus this gap, so the nearly straight fingers clear the cup.
     grasp_centre_z_m: float = 0.142
@@ -117,19 +121,38 @@ class RotateExpert:
     def setup(self, scene: RigScene, rng: np.random.Generator) -> None:
         """Place a random fitting cup at a random pose and plan the strokes' timing."""
         c = self.config
-        fitting = [i for i in range(c.shape_candidates) if self._fits(sample_glass(c.category, i, c.glass_seed))]
+        fitting = [
+            i for i in range(c.shape_candidates) if self._fits(sample_glass(c.category, i, c.glass_seed))
+        ]
         if not fitting:
-            raise ConfigError("max_cup_radius_m", f"no {c.category} among {c.shape_candidates} shapes fits the hand")
+            raise ConfigError(
+                "max_cup_radius_m", f"no {c.category} among {c.shape_candidates} shapes fits the hand"
+            )
         self.spec = sample_glass(c.category, int(rng.choice(fitting)), c.glass_seed)
         self.cup_radius_m = max_radius(self.spec)
         xy = np.asarray(c.cup_xy_m) + rng.uniform(-c.position_jitter_m, c.position_jitter_m, 2)
         yaw = float(rng.uniform(-np.pi, np.pi))
-        self.body = create_glass_body(scene.client, self.spec, [xy[0], xy[1], scene.rig.table_top_z_m],
-                                      [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
-        self.objects = [SceneObject(self.body, "glass", True, {
-            "object_id": self.spec.object_id, "category": self.spec.category, "shape_index": self.spec.shape_index,
-            "x_m": float(xy[0]), "y_m": float(xy[1]), "yaw_rad": yaw,
-        })]
+        self.body = create_glass_body(
+            scene.client,
+            self.spec,
+            [xy[0], xy[1], scene.rig.table_top_z_m],
+            [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)],
+        )
+        self.objects = [
+            SceneObject(
+                self.body,
+                "glass",
+                True,
+                {
+                    "object_id": self.spec.object_id,
+                    "category": self.spec.category,
+                    "shape_index": self.spec.shape_index,
+                    "x_m": float(xy[0]),
+                    "y_m": float(xy[1]),
+                    "yaw_rad": yaw,
+                },
+            )
+        ]
         pybullet.changeDynamics(self.body, -1, lateralFriction=c.cup_friction, physicsClientId=scene.client)
         self.table_z = scene.rig.table_top_z_m
         self.reference = scene.rig.ee_reference
@@ -168,19 +191,31 @@ class RotateExpert:
         self.max_tilt_deg = 0.0
         self.left_table = False
         self.last_t_s = 0.0
-        logger.debug("rotate: %s at (%.3f, %.3f), %d strokes, %.1f s", self.spec.object_id, xy[0], xy[1],
-                     c.strokes, self.duration_s)
+        logger.debug(
+            "rotate: %s at (%.3f, %.3f), %d strokes, %.1f s",
+            self.spec.object_id,
+            xy[0],
+            xy[1],
+            c.strokes,
+            self.duration_s,
+        )
 
     def _fits(self, spec: GlassSpec) -> bool:
-        return max_radius(spec) <= self.config.max_cup_radius_m and rim_height(spec) >= self.config.min_cup_height_m
+        return (
+            max_radius(spec) <= self.config.max_cup_radius_m
+            and rim_height(spec) >= self.config.min_cup_height_m
+        )
 
     def _ee_target(self, yaw_rad: float, lift_m: float, retract_m: float = 0.0) -> FloatArray:
         """(4, 4) EE pose: the reference side pose with the grasp centre on the cup axis, turned by
         ``yaw_rad`` about that (vertical) axis, raised by ``lift_m`` and backed off by ``retract_m``
         along -palm z."""
         c = self.config
-        rotation = (matrix_from_axis_angle([0.0, 0.0, 1.0], yaw_rad) @ self.reference
-                    @ matrix_from_axis_angle([1.0, 0.0, 0.0], c.finger_pitch_rad))
+        rotation = (
+            matrix_from_axis_angle([0.0, 0.0, 1.0], yaw_rad)
+            @ self.reference
+            @ matrix_from_axis_angle([1.0, 0.0, 0.0], c.finger_pitch_rad)
+        )
         pose = np.eye(4)
         pose[:3, :3] = rotation
         axis = np.array([self.axis_xy[0], self.axis_xy[1], self.table_z + c.grasp_height_m + lift_m])
@@ -262,12 +297,16 @@ class RotateExpert:
         self.grasped = self.grasped or self._touching(scene)
         pose = base_from_glass(scene.client, self.body)
         relative = self.previous_pose[:3, :3].T @ pose[:3, :3]
-        self.rotation_rad += float(np.arctan2(relative[1, 0] - relative[0, 1], relative[0, 0] + relative[1, 1]))
+        self.rotation_rad += float(
+            np.arctan2(relative[1, 0] - relative[0, 1], relative[0, 0] + relative[1, 1])
+        )
         self.previous_pose = pose
         tilt = float(np.degrees(tilt_from_vertical(pose)))
         self.max_tilt_deg = max(self.max_tilt_deg, tilt)
         offset = np.abs(pose[:2, 3] - np.asarray(c.table_centre_xy_m))
-        if pose[2, 3] - self.table_z > c.max_base_rise_m or np.any(offset > np.asarray(c.table_half_extents_m)):
+        if pose[2, 3] - self.table_z > c.max_base_rise_m or np.any(
+            offset > np.asarray(c.table_half_extents_m)
+        ):
             self.left_table = True
 
     def outcome(self, scene: RigScene) -> Outcome:

@@ -30,8 +30,15 @@ logger = logging.getLogger(__name__)
 # spread, cmc, mcp, ip flexion, then index spread, mcp, pip flexion (rad). The pinch of a neck is
 # solved from it (``pinch_configuration``).
 TIP_PINCH = (1.15, -0.108, -0.126, -0.161, -0.3, 1.128, -0.049)
-THUMB_INDEX_JOINT_NAMES = ("thumb_cmc_spread", "thumb_cmc_flex", "thumb_mcp_flex", "thumb_ip_flex",
-                           "index_mcp_spread", "index_mcp_flex", "index_pip_flex")
+THUMB_INDEX_JOINT_NAMES = (
+    "thumb_cmc_spread",
+    "thumb_cmc_flex",
+    "thumb_mcp_flex",
+    "thumb_ip_flex",
+    "index_mcp_spread",
+    "index_mcp_flex",
+    "index_pip_flex",
+)
 # Backed off from the pinch for the approach (rad, added to thumb cmc, mcp, ip, index mcp and pip,
 # then clipped to the joint limits): the thumb opens as far as its flexion goes, since on narrow
 # necks a thumb opened by its ip joint alone still catches the neck as it slides in.
@@ -119,10 +126,14 @@ def pinch_configuration(model: RobotModel, radius_m: float) -> Pinch:
         # 1 cm of gap weighs as 1 rad of normal misalignment; the pull is 20x weaker.
         return np.concatenate([100 * gap, thumb[:3, 2] + index[:3, 2], 0.05 * (x - np.asarray(TIP_PINCH))])
 
-    solution = least_squares(residuals, np.asarray(TIP_PINCH), bounds=(rig.joint_lower[slots], rig.joint_upper[slots]))
+    solution = least_squares(
+        residuals, np.asarray(TIP_PINCH), bounds=(rig.joint_lower[slots], rig.joint_upper[slots])
+    )
     thumb, index = tip(solution.x, "thumb_tip"), tip(solution.x, "index_tip")
     jaw = palm_from(solution.x, "thumb_distal")[:3, 2] + palm_from(solution.x, "index_distal")[:3, 2]
-    return Pinch(solution.x, 0.5 * (thumb[:3, 3] + index[:3, 3]), jaw / np.linalg.norm(jaw), index[:3, 2].copy())
+    return Pinch(
+        solution.x, 0.5 * (thumb[:3, 3] + index[:3, 3]), jaw / np.linalg.norm(jaw), index[:3, 2].copy()
+    )
 
 
 @dataclass
@@ -158,16 +169,38 @@ class ShakeExpert:
         spec = sample_glass(category, shape_index, c.glass_seed)
         xy = np.asarray(c.centre_xy_m) + rng.uniform(-c.position_jitter_m, c.position_jitter_m, 2)
         yaw = float(rng.uniform(-np.pi, np.pi))
-        body = create_glass_body(scene.client, spec, [xy[0], xy[1], scene.rig.table_top_z_m],
-                                 [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+        body = create_glass_body(
+            scene.client,
+            spec,
+            [xy[0], xy[1], scene.rig.table_top_z_m],
+            [0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)],
+        )
         self.body, self.spec = body, spec
-        self.objects = [SceneObject(body, "flask", True, {
-            "object_id": spec.object_id, "category": category, "shape_index": shape_index,
-            "glass_seed": c.glass_seed, "x_m": float(xy[0]), "y_m": float(xy[1]), "yaw_rad": yaw,
-        })]
+        self.objects = [
+            SceneObject(
+                body,
+                "flask",
+                True,
+                {
+                    "object_id": spec.object_id,
+                    "category": category,
+                    "shape_index": shape_index,
+                    "glass_seed": c.glass_seed,
+                    "x_m": float(xy[0]),
+                    "y_m": float(xy[1]),
+                    "yaw_rad": yaw,
+                },
+            )
+        ]
 
-        durations = [rng.uniform(*c.approach_s), rng.uniform(*c.close_s), rng.uniform(*c.lift_s),
-                     rng.uniform(*c.feel_s), rng.uniform(*c.shake_s), c.hold_s]
+        durations = [
+            rng.uniform(*c.approach_s),
+            rng.uniform(*c.close_s),
+            rng.uniform(*c.lift_s),
+            rng.uniform(*c.feel_s),
+            rng.uniform(*c.shake_s),
+            c.hold_s,
+        ]
         self._ends = np.cumsum(durations)  # approach, close, lift, feel, shake, hold
         self.frequency_hz = float(rng.uniform(*c.frequency_hz))
         self.duration_s = float(self._ends[-1])
@@ -176,7 +209,9 @@ class ShakeExpert:
         # pinched halfway up the neck but at least 12 mm above the shoulder, which the index would hit.
         neck_height = dict(spec.parameters)["neck_height_m"]
         rim_z = scene.rig.table_top_z_m + rim_height(spec)
-        pinch_z = min(rim_z - 0.5 * neck_height if neck_height > 0.024 else rim_z - neck_height + 0.012, rim_z - 0.006)
+        pinch_z = min(
+            rim_z - 0.5 * neck_height if neck_height > 0.024 else rim_z - neck_height + 0.012, rim_z - 0.006
+        )
         self.pinch = pinch_configuration(scene.model, mouth_radius(spec))
         # Rolled about the fingers' axis so that the neck's axis is square to the pinch axis (the
         # thumb leans towards the flask, by about 23 degrees); that also keeps the palm's lower edge
@@ -207,8 +242,14 @@ class ShakeExpert:
         for _ in range(10):  # IK from home converges over a few resets
             q[:7] = scene.arm_ik(start, rest=q[:7])
             scene.reset_joints(q)
-        logger.debug("shake: %s at (%.3f, %.3f), %.2f Hz, %.1f s", spec.object_id, xy[0], xy[1],
-                     self.frequency_hz, self.duration_s)
+        logger.debug(
+            "shake: %s at (%.3f, %.3f), %.2f Hz, %.1f s",
+            spec.object_id,
+            xy[0],
+            xy[1],
+            self.frequency_hz,
+            self.duration_s,
+        )
 
     @staticmethod
     def _hand(rig: Rig, thumb_index: npt.NDArray[np.float64], flex: float) -> npt.NDArray[np.float64]:
@@ -299,10 +340,13 @@ class ShakeExpert:
         tilt = rotation_angle_between(poses[0, :3, :3], poses[:, :3, :3])
         swinging = _swinging_s(rates, t[1:], c.window_s, c.min_swing_rms_rad_s)
         metrics = {
-            "longest_release_s": float(released), "lowest_bottom_m": lowest,
+            "longest_release_s": float(released),
+            "lowest_bottom_m": lowest,
             "pinched_fraction": float(np.mean(track.pinched)),
             "swing_rms_rad_s": float(np.sqrt(np.mean(rates**2))) if len(rates) else 0.0,
-            "swinging_s": swinging, "held_s": float(t[-1] - t[0]), "tilt_range_deg": float(np.degrees(np.ptp(tilt))),
+            "swinging_s": swinging,
+            "held_s": float(t[-1] - t[0]),
+            "tilt_range_deg": float(np.degrees(np.ptp(tilt))),
         }
         if released > c.max_release_s or lowest < c.drop_height_m:
             return Outcome(False, "dropped", 0.0, metrics)
@@ -332,15 +376,18 @@ def _longest_run(flags: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64]) -> 
     return longest
 
 
-def _relative_angular_speed(poses: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+def _relative_angular_speed(
+    poses: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """Angular speed (rad/s) of the flask in the palm frame between consecutive (4, 4) poses."""
     if len(poses) < 2:
         return np.zeros(0)
     return rotation_angle_between(poses[:-1, :3, :3], poses[1:, :3, :3]) / np.diff(t_s)
 
 
-def _swinging_s(rates: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64], window_s: float,
-                threshold: float) -> float:
+def _swinging_s(
+    rates: npt.NDArray[np.float64], t_s: npt.NDArray[np.float64], window_s: float, threshold: float
+) -> float:
     """Longest stretch (s) over which every ``window_s`` window of the angular speed ``rates`` (at ``t_s``)
     has an RMS of at least ``threshold``: windows start at every sample, and only whole ones count."""
     if len(t_s) == 0 or t_s[-1] - t_s[0] < window_s:
