@@ -15,8 +15,8 @@ from factories import write_toy_corpus
 from fuzz_harness import Damage, check, damages, targets
 from hypothesis import HealthCheck, given, settings
 
-EXAMPLES = {"pre-training checkpoint (torch zip)": 6}  # each accepted checkpoint runs an evaluation
-DEFAULT_EXAMPLES = 8
+EXAMPLES = {"pre-training checkpoint (torch zip)": 4}  # each accepted checkpoint runs an evaluation
+DEFAULT_EXAMPLES = 5  # the suite stays under 10 minutes; benchmarks/fuzz.py --examples N runs longer
 
 
 @pytest.fixture(scope="module")
