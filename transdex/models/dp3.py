@@ -83,25 +83,29 @@ def paper() -> DP3Config:
     return DP3Config()
 
 
+# The UNet of every DP3-bodied policy's ``cpu`` preset: 4.6 M parameters, not 255 M.
+CPU_DOWN_DIMS = (64, 128, 256)
+# The sizes every DP3-bodied policy's ``tiny`` (test) preset shares; each adds its own encoder's.
+TINY_SIZES = dict(
+    obs_T=2,
+    horizon=8,
+    pred_T=4,
+    state_mlp_dims=(16, 16),
+    down_dims=(32, 64),
+    step_embed_dim=32,
+    unet_num_groups=4,
+    scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
+)
+
+
 def cpu() -> DP3Config:
-    """DP3's encoder, windows and schedule with a [64, 128, 256] UNet (4.6 M parameters, not 255 M): it trains
-    on one task in well under an hour on 2 CPU cores, as TransDex's ``cpu`` preset does."""
-    return DP3Config(down_dims=(64, 128, 256))
+    """DP3's encoder, windows and schedule with the ``CPU_DOWN_DIMS`` UNet: it trains on one task in well under
+    an hour on 2 CPU cores, as TransDex's ``cpu`` preset does."""
+    return DP3Config(down_dims=CPU_DOWN_DIMS)
 
 
 def tiny() -> DP3Config:
-    return DP3Config(
-        obs_T=2,
-        horizon=8,
-        pred_T=4,
-        encoder_dims=(16, 32),
-        point_feature_dim=16,
-        state_mlp_dims=(16, 16),
-        down_dims=(32, 64),
-        step_embed_dim=32,
-        unet_num_groups=4,
-        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
-    )
+    return DP3Config(**TINY_SIZES, encoder_dims=(16, 32), point_feature_dim=16)
 
 
 class DP3Policy(nn.Module):

@@ -16,9 +16,8 @@ from torch import nn
 
 from transdex import keys
 from transdex.models.blocks import mlp
-from transdex.models.dp3 import DP3Config, DP3Policy
+from transdex.models.dp3 import CPU_DOWN_DIMS, TINY_SIZES, DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
-from transdex.models.scheduler import SchedulerConfig
 from transdex.sim.privileged import OBJECT_POSE_DIM
 
 
@@ -34,21 +33,11 @@ class PrivilegedConfig(DP3Config):
 
 def cpu() -> PrivilegedConfig:
     """DP3's ``cpu`` sizes."""
-    return PrivilegedConfig(down_dims=(64, 128, 256))
+    return PrivilegedConfig(down_dims=CPU_DOWN_DIMS)
 
 
 def tiny() -> PrivilegedConfig:
-    return PrivilegedConfig(
-        obs_T=2,
-        horizon=8,
-        pred_T=4,
-        object_dims=(16, 16),
-        state_mlp_dims=(16, 16),
-        down_dims=(32, 64),
-        step_embed_dim=32,
-        unet_num_groups=4,
-        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
-    )
+    return PrivilegedConfig(**TINY_SIZES, object_dims=(16, 16))
 
 
 class PrivilegedPolicy(DP3Policy):

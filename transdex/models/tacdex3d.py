@@ -19,9 +19,8 @@ from torch import nn
 from formats.errors import ConfigError
 from transdex import keys
 from transdex.models.blocks import PointCloudEncoder, mlp
-from transdex.models.dp3 import DP3Config, DP3Policy
+from transdex.models.dp3 import CPU_DOWN_DIMS, TINY_SIZES, DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
-from transdex.models.scheduler import SchedulerConfig
 
 
 @dataclass(frozen=True)
@@ -49,24 +48,17 @@ def paper() -> TacDex3DConfig:
 
 def cpu() -> TacDex3DConfig:
     """DP3's ``cpu`` sizes with the tactile graph encoder."""
-    return TacDex3DConfig(down_dims=(64, 128, 256))
+    return TacDex3DConfig(down_dims=CPU_DOWN_DIMS)
 
 
 def tiny() -> TacDex3DConfig:
     return TacDex3DConfig(
-        obs_T=2,
-        horizon=8,
-        pred_T=4,
+        **TINY_SIZES,
         encoder_dims=(16, 32),
         point_feature_dim=16,
-        state_mlp_dims=(16, 16),
-        down_dims=(32, 64),
-        step_embed_dim=32,
-        unet_num_groups=4,
         graph_dim=16,
         graph_layers=2,
         tactile_feature_dim=16,
-        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
     )
 
 

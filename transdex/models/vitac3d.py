@@ -16,9 +16,8 @@ import torch
 
 from transdex import keys
 from transdex.models.blocks import PointCloudEncoder
-from transdex.models.dp3 import DP3Config, DP3Policy
+from transdex.models.dp3 import CPU_DOWN_DIMS, TINY_SIZES, DP3Config, DP3Policy
 from transdex.models.normalizer import Mode
-from transdex.models.scheduler import SchedulerConfig
 
 
 @dataclass(frozen=True)
@@ -48,22 +47,11 @@ def paper() -> ViTac3DConfig:
 
 def cpu() -> ViTac3DConfig:
     """DP3's ``cpu`` sizes with the 7-channel visuo-tactile cloud."""
-    return ViTac3DConfig(down_dims=(64, 128, 256))
+    return ViTac3DConfig(down_dims=CPU_DOWN_DIMS)
 
 
 def tiny() -> ViTac3DConfig:
-    return ViTac3DConfig(
-        obs_T=2,
-        horizon=8,
-        pred_T=4,
-        encoder_dims=(16, 32),
-        point_feature_dim=16,
-        state_mlp_dims=(16, 16),
-        down_dims=(32, 64),
-        step_embed_dim=32,
-        unet_num_groups=4,
-        scheduler=SchedulerConfig(num_train_timesteps=20, num_inference_steps=4),
-    )
+    return ViTac3DConfig(**TINY_SIZES, encoder_dims=(16, 32), point_feature_dim=16)
 
 
 class ViTac3DPolicy(DP3Policy):
