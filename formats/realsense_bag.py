@@ -5,6 +5,9 @@ depth on ``/device_0/sensor_0/Depth_0/...``, color on ``/device_0/sensor_1/Color
 (meters per depth unit) as a ``std_msgs/Float32`` on ``/device_0/sensor_0/option/Depth Units/value``. Image
 times are the message ``header.stamp``, seconds on the camera's clock. Bags are read and written with the pure
 Python ``rosbags`` package; opening a bag checks every image header, then images are read one at a time.
+
+``RealSenseBag`` reads through a ``BagLayout`` (which topics) and a ``BagCodec`` (how messages are
+serialised), so the ROS 2 wrapper's rosbag2 folders (formats/realsense_rosbag2.py) get the same checks.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import struct
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +26,8 @@ import numpy as np
 import numpy.typing as npt
 from rosbags.interfaces import Connection
 from rosbags.rosbag1 import Reader, ReaderError, Writer
+from rosbags.rosbag2 import Reader as Rosbag2Reader
+from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -56,6 +61,7 @@ class _Stream:
     dtype: str  # little-endian numpy dtype of one channel
     channels: int
     name: str  # "depth" or "color", as iter_images labels its images
+    frame_id: str = ""  # header.frame_id written (librealsense leaves it empty)
 
     def shape(self, intrinsics: CameraIntrinsics) -> tuple[int, ...]:
         return (intrinsics.height, intrinsics.width) + ((self.channels,) if self.channels > 1 else ())
@@ -65,14 +71,49 @@ DEPTH = _Stream(DEPTH_TOPIC, DEPTH_INFO_TOPIC, "16UC1", "<u2", 1, "depth")
 COLOR = _Stream(COLOR_TOPIC, COLOR_INFO_TOPIC, "rgb8", "u1", 3, "color")
 
 
+@dataclass(frozen=True)
+class BagLayout:
+    """The topics of one camera in a bag: its depth and color streams, and the optional depth-units topic."""
+
+    depth: _Stream
+    color: _Stream
+    units_topic: str | None  # std_msgs/Float32 meters per depth unit; None: the bag has none
+
+
+@dataclass(frozen=True)
+class BagCodec:
+    """How a bag storage serialises messages: ROS1's format, or ROS 2's CDR."""
+
+    expected: str  # what the bag is read as, for error messages
+    library_errors: tuple[type[Exception], ...]  # what its reader raises on damaged bytes
+    deserialize: Callable[[Typestore, bytes, str], object]
+    image_header: Callable[[bytes | memoryview], _ImageHeader]
+    intrinsics_field: str  # CameraInfo's 3x3 matrix: "K" in ROS1, "k" in ROS 2
+
+
+LIBREALSENSE_LAYOUT = BagLayout(DEPTH, COLOR, DEPTH_UNITS_TOPIC)
+
+
 _CHUNK_COMPRESSION = {"lz4": Writer.CompressionFormat.LZ4, "bz2": Writer.CompressionFormat.BZ2}
 
 
 class RealSenseBagWriter(AtomicWriter):
-    """Writes depth and color frames to a RealSense-layout bag under a temporary name, renamed at close."""
+    """Writes depth and color frames to a RealSense-layout bag under a temporary name, renamed at close.
+
+    Subclasses write other storages of the same frames through ``layout``, ``_write`` and ``_camera_info``.
+    """
+
+    layout = LIBREALSENSE_LAYOUT
+    info_arrays = ("D", "K", "R", "P")  # CameraInfo's distortion and matrices as ROS1 names them
+    header_seq = True
 
     def __init__(
-        self, path: Path, intrinsics: CameraIntrinsics, stack: ExitStack, bag: Writer, typestore: Typestore
+        self,
+        path: Path,
+        intrinsics: CameraIntrinsics,
+        stack: ExitStack,
+        bag: Writer | Rosbag2Writer,
+        typestore: Typestore,
     ):
         self.path = path
         self.intrinsics = intrinsics
@@ -116,8 +157,8 @@ class RealSenseBagWriter(AtomicWriter):
             (COLOR_TOPIC, IMAGE_TYPE),
         ):
             writer._connections[topic] = bag.add_connection(topic, msgtype, typestore=writer._typestore)
-        for topic in (DEPTH_INFO_TOPIC, COLOR_INFO_TOPIC):
-            writer._write(topic, 0, writer._camera_info())
+        for stream in (DEPTH, COLOR):
+            writer._write(stream.info_topic, 0, writer._camera_info(stream))
         writer._write(DEPTH_UNITS_TOPIC, 0, writer._typestore.types[FLOAT_TYPE](data=float(depth_scale_m)))
         return writer
 
@@ -130,7 +171,8 @@ class RealSenseBagWriter(AtomicWriter):
             raise FormatError(
                 self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time"
             )
-        for name, image, stream in (("depth_mm", depth_mm, DEPTH), ("color", color, COLOR)):
+        depth, color_stream = self.layout.depth, self.layout.color
+        for name, image, stream in (("depth_mm", depth_mm, depth), ("color", color, color_stream)):
             expected = stream.shape(self.intrinsics)
             if np.shape(image) != expected or np.asarray(image).dtype != np.dtype(stream.dtype):
                 found = f"{np.asarray(image).dtype.name} {np.shape(image)}"
@@ -141,7 +183,7 @@ class RealSenseBagWriter(AtomicWriter):
                     f"{np.dtype(stream.dtype).name} {expected} (camera_info)",
                 )
         stamp_ns = round(t_s * NS_PER_S)
-        for image, stream in ((depth_mm, DEPTH), (color, COLOR)):
+        for image, stream in ((depth_mm, depth), (color, color_stream)):
             self._write(stream.topic, stamp_ns, self._image(stream, stamp_ns, np.asarray(image)))
         self._last_t_s = float(t_s)
         self.frames += 1
@@ -155,26 +197,35 @@ class RealSenseBagWriter(AtomicWriter):
         raw = self._typestore.serialize_ros1(message, self._connections[topic].msgtype)
         self._bag.write(self._connections[topic], stamp_ns, raw)
 
-    def _header(self, seq: int, stamp_ns: int) -> object:
+    def _header(self, seq: int, stamp_ns: int, frame_id: str) -> object:
         types = self._typestore.types
         stamp = types["builtin_interfaces/msg/Time"](sec=stamp_ns // NS_PER_S, nanosec=stamp_ns % NS_PER_S)
-        return types["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id="")
+        sequence = {"seq": seq} if self.header_seq else {}  # ROS 2 headers have no seq
+        return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **sequence)
 
-    def _camera_info(self) -> object:
+    def _camera_info(self, stream: _Stream, stamp_ns: int = 0) -> object:
         k = self.intrinsics
         types = self._typestore.types
         roi = types["sensor_msgs/msg/RegionOfInterest"](
             x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
         )
         return types[INFO_TYPE](
-            header=self._header(0, 0),
+            header=self._header(0, stamp_ns, stream.frame_id),
             height=k.height,
             width=k.width,
             distortion_model="plumb_bob",
-            D=np.zeros(5),
-            K=np.array([k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]),
-            R=np.eye(3).ravel(),
-            P=np.array([k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            **dict(
+                zip(
+                    self.info_arrays,
+                    (
+                        np.zeros(5),
+                        np.array([k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]),
+                        np.eye(3).ravel(),
+                        np.array([k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+                    ),
+                    strict=True,
+                )
+            ),
             binning_x=0,
             binning_y=0,
             roi=roi,
@@ -183,7 +234,7 @@ class RealSenseBagWriter(AtomicWriter):
     def _image(self, stream: _Stream, stamp_ns: int, image: np.ndarray) -> object:
         data = np.ascontiguousarray(image, dtype=stream.dtype).view(np.uint8).reshape(-1)
         return self._typestore.types[IMAGE_TYPE](
-            header=self._header(self.frames, stamp_ns),
+            header=self._header(self.frames, stamp_ns, stream.frame_id),
             height=image.shape[0],
             width=image.shape[1],
             encoding=stream.encoding,
@@ -199,24 +250,29 @@ class RealSenseBag:
     Build it with ``open_realsense_bag``; use as a context manager or call ``close()``.
     """
 
-    def __init__(self, path: Path, reader: Reader, typestore: Typestore):
+    def __init__(
+        self,
+        path: Path,
+        reader: Reader | Rosbag2Reader,
+        typestore: Typestore,
+        layout: BagLayout = LIBREALSENSE_LAYOUT,
+        codec: BagCodec | None = None,
+    ):
         self.path = path
         self._reader = reader
         self._typestore = typestore
+        self._layout = layout
+        self._codec = ROS1_CODEC if codec is None else codec
         self._connections = {c.topic: c for c in reader.connections}
-        for topic, msgtype in (
-            (DEPTH_TOPIC, IMAGE_TYPE),
-            (DEPTH_INFO_TOPIC, INFO_TYPE),
-            (COLOR_TOPIC, IMAGE_TYPE),
-            (COLOR_INFO_TOPIC, INFO_TYPE),
-        ):
-            self._require_topic(topic, msgtype)
-        self.intrinsics = self._read_intrinsics(DEPTH_INFO_TOPIC)  # depth stream's
-        self.color_intrinsics = self._read_intrinsics(COLOR_INFO_TOPIC)
+        for stream in (layout.depth, layout.color):
+            self._require_topic(stream.topic, IMAGE_TYPE)
+            self._require_topic(stream.info_topic, INFO_TYPE)
+        self.intrinsics = self._read_intrinsics(layout.depth.info_topic)  # depth stream's
+        self.color_intrinsics = self._read_intrinsics(layout.color.info_topic)
         self.depth_scale_m = self._read_depth_scale()  # meters per depth unit
         stamps = self._scan()
-        self.depth_stamps_s = stamps[DEPTH.topic]  # (N,) s, camera clock
-        self.color_stamps_s = stamps[COLOR.topic]  # (M,) s, camera clock
+        self.depth_stamps_s = stamps[layout.depth.topic]  # (N,) s, camera clock
+        self.color_stamps_s = stamps[layout.color.topic]  # (M,) s, camera clock
 
     def iter_depth(
         self, indices: Iterable[int] | None = None
@@ -243,9 +299,10 @@ class RealSenseBag:
 
         Images are read-only views of the message bytes: nothing is deserialised or copied.
         """
+        depth, color = self._layout.depth, self._layout.color
         streams = {
-            DEPTH.topic: (DEPTH, self.intrinsics, self.depth_stamps_s, depth_indices),
-            COLOR.topic: (COLOR, self.color_intrinsics, self.color_stamps_s, color_indices),
+            depth.topic: (depth, self.intrinsics, self.depth_stamps_s, depth_indices),
+            color.topic: (color, self.color_intrinsics, self.color_stamps_s, color_indices),
         }
         wanted, last, counts = {}, {}, {topic: 0 for topic in streams}
         for topic, (_, _, stamps_s, indices) in streams.items():
@@ -262,7 +319,7 @@ class RealSenseBag:
                 continue
             if wanted[topic] is None or i in wanted[topic]:
                 stream, intrinsics, stamps_s, _ = streams[topic]
-                offset = _image_header(raw).data_offset
+                offset = self._codec.image_header(raw).data_offset
                 image = np.frombuffer(
                     raw, dtype=stream.dtype, count=int(np.prod(stream.shape(intrinsics))), offset=offset
                 )
@@ -282,9 +339,7 @@ class RealSenseBag:
         self.close()
 
     def _decoding(self, field: str | None = None) -> contextlib.AbstractContextManager[None]:
-        return decoding(
-            self.path, "a ROS1 bag whose chunks decompress and messages parse", field, (ReaderError,)
-        )
+        return decoding(self.path, self._codec.expected, field, self._codec.library_errors)
 
     def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
         """The bag's messages in file order; damage inside a compressed chunk is a FormatError."""
@@ -308,11 +363,11 @@ class RealSenseBag:
     def _first(self, topic: str, msgtype: str) -> object:
         _, _, raw = next(self._messages([self._connections[topic]]))
         with self._decoding(f'topic "{topic}"'):
-            return self._typestore.deserialize_ros1(raw, msgtype)
+            return self._codec.deserialize(self._typestore, raw, msgtype)
 
     def _read_intrinsics(self, topic: str) -> CameraIntrinsics:
         info = self._first(topic, INFO_TYPE)
-        k = [float(v) for v in info.K]
+        k = [float(v) for v in getattr(info, self._codec.intrinsics_field)]
         width, height = int(info.width), int(info.height)
         checks = {
             "width": width >= 1,
@@ -330,13 +385,14 @@ class RealSenseBag:
         return CameraIntrinsics(width=width, height=height, fx=k[0], fy=k[4], cx=k[2], cy=k[5])
 
     def _read_depth_scale(self) -> float:
-        if DEPTH_UNITS_TOPIC not in self._connections:
+        units = self._layout.units_topic
+        if units is None or units not in self._connections:
             return DEFAULT_DEPTH_SCALE_M
-        scale = float(self._first(self._require_topic(DEPTH_UNITS_TOPIC, FLOAT_TYPE).topic, FLOAT_TYPE).data)
+        scale = float(self._first(self._require_topic(units, FLOAT_TYPE).topic, FLOAT_TYPE).data)
         if not (np.isfinite(scale) and scale > 0):
             raise FormatError(
                 self.path,
-                f'topic "{DEPTH_UNITS_TOPIC}"',
+                f'topic "{units}"',
                 f"{scale!r}",
                 "a positive number of meters per depth unit",
             )
@@ -346,7 +402,10 @@ class RealSenseBag:
         """Check every image's encoding and size against camera_info in one pass over both streams,
         reading only the message headers; return each stream's (N,) header stamps in s."""
         checks = {}
-        for stream, intrinsics in ((DEPTH, self.intrinsics), (COLOR, self.color_intrinsics)):
+        for stream, intrinsics in (
+            (self._layout.depth, self.intrinsics),
+            (self._layout.color, self.color_intrinsics),
+        ):
             step = intrinsics.width * stream.channels * np.dtype(stream.dtype).itemsize
             checks[stream.topic] = (
                 stream,
@@ -357,7 +416,7 @@ class RealSenseBag:
             stream, expected = checks[connection.topic]
             i = len(stamps_ns[connection.topic])
             with self._decoding(_message_locator(stream.topic)(i)):
-                header = _image_header(raw)
+                header = self._codec.image_header(raw)
             found = (
                 header.encoding,
                 header.height,
@@ -414,6 +473,19 @@ def _image_header(raw: bytes | memoryview) -> _ImageHeader:
     return _ImageHeader(
         sec * NS_PER_S + nsec, height, width, encoding, is_bigendian, step, data_length, offset + 9
     )
+
+
+def _deserialize_ros1(typestore: Typestore, raw: bytes, msgtype: str) -> object:
+    return typestore.deserialize_ros1(raw, msgtype)
+
+
+ROS1_CODEC = BagCodec(
+    "a ROS1 bag whose chunks decompress and messages parse",
+    (ReaderError,),
+    _deserialize_ros1,
+    _image_header,
+    "K",
+)
 
 
 def open_realsense_bag(path: str | Path) -> RealSenseBag:

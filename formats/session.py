@@ -24,7 +24,8 @@ FORMAT_VERSION = 1
 
 # Which stream kind each stream name must have.
 KIND_OF_STREAM = {"robot": "robot_csv", "glove": "manus_csv", "mocap": "motive_csv", "tactile": "tactile_log"}
-CAMERA_KIND = "realsense_bag"
+CAMERA_KINDS = ("realsense_bag", "realsense_rosbag2")  # a ROS1 bag file, or a ROS 2 wrapper's bag folder
+FOLDER_KINDS = ("realsense_rosbag2",)  # streams whose path is a folder
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,9 @@ class StreamEntry:
     relative_path: str
     clock_offset_s: float  # session time = device time + clock_offset_s
     rate_hz: float
+    namespace: str | None = (
+        None  # realsense_rosbag2: the camera's topic namespace; None: the wrapper's default
+    )
 
 
 @dataclass(frozen=True)
@@ -95,14 +99,21 @@ def read_session(root: str | Path) -> Session:
     for name in sorted(document["streams"]):
         entry = document["streams"][name]
         field = f"streams.{name}"
-        expected_kind = CAMERA_KIND if name.startswith("camera/") else KIND_OF_STREAM[name]
-        if entry["kind"] != expected_kind:
+        allowed = CAMERA_KINDS if name.startswith("camera/") else (KIND_OF_STREAM[name],)
+        if entry["kind"] not in allowed:
             raise FormatError(
-                manifest, f"{field}.kind", f"{entry['kind']!r} for stream {name!r}", repr(expected_kind)
+                manifest,
+                f"{field}.kind",
+                f"{entry['kind']!r} for stream {name!r}",
+                " or ".join(repr(kind) for kind in allowed),
             )
+        if "namespace" in entry and entry["kind"] != "realsense_rosbag2":
+            raise FormatError(manifest, f"{field}.namespace", "given", "only for a realsense_rosbag2 stream")
         path = confined_path(root, entry["path"], manifest, f"{field}.path")
-        if not path.is_file():
-            raise FormatError(manifest, f"{field}.path", f"file {entry['path']!r} does not exist")
+        folder = entry["kind"] in FOLDER_KINDS
+        if not (path.is_dir() if folder else path.is_file()):
+            what = "folder" if folder else "file"
+            raise FormatError(manifest, f"{field}.path", f"{what} {entry['path']!r} does not exist")
         streams[name] = StreamEntry(
             name=name,
             kind=entry["kind"],
@@ -110,6 +121,7 @@ def read_session(root: str | Path) -> Session:
             relative_path=entry["path"],
             clock_offset_s=float(entry["clock_offset_s"]),
             rate_hz=float(entry["rate_hz"]),
+            namespace=entry.get("namespace"),
         )
     rig_path = confined_path(root, document["rig"], manifest, "rig")
     if not rig_path.is_file():
@@ -176,9 +188,11 @@ def session_checksum(session: Session) -> str:
     """SHA-256 over the manifest, the rig and every stream file (sorted by stream name): the identity
     of a session's content, stored with each converted episode so re-conversion can skip it."""
     digest = hashlib.sha256()
-    files = [session.manifest_path, session.rig_path] + [
-        session.streams[name].path for name in sorted(session.streams)
-    ]
+    files = [session.manifest_path, session.rig_path]
+    for name in sorted(session.streams):
+        path = session.streams[name].path
+        # A bag folder counts by its files, in name order.
+        files += sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
     for path in files:
         digest.update(path.name.encode())
         with path.open("rb") as handle:

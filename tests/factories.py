@@ -72,11 +72,13 @@ class HoldExpert:
         return Outcome(True, "held", 1.0, {})
 
 
-def record_hold_session(out: Path, rig: Path, seed: int = 0, seconds: float = 1.0) -> Path:
-    """Record a HoldExpert session with the small-camera rig (cameras at 10 Hz)."""
+def record_hold_session(out: Path, rig: Path, seed: int = 0, seconds: float = 1.0, **config: object) -> Path:
+    """Record a HoldExpert session with the small-camera rig (cameras at 10 Hz); ``config``: more
+    RecordConfig fields."""
     from transdex.sim.recorder import RecordConfig, record_session
 
-    record_session("pour", out, seed, RecordConfig(camera_rate_hz=10.0), rig, expert=HoldExpert(seconds))
+    record = RecordConfig(camera_rate_hz=10.0, **config)
+    record_session("pour", out, seed, record, rig, expert=HoldExpert(seconds))
     return out
 
 

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from formats.camera_bag import open_camera_bag
 from formats.errors import FormatError
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
-from formats.realsense_bag import open_realsense_bag
 from formats.rig import read_rig
 from formats.robot_csv import read_robot_csv
 from formats.session import Session, is_session_dir, read_session
@@ -147,7 +147,7 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
         ranges["fx_fy_n"] = _range(tactile.forces[..., :2])
         ranges["fz_n"] = _range(tactile.forces[..., 2])
     else:
-        with open_realsense_bag(entry.path) as bag:
+        with open_camera_bag(entry) as bag:
             t = bag.depth_stamps_s
             ranges["color_frames"] = (float(len(bag.color_stamps_s)),) * 2
             middle = len(t) // 2

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from transdex_cli.common import Json, Task, print_json, progress_bars, reported_errors, stdout
+
+BagFormat = StrEnum("BagFormat", {"ros1": "ros1", "ros2": "ros2"})
+Ros2Storage = StrEnum("Ros2Storage", {"mcap": "mcap", "sqlite3": "sqlite3"})
 
 app = typer.Typer(
     help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True
@@ -31,8 +35,18 @@ def record(
         Path | None, typer.Option(exists=True, dir_okay=False, help="Rig profile; default: the shipped rig.")
     ] = None,
     bag_compression: Annotated[
-        str, typer.Option(help="Camera bag chunk compression: lz4, bz2 or none.")
+        str, typer.Option(help="Camera bag chunk compression: lz4, bz2 or none (ROS1 bags).")
     ] = "lz4",
+    bag_format: Annotated[
+        BagFormat,
+        typer.Option(
+            help="Camera bags: ros1 (librealsense .bag files) or ros2 (rosbag2 folders as the "
+            "RealSense ROS 2 wrapper records them)."
+        ),
+    ] = BagFormat.ros1,
+    ros2_storage: Annotated[
+        Ros2Storage, typer.Option(help="rosbag2 storage with --bag-format ros2: mcap or sqlite3.")
+    ] = Ros2Storage.mcap,
     perturb: Annotated[
         float,
         typer.Option(
@@ -53,6 +67,8 @@ def record(
         transdex sim record --task rotate --out out/rotate-seed3 --seed 3 --camera-rate 10 --json
 
         transdex sim record --task pour --out out/pour-dart-seed5 --seed 5 --perturb 0.01
+
+        transdex sim record --task shake --out out/shake-ros2 --bag-format ros2 --ros2-storage sqlite3
     """
     from transdex.sim.perturbation import PerturbationConfig
     from transdex.sim.recorder import RecordConfig, record_session
@@ -66,6 +82,8 @@ def record(
                 seconds=seconds,
                 camera_rate_hz=camera_rate,
                 bag_compression=None if bag_compression == "none" else bag_compression,
+                bag_format=bag_format.value,
+                ros2_storage=ros2_storage.value,
                 perturbation=PerturbationConfig(position_std_m=perturb) if perturb > 0 else None,
             ),
             rig,

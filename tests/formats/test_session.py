@@ -155,3 +155,43 @@ def test_symlink_out_of_folder(tmp_path):
         "session.json: streams.robot.path: path 'link.csv' resolves outside the session folder (symlink), "
         "expected a file inside the session folder"
     )
+
+
+def _rosbag2_session(root: Path, **entry) -> Path:
+    root = _make_session(root)
+    (root / "cameras" / "table").mkdir()
+    (root / "cameras" / "table" / "metadata.yaml").write_text("bag")
+    document = json.loads((root / "session.json").read_text())
+    document["streams"]["camera/table"] = {
+        "kind": "realsense_rosbag2",
+        "path": "cameras/table",
+        "clock_offset_s": 0.0,
+        "rate_hz": 30.0,
+    } | entry
+    (root / "session.json").write_text(json.dumps(document))
+    return root
+
+
+def test_rosbag2_camera_is_a_folder_with_a_namespace(tmp_path):
+    root = _rosbag2_session(tmp_path / "s", namespace="/rig/table")
+    entry = read_session(root).streams["camera/table"]
+    assert entry.kind == "realsense_rosbag2" and entry.namespace == "/rig/table"
+    first = session_checksum(read_session(root))
+    (root / "cameras" / "table" / "metadata.yaml").write_text("other")
+    assert session_checksum(read_session(root)) != first  # the folder's files count
+
+
+def test_rosbag2_faults(tmp_path):
+    root = _rosbag2_session(tmp_path / "a", path="cameras/wrist.bag")
+    assert (
+        _error(root) == "session.json: streams.camera/table.path: folder 'cameras/wrist.bag' does not exist"
+    )
+    root = _rosbag2_session(tmp_path / "b", namespace="camera")
+    assert _error(root).startswith("session.json: streams.camera/table.namespace: 'camera' does not match")
+    root = _make_session(tmp_path / "c")
+    document = json.loads((root / "session.json").read_text())
+    document["streams"]["camera/wrist"]["namespace"] = "/camera/camera"
+    (root / "session.json").write_text(json.dumps(document))
+    assert _error(root) == (
+        "session.json: streams.camera/wrist.namespace: given, expected only for a realsense_rosbag2 stream"
+    )

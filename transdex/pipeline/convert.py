@@ -30,10 +30,11 @@ import numpy as np
 import numpy.typing as npt
 
 from formats.authors_layout import authors_episode_checksum, is_authors_episode, read_authors_episode
+from formats.camera_bag import open_camera_bag
 from formats.dataset_zarr import DatasetReader, DatasetWriter, EpisodeInfo
 from formats.errors import ConfigError, FormatError, TransDexError
 from formats.mcap_session import SessionMcapWriter
-from formats.realsense_bag import RealSenseBag, open_realsense_bag
+from formats.realsense_bag import RealSenseBag
 from formats.rig import Rig, load_default_rig, read_rig
 from formats.session import Session, is_session_dir, read_session, session_checksum
 from transdex import keys
@@ -191,7 +192,7 @@ def _convert_one(
     robot = RobotModel.from_rig(rig)
     with contextlib.ExitStack() as stack:
         bags = {
-            c.name: stack.enter_context(open_realsense_bag(session.streams[f"camera/{c.name}"].path))
+            c.name: stack.enter_context(open_camera_bag(session.streams[f"camera/{c.name}"]))
             for c in rig.cameras
             if f"camera/{c.name}" in session.streams
         }

@@ -20,10 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from formats.atomic import atomic_path
+from formats.errors import ConfigError
 from formats.manus_csv import MANUS_CHANNELS, GloveLog, write_manus_csv
 from formats.motive_csv import MotiveTake, RigidBodyTrack, write_motive_csv
 from formats.realsense_bag import RealSenseBagWriter
-from formats.rig import Rig, read_rig
+from formats.realsense_rosbag2 import RealSenseRosbag2Writer
+from formats.rig import CameraSpec, Rig, read_rig
 from formats.robot_csv import RobotLog, write_robot_csv
 from formats.session import manifest_document, write_manifest
 from formats.tactile_log import TactileLogWriter
@@ -63,6 +65,9 @@ class RecordConfig:
     timestamp_jitter_s: float = 0.0004  # host timestamping jitter of robot, tactile and glove samples
     camera_jitter_s: float = 0.001
     bag_compression: str | None = "lz4"  # "bz2" for the shipped samples (half the size, slower to write)
+    # "ros1": librealsense's ROS1 bag files; "ros2": rosbag2 folders as the RealSense ROS 2 wrapper records.
+    bag_format: str = "ros1"
+    ros2_storage: str = "mcap"  # rosbag2 storage: "mcap" (ROS 2 Jazzy's default) or "sqlite3" (Humble's)
     operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     # DART-style recoveries (transdex.sim.perturbation): executed commands pushed off the expert's, which are
@@ -183,15 +188,7 @@ def record_session(
             if config.perturbation is None
             else PerturbedExpert(expert, config.perturbation, rngs["perturbation"])
         )
-        bags = {
-            c.name: RealSenseBagWriter.create(
-                staging / "cameras" / f"{c.name}.bag",
-                c.intrinsics,
-                c.depth_scale_m,
-                compression=config.bag_compression,
-            )
-            for c in rig.cameras
-        }
+        bags = {c.name: _camera_writer(staging, c, config) for c in rig.cameras}
         tactile_writer = TactileLogWriter.create(
             staging / "tactile.tactile",
             [p.name for p in rig.tactile.pads],
@@ -250,7 +247,7 @@ def record_session(
             "tactile": ("tactile_log", "tactile.tactile", rig.tactile_rate_hz),
         }
         stream_files |= {
-            f"camera/{c.name}": ("realsense_bag", f"cameras/{c.name}.bag", camera_rate or c.rate_hz)
+            f"camera/{c.name}": (*BAG_FORMATS[config.bag_format](c.name), camera_rate or c.rate_hz)
             for c in rig.cameras
         }
         manifest = manifest_document(
@@ -283,6 +280,23 @@ def record_session(
         write_manifest(staging, manifest)
     logger.info("recorded %s seed %d: %s", task, seed, outcome.reason)
     return RecordSummary(out_dir, task, seed, outcome, duration, time.perf_counter() - started, counts)
+
+
+# Per bag format: the stream kind and the path of a camera's bag in the session.
+BAG_FORMATS: dict[str, Callable[[str], tuple[str, str]]] = {
+    "ros1": lambda name: ("realsense_bag", f"cameras/{name}.bag"),
+    "ros2": lambda name: ("realsense_rosbag2", f"cameras/{name}"),
+}
+
+
+def _camera_writer(staging: Path, camera: CameraSpec, config: RecordConfig) -> RealSenseBagWriter:
+    """The bag writer of one camera in the session being written, in ``config.bag_format``."""
+    if config.bag_format not in BAG_FORMATS:
+        raise ConfigError("bag_format", f"{config.bag_format!r}, expected one of {', '.join(BAG_FORMATS)}")
+    path = staging / BAG_FORMATS[config.bag_format](camera.name)[1]
+    if config.bag_format == "ros2":
+        return RealSenseRosbag2Writer.create(path, camera.intrinsics, config.ros2_storage)
+    return RealSenseBagWriter.create(path, camera.intrinsics, camera.depth_scale_m, config.bag_compression)
 
 
 def _write_robot(path: Path, rig: Rig, rows: list) -> None:

@@ -29,10 +29,10 @@ import numpy as np
 import numpy.typing as npt
 import rerun as rr
 
+from formats.camera_bag import open_camera_bag
 from formats.errors import FormatError
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
-from formats.realsense_bag import open_realsense_bag
 from formats.rig import Rig, read_rig
 from formats.robot_csv import read_robot_csv
 from formats.session import Session, read_session, session_checksum
@@ -164,7 +164,7 @@ def log_camera_stream(
             name,
             spec.parent,
         )
-    with open_realsense_bag(entry.path) as bag:
+    with open_camera_bag(entry) as bag:
         k = bag.intrinsics
         rr.log(
             entity,
