@@ -116,6 +116,21 @@ def overfit_run(root: Path, dataset: Path) -> Path:
     return run
 
 
+def preset_policy(path: Path, dataset: Path, name: str = "dp3", preset: str = "tiny") -> Path:
+    """A policy.pt of ``name`` at ``preset``, weights drawn from seed 0 and normalised by ``dataset``'s stats
+    (no training: serving and closed-loop tests need a real policy, not a good one)."""
+    import torch
+
+    from formats.dataset_zarr import DatasetReader
+    from transdex.inference import save_policy
+    from transdex.models.registry import build_policy
+
+    model = build_policy(name, policy_config(name, preset), torch.Generator().manual_seed(0))
+    model.set_normalizer(DatasetReader.open(dataset).stats)
+    save_policy(path, name, model)
+    return path
+
+
 def tiny_pretrain_config(total_steps: int = 6, contrastive: str = "ntxent") -> PretrainConfig:
     """A network of a few thousand parameters: 8 patches of 16 points, 32-d, 1 block."""
     return PretrainConfig(

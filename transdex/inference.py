@@ -21,12 +21,10 @@ from __future__ import annotations
 import logging
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import torch
 
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
@@ -34,20 +32,11 @@ from transdex.config import config_from_dict, config_to_dict
 from transdex.models.blocks import FrameFeatures
 from transdex.models.interface import PolicyModel
 from transdex.models.registry import build_policy, policy_entry
+from transdex.policy_api import ActionChunk
 
 logger = logging.getLogger(__name__)
 
 POLICY_KIND = "policy"  # checkpoint kind: config = {"name": registry name, "policy": config dict}
-
-
-@dataclass
-class ActionChunk:
-    """Actions to execute from the current frame on, dataset units."""
-
-    arm_action: npt.NDArray[np.float32]  # (pred_T, 6) end-effector pose: position m + rotation vector
-    hand_action: npt.NDArray[np.float32]  # (pred_T, 16) hand joints, rad
-    action: npt.NDArray[np.float32]  # (pred_T, 22)
-    frame_index: int  # frames seen in this episode when it was computed, minus one
 
 
 def save_policy(path: str | Path, name: str, model: PolicyModel, step: int = 0) -> None:

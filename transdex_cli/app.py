@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from transdex import __version__
-from transdex_cli import convert, gen_pretrain, inspect, rig, sim, train, viz
+from transdex_cli import convert, gen_pretrain, inspect, rig, serve, sim, train, viz
 from transdex_cli import eval as eval_cmd
 from transdex_cli.common import setup_logging
 
@@ -47,6 +47,7 @@ app.add_typer(rig.app, name="rig")
 app.add_typer(train.app, name="train")
 app.add_typer(eval_cmd.app, name="eval")
 app.add_typer(viz.app, name="viz")
+app.command("serve")(serve.serve)
 
 
 def main() -> None:

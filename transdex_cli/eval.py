@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -116,6 +117,15 @@ def policy(
         Path | None,
         typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint)."),
     ] = None,
+    server: Annotated[
+        str | None,
+        typer.Option(
+            help="--sim: step the policy through a transdex serve at HOST:PORT (serving --checkpoint).",
+        ),
+    ] = None,
+    token: Annotated[
+        str | None, typer.Option(envvar="TRANSDEX_SERVE_TOKEN", help="--server: the server's shared token.")
+    ] = None,
     device: Device = "cpu",
     json_output: Json = False,
 ) -> None:
@@ -133,6 +143,8 @@ def policy(
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --episodes 20 --seed 1000 --json
 
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
+
+        transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --server 127.0.0.1:50051
     """
     if sim is not None:
         _closed_loop(
@@ -148,8 +160,12 @@ def policy(
             out,
             device,
             json_output,
+            server,
+            token,
         )
         return
+    if server is not None:
+        raise usage_error("--server", "only with --sim")
     if dataset is None:
         raise usage_error("--dataset", "required without --sim")
     from transdex.evaluation.policy_offline import evaluate_policy_offline
@@ -185,8 +201,15 @@ def _closed_loop(
     out: Path | None,
     device: str,
     json_output: bool,
+    server: str | None,
+    token: str | None,
 ) -> None:
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
+
+    def remote_policy() -> Any:  # the server must serve this very checkpoint (its sha256 is checked)
+        from transdex.client import RemotePolicy
+
+        return RemotePolicy(server, seed, action_steps, token=token, expect_checkpoint=checkpoint)
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
         config = ClosedLoopConfig(
@@ -198,14 +221,17 @@ def _closed_loop(
             action_steps=action_steps,
             time_limit=time_limit,
         )
-        report = evaluate_closed_loop(
-            checkpoint,
-            config,
-            dataset,
-            out,
-            device=device,
-            progress=lambda done, total: bars(f"{task} episodes", done, total),
-        )
+        with contextlib.ExitStack() as stack:
+            remote = None if server is None else stack.enter_context(remote_policy())
+            report = evaluate_closed_loop(
+                checkpoint,
+                config,
+                dataset,
+                out,
+                device=device,
+                progress=lambda done, total: bars(f"{task} episodes", done, total),
+                policy=remote,
+            )
     if json_output:
         print_json(report.to_dict())
         return

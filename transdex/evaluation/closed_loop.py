@@ -54,10 +54,12 @@ from formats.rig import Rig
 from transdex import keys, names
 from transdex.checkpoint import load_checkpoint
 from transdex.geometry.transforms import matrix_from_pose6, pose6_from_matrix
-from transdex.inference import POLICY_KIND, ActionChunk, Policy, load_policy
+from transdex.inference import POLICY_KIND, Policy, load_policy
 from transdex.keys import TASKS
 from transdex.pipeline.config import ConvertConfig
-from transdex.pipeline.observations import CameraFrame, ObservationBuilder, force_images, states
+from transdex.pipeline.live import LiveObservations
+from transdex.pipeline.observations import CameraFrame
+from transdex.policy_api import ActionChunk, SteppedPolicy
 from transdex.robot.assembly import RobotModel
 from transdex.sim.depth_model import D435NoiseConfig, TransparentCorruptionConfig
 from transdex.sim.experts.base import Command, Expert, Outcome, objects_source
@@ -197,7 +199,7 @@ class PolicyController:
 
     def __init__(
         self,
-        policy: Policy,
+        policy: SteppedPolicy,
         judge: Expert,
         sensors: RigSensors,
         robot: RobotModel,
@@ -210,7 +212,7 @@ class PolicyController:
         self.sensors = sensors
         self.rig: Rig = sensors.scene.rig
         self.robot = robot
-        self.builder = ObservationBuilder(self.rig, robot, convert)
+        self.live = LiveObservations(self.rig, robot, convert)
         self.period = 1.0 / convert.fps
         self.keys_read = keys_read
         self.log = log  # per-frame arrays of the rollout, for its Rerun view
@@ -243,34 +245,15 @@ class PolicyController:
         self.judge.observe(t_s, scene)
 
     def _step_policy(self, t_s: float, scene: RigScene) -> None:
-        rig, robot = self.rig, self.robot
         q = scene.joint_positions()
-        link_poses = robot.link_poses(q[None])
-        taxel_positions, _ = robot.taxel_model.taxels(link_poses)
-        forces = self.sensors.tactile_forces(link_poses[0], taxel_positions[0])
-        frame: dict[str, Any] = {}
+        link_poses, taxel_positions = self.live.kinematics(q)
+        forces = self.sensors.tactile_forces(link_poses, taxel_positions)
+        images = None
         if self.log is not None or CAMERA_KEYS & set(
             self.keys_read
         ):  # render only for a reader of the clouds
-            images = [CameraFrame(c.name, *self.sensors.camera_frame(c)) for c in rig.cameras]
-            cloud = self.builder.clouds(images, link_poses[0], taxel_positions[0], forces)
-            frame |= {
-                keys.GLOBAL_CLOUD_ZARR: cloud.global_cloud,
-                keys.HAND_OBJECT_CLOUD: cloud.hand_object_cloud,
-                keys.HAND_OBJECT_CLOUD_VISION: cloud.hand_object_cloud_vision,
-            }
-            tactile = cloud.tactile_points, cloud.tactile_points_mask, cloud.tactile_point_forces
-        else:
-            tactile = self.builder.tactile_points(taxel_positions[0], forces)
-        frame |= {
-            keys.TACTILE_POINTS: tactile[0],
-            keys.TACTILE_POINTS_MASK: tactile[1],
-            keys.TACTILE_POINT_FORCES: tactile[2],
-            keys.TACTILE_FORCES: forces,
-            keys.TAXEL_POSITIONS: taxel_positions[0].astype(np.float32),
-            keys.FORCE_IMAGE: force_images(rig, forces[None])[0],
-            keys.STATE: states(rig, robot, q[None])[0],
-        } | self.privileged
+            images = [CameraFrame(c.name, *self.sensors.camera_frame(c)) for c in self.rig.cameras]
+        frame = self.live.frame(q, link_poses, taxel_positions, forces, images) | self.privileged
         chunk = self.policy.step({key: frame[key] for key in self.keys_read})
         if chunk is not None:
             self.chunk = chunk
@@ -312,19 +295,22 @@ def evaluate_closed_loop(
     out_dir: str | Path | None = None,
     device: str = "cpu",
     progress: Callable[[int, int], None] | None = None,
+    policy: SteppedPolicy | None = None,
 ) -> ClosedLoopReport:
     """Run ``config.episodes`` closed-loop episodes of the policy at ``checkpoint`` and write the report.
 
     ``dataset``: the dataset the policy was trained on, for its rig and conversion settings; default: the
-    one recorded in the checkpoint.
+    one recorded in the checkpoint. ``policy``: what steps the checkpoint's policy, if not in-process (a
+    ``transdex.client.RemotePolicy`` of a server serving it); its seed and action_steps are the config's.
     """
     started = time.perf_counter()
     checkpoint = Path(checkpoint)
     name, model = load_policy(checkpoint, device)
-    reader = DatasetReader.open(dataset if dataset is not None else _trained_on(checkpoint))
+    reader = DatasetReader.open(dataset if dataset is not None else trained_on(checkpoint))
     rig, convert = reader.rig(), dataset_conversion(reader)
     robot = RobotModel.from_rig(rig)
-    policy = Policy(model, device, seed=config.seed, action_steps=config.action_steps)
+    if policy is None:
+        policy = Policy(model, device, seed=config.seed, action_steps=config.action_steps)
     keys_read = observation_keys(model.config)
     out_dir = (
         Path(out_dir)
@@ -385,7 +371,8 @@ def evaluate_closed_loop(
     return report
 
 
-def _trained_on(checkpoint: Path) -> Path:
+def trained_on(checkpoint: Path) -> Path:
+    """The dataset a policy.pt of ``transdex train policy`` records it was trained on."""
     training = load_checkpoint(checkpoint, kind=POLICY_KIND).config.get("training")
     if not isinstance(training, dict) or not isinstance(training.get("dataset"), str):
         raise FormatError(
@@ -398,7 +385,7 @@ def _trained_on(checkpoint: Path) -> Path:
 
 
 def _episode(
-    policy: Policy,
+    policy: SteppedPolicy,
     judge: Expert,
     rig: Rig,
     robot: RobotModel,
