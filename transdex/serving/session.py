@@ -38,6 +38,8 @@ from transdex.serving.wire import WireError, from_tensor, to_tensor
 from transdex.sim.privileged import OBJECT_POSE_DIM
 
 Spec = tuple[tuple[int, ...], str]  # (shape, dtype) of one frame's array
+# Encoders read a little past a joint's limit (overshoot, calibration); radians beyond this are no reading.
+JOINT_MARGIN_RAD = 0.1
 
 
 @dataclass(frozen=True)
@@ -217,8 +219,10 @@ class Session:
             )
             frames.append(CameraFrame(camera.name, depth, color))
         return RawReadings(
-            joint_positions=from_tensor(
-                message.joint_positions, "raw.joint_positions", "float64", (len(rig.joint_names),)
+            joint_positions=self._within_limits(
+                from_tensor(
+                    message.joint_positions, "raw.joint_positions", "float64", (len(rig.joint_names),)
+                )
             ),
             taxel_forces=from_tensor(
                 message.taxel_forces, "raw.taxel_forces", "float32", (rig.tactile.taxel_count, 3)
@@ -233,6 +237,20 @@ class Session:
         link_poses, taxel_positions = self.live.kinematics(q)
         frame = self.live.frame(q, link_poses, taxel_positions, readings.taxel_forces, readings.images)
         return {key: frame[key] for key in self.served.observation}
+
+    def _within_limits(self, q: np.ndarray) -> np.ndarray:
+        """Joint positions a robot can be at: inside the rig's limits, give or take JOINT_MARGIN_RAD."""
+        rig = self.served.rig
+        outside = np.flatnonzero(
+            (q < rig.joint_lower - JOINT_MARGIN_RAD) | (q > rig.joint_upper + JOINT_MARGIN_RAD)
+        )
+        if outside.size:
+            i = int(outside[0])
+            raise WireError(
+                f"raw.joint_positions: {rig.joint_names[i]} at {q[i]:g} rad, outside its limits "
+                f"[{rig.joint_lower[i]:g}, {rig.joint_upper[i]:g}]"
+            )
+        return q
 
     def _check_time(self, field: str, stream_t: float, frame_t: float, rate_hz: float) -> None:
         gap = self.served.max_skew_s(rate_hz)

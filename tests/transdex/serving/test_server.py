@@ -151,17 +151,19 @@ def test_raw_mode_builds_the_frames_with_the_converters_code(server, served, hol
         scaled = {name: CameraReading(r.depth, 0.0001, 9.0, r.color) for name, r in images.items()}
         with pytest.raises(ServerError, match=r"depth_scale_m: 0.0001, expected 0.001"):
             remote.step_raw(9.0, scaled, q, 9.0, forces, 9.0)
+        on_time = {n: CameraReading(r.depth, r.depth_scale_m, 9.0) for n, r in images.items()}  # no colour
+        wild = q.copy()
+        wild[3] = 40.0
+        with pytest.raises(
+            ServerError, match="raw.joint_positions: lbr_iiwa_joint_4 at 40 rad, outside its limits"
+        ):
+            remote.step_raw(9.0, on_time, wild, 9.0, forces, 9.0)
         with pytest.raises(
             ServerError, match=r"raw.joint_positions: float64 \[22\], expected float64 \[23\]"
         ):
-            remote.step_raw(
-                9.0,
-                {n: CameraReading(r.depth, r.depth_scale_m, 9.0) for n, r in images.items()},
-                q[:22],
-                9.0,
-                forces,
-                9.0,
-            )
+            remote.step_raw(9.0, on_time, q[:22], 9.0, forces, 9.0)
+        remote.step_raw(9.0, on_time, q, 9.0, forces, 9.0)  # a frame without colour is served
+        assert remote.dropped_frames == 0
 
 
 def test_a_frame_not_newer_than_the_last_answered_is_dropped_and_counted(server, frames):
