@@ -19,6 +19,7 @@ needs nothing else of TransDex. A call that fails raises ``ServerError`` with th
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from formats.errors import TransDexError
+from formats.rig import read_rig
 from transdex.policy_api import ActionChunk
 from transdex.serving import transdex_serve_pb2 as pb
 from transdex.serving import transdex_serve_pb2_grpc as pb_grpc
@@ -70,8 +72,11 @@ class RemotePolicy:
         timeout_s: float = 10.0,
         max_message_bytes: int = 16 * 2**20,
         expect_checkpoint: str | Path | None = None,
+        rig: str | Path | None = None,
     ):
-        """``expect_checkpoint``: a policy.pt the server must be serving (compared by sha256), or ServerError."""
+        """``expect_checkpoint``: a policy.pt the server must be serving (compared by sha256), or ServerError.
+        ``rig`` (raw mode): this robot's rig profile, when its cameras were calibrated again since the
+        policy's dataset was recorded (read and validated here; the server checks the rest is the same)."""
         self.address, self.seed, self.raw, self.timeout_s = address, seed, raw, timeout_s
         self.metadata = ((TOKEN_METADATA, f"Bearer {token}"),) if token else ()
         self.channel = grpc.insecure_channel(
@@ -83,9 +88,11 @@ class RemotePolicy:
         )
         self.stub = pb_grpc.PolicyServerStub(self.channel)
         mode = pb.MODE_RAW if raw else pb.MODE_OBSERVATION
+        rig_json = "" if rig is None else json.dumps(read_rig(rig).document)
         try:  # no waiting for a server that is not there: a control loop wants to know now
             self.info: pb.OpenReply = self._call(
-                self.stub.Open, pb.OpenRequest(mode=mode, seed=seed, action_steps=action_steps or 0)
+                self.stub.Open,
+                pb.OpenRequest(mode=mode, seed=seed, action_steps=action_steps or 0, rig_json=rig_json),
             )
         except ServerError:
             self.channel.close()

@@ -116,9 +116,8 @@ class _Service(pb_grpc.PolicyServerServicer):
         def open_session() -> pb.OpenReply:
             if request.mode not in (pb.MODE_OBSERVATION, pb.MODE_RAW):
                 raise WireError(f"mode: {request.mode}, expected MODE_OBSERVATION or MODE_RAW")
-            session = Session(
-                self.served, request.mode == pb.MODE_RAW, request.seed, request.action_steps or None
-            )
+            raw = request.mode == pb.MODE_RAW
+            session = Session(self.served, raw, request.seed, request.action_steps or None, request.rig_json)
             session_id = secrets.token_hex(8)
             with self.lock:
                 if len(self.sessions) >= self.config.max_sessions:
@@ -128,7 +127,7 @@ class _Service(pb_grpc.PolicyServerServicer):
                     )
                 self.sessions[session_id] = session
             self.log.write("open", session=session_id, mode=pb.Mode.Name(request.mode), seed=request.seed)
-            return self.served.open_reply(session_id, session.policy.action_steps)
+            return self.served.open_reply(session_id, session.policy.action_steps, session.rig)
 
         return self._answer("Open", "", context, open_session)
 

@@ -12,6 +12,7 @@ the window only ever holds frames in time order.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import threading
 import time
@@ -22,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from formats.dataset_zarr import DatasetReader
-from formats.rig import Rig
+from formats.errors import FormatError
+from formats.rig import Rig, rig_from_document
 from transdex import keys
 from transdex.evaluation.closed_loop import dataset_conversion, trained_on
 from transdex.inference import Policy, load_policy
@@ -38,6 +40,7 @@ from transdex.serving.wire import WireError, from_tensor, to_tensor
 from transdex.sim.privileged import OBJECT_POSE_DIM
 
 Spec = tuple[tuple[int, ...], str]  # (shape, dtype) of one frame's array
+RECALIBRATED = frozenset({"name", "cameras"})  # what a session's rig may change of the policy's
 # Encoders read a little past a joint's limit (overshoot, calibration); radians beyond this are no reading.
 JOINT_MARGIN_RAD = 0.1
 
@@ -85,8 +88,32 @@ class ServedPolicy:
         """How far a stream's sample may be from the frame's time: convert's gap rule for its rate."""
         return self.convert.max_gap_periods / rate_hz
 
-    def open_reply(self, session_id: str, action_steps: int) -> pb.OpenReply:
-        config, rig = self.model.config, self.rig
+    def session_rig(self, rig_json: str) -> Rig:
+        """The rig a session's raw frames come from: the policy's, or one with its cameras recalibrated."""
+        if not rig_json:
+            return self.rig
+        try:
+            document = json.loads(rig_json)
+        except json.JSONDecodeError as error:
+            raise WireError(f"rig_json: not JSON ({error.msg} at character {error.pos})") from None
+        if not isinstance(document, dict):
+            raise WireError("rig_json: not a rig profile document (a JSON object)")
+        differs = sorted(
+            key
+            for key in set(document) | set(self.rig.document)
+            if key not in RECALIBRATED and document.get(key) != self.rig.document.get(key)
+        )
+        if differs:
+            raise WireError(
+                f"rig_json: {', '.join(differs)} differ from the policy's rig (only cameras may change)"
+            )
+        try:  # relative references resolve as the policy's rig's
+            return rig_from_document(document, self.rig.source_path)
+        except FormatError as error:
+            raise WireError(f"rig_json: {error}") from None
+
+    def open_reply(self, session_id: str, action_steps: int, rig: Rig) -> pb.OpenReply:
+        config = self.model.config
         return pb.OpenReply(
             session_id=session_id,
             policy=self.name,
@@ -135,9 +162,14 @@ class StepResult:
 class Session:
     """One client's episodes. ``step`` calls of a session are serialised; sessions run in parallel."""
 
-    def __init__(self, served: ServedPolicy, raw: bool, seed: int, action_steps: int | None):
+    def __init__(
+        self, served: ServedPolicy, raw: bool, seed: int, action_steps: int | None, rig_json: str = ""
+    ):
         self.served = served
         self.raw = raw
+        if rig_json and not raw:
+            raise WireError("rig_json: only for MODE_RAW (observation frames are built by the client)")
+        self.rig = served.session_rig(rig_json)
         try:
             self.policy = Policy(served.model, served.device, seed=seed, action_steps=action_steps)
         except ValueError as error:
@@ -146,7 +178,8 @@ class Session:
             raise WireError(
                 f"mode: {served.name} reads {keys.OBJECT_POSE}, which no camera gives: observation mode"
             )
-        self.live = LiveObservations(served.rig, served.robot, served.convert) if raw else None
+        # The robot model is the policy's: a session rig has the same arm, hand and taxels.
+        self.live = LiveObservations(self.rig, served.robot, served.convert) if raw else None
         self.frames = self.dropped = 0
         self.touched = time.monotonic()  # the last call; the server frees a session idle for too long
         self._lock = threading.Lock()  # one step at a time, in order
@@ -189,7 +222,7 @@ class Session:
 
     def readings(self, message: pb.RawFrame, timestamp_s: float) -> RawReadings:
         """A raw frame's arrays, each stream within convert's gap tolerance of the frame's time."""
-        rig = self.served.rig
+        rig = self.rig
         self._check_time(
             "raw.joint_positions", message.joint_positions_timestamp_s, timestamp_s, rig.robot_rate_hz
         )
@@ -240,7 +273,7 @@ class Session:
 
     def _within_limits(self, q: np.ndarray) -> np.ndarray:
         """Joint positions a robot can be at: inside the rig's limits, give or take JOINT_MARGIN_RAD."""
-        rig = self.served.rig
+        rig = self.rig
         outside = np.flatnonzero(
             (q < rig.joint_lower - JOINT_MARGIN_RAD) | (q > rig.joint_upper + JOINT_MARGIN_RAD)
         )

@@ -15,9 +15,11 @@ from pathlib import Path
 import grpc
 import numpy as np
 import pytest
+import yaml
 from factories import preset_policy
 
 from formats.dataset_zarr import DatasetReader
+from formats.rig import scale_cameras
 from transdex import keys
 from transdex.client import CameraReading, RemotePolicy, ServerError
 from transdex.inference import Policy
@@ -164,6 +166,28 @@ def test_raw_mode_builds_the_frames_with_the_converters_code(server, served, hol
             remote.step_raw(9.0, on_time, q[:22], 9.0, forces, 9.0)
         remote.step_raw(9.0, on_time, q, 9.0, forces, 9.0)  # a frame without colour is served
         assert remote.dropped_frames == 0
+
+
+def test_a_session_may_bring_its_recalibrated_cameras(server, served, hold_dataset, tmp_path):
+    document = scale_cameras(served.rig.document, 2, "recalibrated")  # other intrinsics, same robot
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(document))
+    q = DatasetReader.open(hold_dataset).get_episode(0, [keys.JOINT_POSITIONS])[keys.JOINT_POSITIONS][0]
+    with RemotePolicy(address(server), raw=True, rig=tmp_path / "rig.yaml") as remote:
+        sizes = [(c.width, c.height) for c in remote.info.cameras]
+        assert sizes == [(c.intrinsics.width // 2, c.intrinsics.height // 2) for c in served.rig.cameras]
+        images = {
+            c.name: CameraReading(np.full((h, w), 700, np.uint16), 0.001, 0.0)
+            for c, (w, h) in zip(remote.info.cameras, sizes)
+        }
+        assert (
+            remote.step_raw(0.0, images, q.astype(np.float64), 0.0, np.zeros((660, 3), np.float32), 0.0)
+            is not None
+        )
+    (tmp_path / "arm.yaml").write_text(yaml.safe_dump(document | {"table_top_z_m": 0.5}))
+    with pytest.raises(ServerError, match="rig_json: table_top_z_m differ from the policy's rig"):
+        RemotePolicy(address(server), raw=True, rig=tmp_path / "arm.yaml")
+    with pytest.raises(ServerError, match="rig_json: only for MODE_RAW"):
+        RemotePolicy(address(server), rig=tmp_path / "rig.yaml")
 
 
 def test_a_frame_not_newer_than_the_last_answered_is_dropped_and_counted(server, frames):
