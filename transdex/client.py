@@ -34,7 +34,7 @@ from formats.rig import read_rig
 from transdex.policy_api import ActionChunk
 from transdex.serving import transdex_serve_pb2 as pb
 from transdex.serving import transdex_serve_pb2_grpc as pb_grpc
-from transdex.serving.wire import from_tensor, to_tensor
+from transdex.serving.wire import WireError, from_tensor, to_tensor
 
 TOKEN_METADATA = "authorization"  # as the server's
 
@@ -98,13 +98,10 @@ class RemotePolicy:
             self.channel.close()
             raise
         self.session_id = self.info.session_id
-        if expect_checkpoint is not None:
-            if (
-                self.info.checkpoint_sha256
-                != hashlib.sha256(Path(expect_checkpoint).read_bytes()).hexdigest()
-            ):
-                self.close()
-                raise ServerError(f"{address}: serves another policy than {expect_checkpoint}")
+        expected = None if expect_checkpoint is None else hashlib.sha256(Path(expect_checkpoint).read_bytes())
+        if expected is not None and expected.hexdigest() != self.info.checkpoint_sha256:
+            self.close()
+            raise ServerError(f"{address}: serves another policy than {expect_checkpoint}")
         self.action_steps, self.obs_T, self.pred_T = self.info.action_steps, self.info.obs_t, self.info.pred_t
         self.observation = {s.key: (tuple(s.shape), s.dtype) for s in self.info.observation}
         self.dropped_frames = 0
@@ -117,6 +114,9 @@ class RemotePolicy:
         """Observation mode: one frame of the policy's keys (no time axis), as ``Policy.step`` takes it.
 
         ``timestamp_s``: the frame's time (default: now, on this machine's monotonic clock)."""
+        missing = sorted(set(self.observation) - set(frame))
+        if missing:
+            raise WireError(f"observation: the frame lacks {', '.join(missing)}")
         arrays = {key: to_tensor(frame[key], dtype) for key, (_, dtype) in self.observation.items()}
         return self._step(pb.StepRequest(observation=pb.Observation(arrays=arrays)), timestamp_s)
 

@@ -19,6 +19,7 @@ import hmac
 import ipaddress
 import json
 import logging
+import math
 import secrets
 import threading
 import time
@@ -142,7 +143,7 @@ class _Service(pb_grpc.PolicyServerServicer):
         def step() -> pb.StepReply:
             session = self._session(request.session_id)
             t = request.timestamp_s
-            if t != t or t in (float("inf"), float("-inf")):
+            if not math.isfinite(t):
                 raise WireError(f"timestamp_s: {t}, expected a finite time")
             kind = request.WhichOneof("frame")
             if kind != ("raw" if session.raw else "observation"):

@@ -28,7 +28,7 @@ from transdex.pipeline.observations import CameraFrame
 from transdex.serving import transdex_serve_pb2 as pb
 from transdex.serving.server import PolicyServer, ServeConfig
 from transdex.serving.session import ServedPolicy
-from transdex.serving.wire import to_tensor
+from transdex.serving.wire import WireError, to_tensor
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 LIMIT = 2**20  # the test servers' message limit: ten times a frame of the tiny policy
@@ -201,6 +201,46 @@ def test_a_frame_not_newer_than_the_last_answered_is_dropped_and_counted(server,
         assert remote.step(frames[0], 0.0) is not None and remote.dropped_frames == 2
 
 
+@contextlib.contextmanager
+def slow_chunks(served: ServedPolicy, gate: threading.Event, seconds: float) -> Iterator[None]:
+    """Every chunk of the served model takes ``seconds`` longer; ``gate`` is set when one starts."""
+    predict = served.model.predict_from_features
+
+    def slow(*args: object, **kwargs: object) -> object:
+        gate.set()
+        time.sleep(seconds)
+        return predict(*args, **kwargs)
+
+    served.model.predict_from_features = slow
+    try:
+        yield
+    finally:
+        del served.model.predict_from_features
+
+
+def test_the_newest_frame_wins_over_one_waiting(server, served, frames):
+    """While frame 1 is stepped, frames 2 and 3 arrive: 3 is stepped, 2 (overtaken) is dropped."""
+    results: dict[float, object] = {}
+    with RemotePolicy(address(server), action_steps=1) as remote:  # a chunk on every frame stepped
+
+        def send(t: float) -> threading.Thread:
+            thread = threading.Thread(target=lambda: results.setdefault(t, remote.step(frames[0], t)))
+            thread.start()
+            return thread
+
+        gate = threading.Event()
+        with slow_chunks(served, gate, 0.5):
+            first = send(1.0)
+            gate.wait(5)
+            second = send(2.0)
+            time.sleep(0.1)
+            third = send(3.0)
+            for thread in (first, second, third):
+                thread.join()
+        assert results[1.0] is not None and results[2.0] is None and results[3.0] is not None
+        assert results[3.0].frame_index == 1 and remote.step(frames[0], 4.0).frame_index == 2
+
+
 def test_malformed_messages_get_one_line_statuses(server, frames):
     with RemotePolicy(address(server)) as remote:
         bad = {
@@ -211,6 +251,8 @@ def test_malformed_messages_get_one_line_statuses(server, frames):
         for message, frame in bad.items():
             with pytest.raises(ServerError, match=re.escape(f"INVALID_ARGUMENT: {message}") + "$"):
                 remote.step(frame, 1.0)
+        with pytest.raises(WireError, match="observation: the frame lacks point_cloud, state"):
+            remote.step({}, 1.0)  # refused before sending
         stub = remote.stub
         cases = {
             "keys missing": pb.StepRequest(session_id=remote.session_id, observation=pb.Observation()),
@@ -254,6 +296,8 @@ def test_malformed_messages_get_one_line_statuses(server, frames):
         assert remote.step(frames[0], 2.0) is not None  # the session itself goes on
     with pytest.raises(ServerError, match="action_steps 9, expected 1..pred_T"):
         RemotePolicy(address(server), action_steps=9)
+    with pytest.raises(ServerError, match="serves another policy than"):
+        RemotePolicy(address(server), expect_checkpoint=Path(__file__))
     assert_healthy(server, frames)
 
 
@@ -319,24 +363,13 @@ def test_a_killed_client_frees_its_session_and_sessions_are_limited(served, fram
 def test_stop_lets_a_running_call_finish(served, frames):
     with serving(served) as server:
         remote = RemotePolicy(address(server))
-        gate = threading.Event()
-        step = served.model.predict_from_features
-        answered: list = []
-
-        def slow(*args: object, **kwargs: object) -> object:
-            gate.set()
-            time.sleep(0.3)  # the server is told to stop meanwhile
-            return step(*args, **kwargs)
-
-        served.model.predict_from_features = slow
-        try:
+        gate, answered = threading.Event(), []
+        with slow_chunks(served, gate, 0.3):  # the server is told to stop meanwhile
             caller = threading.Thread(target=lambda: answered.append(remote.step(frames[0], 1.0)))
             caller.start()
             gate.wait(5)
             summary = server.stop(grace_s=5)
             caller.join()
-        finally:
-            del served.model.predict_from_features
         assert answered and answered[0] is not None and summary["frames"] == 1
         with pytest.raises(ServerError, match="UNAVAILABLE"):
             remote.step(frames[1], 2.0)
