@@ -51,13 +51,13 @@ class HoldExpert:
     def setup(self, scene: RigScene, rng: np.random.Generator) -> None:
         q = home_configuration(scene.rig)
         scene.reset_joints(q)
-        spec = sample_glass("water_cup", int(rng.integers(0, 10)), 0)
+        index = int(rng.integers(0, 10))
+        spec = sample_glass("water_cup", index, 0)
         y = float(rng.uniform(-0.05, 0.05))
         body = create_glass_body(scene.client, spec, [0.62, y, 0.0])
+        description = {"object_id": spec.object_id, "category": "water_cup", "shape_index": index}
         self.objects = [
-            SceneObject(
-                body, "glass", True, {"object_id": spec.object_id, "x_m": 0.62, "y_m": y, "yaw_rad": 0.0}
-            )
+            SceneObject(body, "glass", True, description | {"x_m": 0.62, "y_m": y, "yaw_rad": 0.0})
         ]
         self.target = scene.ee_pose()
         self.hand = np.full(16, 0.3)

@@ -28,6 +28,7 @@ TIMESTAMP = "timestamp"
 # Simulation only: the task object's pose at the episode's start (transdex/sim/privileged.py), derived from
 # the episode's session source; the input of the privileged-state policy, never a dataset array.
 OBJECT_POSE = "object_pose"
+OBJECT_SHAPE = "object_shape"  # likewise: its rim height, mouth and widest radii, neck height
 # Training batches only: F_[cls] of the frozen pre-trained encoder, computed once per frame of a dataset.
 HAND_OBJECT_CLS = "hand_object_cls"
 

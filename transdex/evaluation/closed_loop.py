@@ -64,7 +64,7 @@ from transdex.robot.assembly import RobotModel
 from transdex.sim.depth_model import D435NoiseConfig, TransparentCorruptionConfig
 from transdex.sim.experts.base import Command, Expert, Outcome, objects_source
 from transdex.sim.experts.registry import UNSEEN_CATEGORIES, make_expert
-from transdex.sim.privileged import object_pose
+from transdex.sim.privileged import object_pose, object_shape
 from transdex.sim.recorder import seed_streams
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
@@ -222,14 +222,13 @@ class PolicyController:
         self.start = self.target = np.zeros(
             6 + len(self.rig.hand_action_joints), dtype=np.float32
         )  # set at frame 0
-        self.privileged = {}  # the privileged-state policy's object pose, from what the recorder writes of the scene
-        if keys.OBJECT_POSE in keys_read:
-            pose = object_pose(objects_source(judge.objects))
-            if pose is None:
-                raise ConfigError(
-                    "policy", f"reads {keys.OBJECT_POSE}, which the {judge.task} scene does not record"
-                )
-            self.privileged[keys.OBJECT_POSE] = pose
+        self.privileged = {}  # the privileged-state policy's inputs, from what the recorder writes of the scene
+        for key, read in ((keys.OBJECT_POSE, object_pose), (keys.OBJECT_SHAPE, object_shape)):
+            if key in keys_read:
+                value = read(objects_source(judge.objects))
+                if value is None:
+                    raise ConfigError("policy", f"reads {key}, which the {judge.task} scene does not record")
+                self.privileged[key] = value
         self.policy.reset()
 
     def command(self, t_s: float, scene: RigScene) -> Command:

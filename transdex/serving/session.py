@@ -37,12 +37,13 @@ from transdex.policy_api import ActionChunk
 from transdex.robot.assembly import RobotModel
 from transdex.serving import transdex_serve_pb2 as pb
 from transdex.serving.wire import WireError, from_tensor, to_tensor
-from transdex.sim.privileged import OBJECT_POSE_DIM
+from transdex.sim.privileged import OBJECT_POSE_DIM, OBJECT_SHAPE_DIM
 
 Spec = tuple[tuple[int, ...], str]  # (shape, dtype) of one frame's array
 RECALIBRATED = frozenset({"name", "cameras"})  # what a session's rig may change of the policy's
-# Encoders read a little past a joint's limit (overshoot, calibration); radians beyond this are no reading.
-JOINT_MARGIN_RAD = 0.1
+# Joints are read past their limits under contact (the simulated hand's by 0.11 rad while pouring); this far
+# past, a reading is no joint position (degrees sent as radians, another joint order).
+JOINT_MARGIN_RAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,10 @@ class ServedPolicy:
         sha256: str = "",
     ) -> ServedPolicy:
         """A model (in eval mode, on ``device``) served for ``rig`` frames converted with ``convert``."""
-        specs = shape_meta(rig, convert) | {keys.OBJECT_POSE: ((OBJECT_POSE_DIM,), "float32")}
+        specs = shape_meta(rig, convert) | {
+            keys.OBJECT_POSE: ((OBJECT_POSE_DIM,), "float32"),
+            keys.OBJECT_SHAPE: ((OBJECT_SHAPE_DIM,), "float32"),
+        }
         observation = {key: specs[key] for key in model.config.observation_keys}
         return cls(name, model, device, rig, RobotModel.from_rig(rig), convert, observation, sha256)
 

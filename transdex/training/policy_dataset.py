@@ -22,14 +22,15 @@ from formats.dataset_zarr import DatasetReader
 from formats.errors import FormatError
 from transdex import keys
 from transdex.models.interface import PolicyConfig
-from transdex.sim.privileged import episode_object_poses
+from transdex.sim.privileged import episode_object_poses, episode_object_shapes
 from transdex.training.sampler import episode_of, sequence_indices
 
 logger = logging.getLogger(__name__)
 
 Load = Literal["auto", "memory", "lazy"]
 AUTO_MEMORY_BYTES = 4 * 2**30  # "auto" loads the arrays when they take less than this (uncompressed)
-DERIVED = {keys.OBJECT_POSE: episode_object_poses}  # observation key -> (reader) -> (T_total, ...) array
+# observation key -> (reader) -> (T_total, ...) array
+DERIVED = {keys.OBJECT_POSE: episode_object_poses, keys.OBJECT_SHAPE: episode_object_shapes}
 
 
 def observation_keys(config: PolicyConfig) -> tuple[str, ...]:

@@ -24,7 +24,7 @@ from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.convert import convert_sessions
 from transdex.robot.assembly import RobotModel
 from transdex.sim.experts.registry import make_expert
-from transdex.sim.privileged import episode_object_poses
+from transdex.sim.privileged import episode_object_poses, episode_object_shapes
 from transdex.sim.recorder import RecordConfig, record_session
 from transdex.sim.scene import RigScene, SceneConfig
 from transdex.sim.sensors import RigSensors, SensorConfig
@@ -225,14 +225,18 @@ def test_a_dataset_without_its_conversion_settings_is_refused(demos, monkeypatch
 
 
 def test_the_privileged_pose_is_the_datasets(demos):
-    """The closed loop hands the privileged-state policy the object pose its dataset derives for the same seed
-    (both from the objects' description the recorder writes); pour records none and is refused."""
+    """The closed loop hands the privileged-state policy the object pose and shape its dataset derives for the
+    same seed (both from the objects' description the recorder writes); pour records no pose and is refused."""
     seed = REPLAY_SEEDS["shake"][0]
     reader = demos("shake", seed)
-    _, replay = replay_demonstration(reader, 0, "shake", seed, observe=(keys.OBJECT_POSE,), time_limit=0.05)
-    expected = episode_object_poses(reader)[0]
+    privileged = (keys.OBJECT_POSE, keys.OBJECT_SHAPE)
+    _, replay = replay_demonstration(reader, 0, "shake", seed, observe=privileged, time_limit=0.05)
+    expected = {
+        keys.OBJECT_POSE: episode_object_poses(reader)[0],
+        keys.OBJECT_SHAPE: episode_object_shapes(reader)[0],
+    }
     assert replay.frames_seen and all(
-        np.array_equal(f[keys.OBJECT_POSE], expected) for f in replay.frames_seen
+        np.array_equal(f[key], expected[key]) for f in replay.frames_seen for key in privileged
     )
     with pytest.raises(ConfigError, match="object_pose"):
         replay_demonstration(

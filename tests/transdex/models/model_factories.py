@@ -33,6 +33,7 @@ def make_batch(batch: int, obs_T: int, horizon: int, generator: torch.Generator)
         "action": normal(B, horizon, 22),
         "hand_object_cloud_vision": normal(B, T, NUM_POINTS, 3) * 0.1,
         "object_pose": normal(B, T, 4),
+        "object_shape": normal(B, T, 4),
     }
 
 
