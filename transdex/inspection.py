@@ -42,6 +42,12 @@ class StreamReport:
     gaps: list[tuple[float, float]]  # (start, end) of each step longer than GAP_PERIODS periods
     ranges: dict[str, tuple[float, float]]  # name -> (min, max) of finite values
     warnings: tuple[str, ...] = ()  # what its reader read despite a fault, one line each
+    jitter_s: float = 0.0  # standard deviation of the steps between samples
+
+    @property
+    def dropped(self) -> int:
+        """Samples missing in the gaps, at the nominal rate."""
+        return sum(max(round((b - a) * self.nominal_rate_hz) - 1, 0) for a, b in self.gaps)
 
     @property
     def duration_s(self) -> float:
@@ -75,6 +81,8 @@ class InspectReport:
                     "gaps": s.gaps,
                     "ranges": s.ranges,
                     "warnings": list(s.warnings),
+                    "jitter_s": s.jitter_s,
+                    "dropped": s.dropped,
                 }
                 for s in self.streams
             ],
@@ -167,6 +175,7 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
         gaps=_gaps(t, entry.rate_hz),
         ranges=ranges,
         warnings=warnings,
+        jitter_s=float(np.std(np.diff(t))) if len(t) > 2 else 0.0,
     )
 
 

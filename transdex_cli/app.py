@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from transdex import __version__
-from transdex_cli import convert, gen_pretrain, inspect, rig, serve, sim, train, viz
+from transdex_cli import check, convert, gen_pretrain, inspect, rig, serve, sim, train, viz
 from transdex_cli import eval as eval_cmd
 from transdex_cli.common import setup_logging
 
@@ -41,6 +41,7 @@ def main_options(
 
 app.command("convert")(convert.convert)
 app.command("inspect")(inspect.inspect)
+app.command("check")(check.check)
 app.command("gen-pretrain")(gen_pretrain.gen_pretrain)
 app.add_typer(sim.app, name="sim")
 app.add_typer(rig.app, name="rig")

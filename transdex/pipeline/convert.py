@@ -379,7 +379,7 @@ def _image_blocks(
 ) -> Iterator[list[list[CameraFrame]]]:
     """For each block, per frame the images of every camera, read in one pass over each bag."""
     cameras = [
-        _CameraImages(bags[t.name], t.depth_indices[frames], t.color_indices[frames], t.name)
+        CameraImages(bags[t.name], t.depth_indices[frames], t.color_indices[frames], t.name)
         for t in aligned.cameras
     ]
     position = 0
@@ -391,7 +391,7 @@ def _image_blocks(
         yield block
 
 
-class _CameraImages:
+class CameraImages:
     """One camera's depth and color for frame after frame, from a single pass over its bag.
 
     The wanted indices are nondecreasing (the clock moves forward), so only the images still ahead

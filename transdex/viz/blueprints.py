@@ -110,3 +110,16 @@ def recon_blueprint(
             )
         )
     return rrb.Blueprint(rrb.Vertical(*rows, row_shares=[3, 1][: len(rows)]), collapse_panels=True)
+
+
+def check_blueprint() -> rrb.Blueprint:
+    """The worst frames of a check: the 3-D scene (each camera's cloud, the FK hand, contacting taxels)
+    beside the report."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="worst frames: clouds against the FK hand"),
+            rrb.TextDocumentView(origin="report", name="report"),
+            column_shares=[3, 2],
+        ),
+        *PANELS,
+    )
