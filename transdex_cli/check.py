@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout
+from transdex_cli.common import Json, print_json, progress_bars, reported_errors, stdout, usage_error
 
 
 def check(
@@ -28,7 +28,7 @@ def check(
     json_output: Json = False,
 ) -> None:
     """Check PATH: camera extrinsics against the FK hand, device clock offsets, tactile contacts against
-    the cameras' object points, valid depth and crops, and stream gaps; print a report per episode.
+    what the cameras see, valid depth and crops, and stream gaps; print a report per episode.
 
     Examples:
 
@@ -39,14 +39,20 @@ def check(
         transdex check out/data.zarr --json
     """
     from formats.atomic import write_text_atomic
+    from formats.session import is_session_dir
     from transdex.check.config import CheckConfig
     from transdex.check.run import check_path
     from transdex.config import apply_overrides, load_config
 
+    if rrd is not None and not is_session_dir(path):
+        raise usage_error("--rrd", "the view of the worst frames needs a session folder")
     with reported_errors(), progress_bars(enabled=not json_output) as progress:
         settings = load_config(CheckConfig, config) if config is not None else CheckConfig()
         settings = apply_overrides(settings, overrides or [])
-        update = lambda stage, done, total: progress(f"check {path.name}", done, total)  # noqa: E731
+
+        def update(stage: str, done: int, total: int) -> None:
+            progress(f"check {path.name}", done, total)
+
         report, frames = check_path(path, settings, update)
         if rrd is not None and frames is not None:
             from transdex.viz.check_view import write_check_view
@@ -57,7 +63,7 @@ def check(
     if json_output:
         print_json(report.to_dict())
     else:
-        stdout.print(report.to_markdown())
+        stdout.print(report.to_markdown(), markup=False)
         stdout.print(
             f"checked {len(report.episodes)} episode(s), {report.recording_s:.1f} s of recording in "
             f"{report.wall_s:.1f} s: {report.flagged} flagged"

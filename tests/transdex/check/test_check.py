@@ -70,7 +70,8 @@ def test_clean_sessions_pass(clean_exercise, pour_session: Path) -> None:
 def test_wrist_extrinsic_off_2cm_3deg(clean_exercise, exercise_session: Path, tmp_path: Path) -> None:
     truth = wrong_extrinsic(exercise_session, tmp_path / "s", "wrist", (0.02, 0.0, 0.0), (0.0, 0.0, 3.0))
     frames = load_frames(read_session(tmp_path / "s"), TEST_CONFIG)
-    found = finding(check_extrinsics(frames)[0], "camera/wrist")
+    findings, _ = check_extrinsics(frames)
+    found = finding(findings, "camera/wrist")
     assert (
         found.flagged
         and found.value - found.estimate["corrected_median_mm"] > 2 * TEST_CONFIG.extrinsic_gain_mm
@@ -87,7 +88,7 @@ def test_wrist_extrinsic_off_2cm_3deg(clean_exercise, exercise_session: Path, tm
     assert fault_mm < EXTRINSIC_TOLERANCE[0] and fault_deg < EXTRINSIC_TOLERANCE[1]
     absolute_mm, absolute_deg = error(estimate, truth)
     assert absolute_mm < ABSOLUTE_TOLERANCE[0] and absolute_deg < ABSOLUTE_TOLERANCE[1]
-    assert not finding(check_extrinsics(frames)[0], "camera/table").flagged
+    assert not finding(findings, "camera/table").flagged
 
 
 def test_glove_clock_80ms_late(exercise_session: Path, tmp_path: Path) -> None:
@@ -160,3 +161,9 @@ def test_cli_bad_inputs_are_one_line(tmp_path: Path) -> None:
     assert "not a session folder or a dataset zarr" in result.stderr
     result = runner.invoke(app, ["check", str(tmp_path), "--set", "frames=1"])
     assert result.exit_code == 1 and "frames: 1, expected >= 2" in result.stderr
+
+
+def test_cli_view_needs_a_session(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["check", str(tmp_path), "--rrd", str(tmp_path / "w.rrd")])
+    assert result.exit_code == 2 and "needs a session folder" in result.output
+    assert not (tmp_path / "w.rrd").exists()
