@@ -21,7 +21,7 @@ runner = CliRunner()
 def test_help_lists_the_commands():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
-    for command in ("convert", "gen-pretrain", "viz", "train", "eval", "sim", "inspect", "rig"):
+    for command in ("convert", "gen-pretrain", "viz", "train", "eval", "sim", "inspect", "check", "rig"):
         assert command in result.output
 
 
@@ -49,6 +49,7 @@ def test_version():
     [
         ["convert"],
         ["inspect"],
+        ["check"],
         ["gen-pretrain"],
         ["sim", "record"],
         ["sim", "experts"],
