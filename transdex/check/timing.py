@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
 from formats.robot_csv import RobotLog, read_robot_csv
+from transdex.check.config import CheckConfig
 from transdex.check.extrinsics import hand_points_of
 from transdex.check.frames import SessionFrames
 from transdex.check.report import Finding
@@ -120,7 +121,10 @@ def check_timing(frames: SessionFrames) -> list[Finding]:
     return findings
 
 
-def lag_finding(subject: str, against: str, lag_s: float, trust: float, peak: float, config) -> Finding:
+def lag_finding(
+    subject: str, against: str, lag_s: float, trust: float, peak: float, config: CheckConfig
+) -> Finding:
+    """The finding of an offset estimate: judged only where ``trust`` reaches ``min_correlation``."""
     if not np.isfinite(lag_s):
         return Finding(
             "timing", subject, "offset_ms", None, config.lag_ms, False, {}, f"{against}: no motion to compare"
