@@ -46,9 +46,9 @@ def test_bad_settings_are_named():
         ClosedLoopConfig(task="pour", setting="foggy")
 
 
-# Seeds each task's expert succeeds on with the small-camera rig; benchmarks/replay.py runs 20 per task (pour, whose
-# 200-iteration physics costs a minute a seed here, gets one in the suite).
-REPLAY_SEEDS = {"shake": (3, 4), "pour": (0,), "rotate": (3, 4)}
+# A seed each task's expert succeeds on with the small-camera rig; benchmarks/replay.py runs 20 per task (a replay
+# costs 20-60 s here, so the suite keeps one each).
+REPLAY_SEEDS = {"shake": 3, "pour": 0, "rotate": 3}
 
 
 @pytest.fixture(scope="module")
@@ -84,19 +84,15 @@ READS = (
 )
 
 
-@pytest.mark.parametrize("task,seed", [(t, s) for t, seeds in REPLAY_SEEDS.items() for s in seeds])
+@pytest.mark.parametrize("task,seed", REPLAY_SEEDS.items())
 def test_the_demonstrations_own_actions_succeed_in_closed_loop(demos, task: str, seed: int):
     """Replaying the recorded actions through the closed loop (actions -> executor -> IK -> physics, judged
     as a policy is) repeats the demonstration's success: the action definition and its execution carry it."""
     reader = demos(task, seed)
-    first = (
-        seed == REPLAY_SEEDS[task][0]
-    )  # the first seed's observations are compared; the others need no camera
-    result, replay = replay_demonstration(reader, 0, task, seed, observe=READS if first else (keys.STATE,))
+    result, replay = replay_demonstration(reader, 0, task, seed, observe=READS)
     assert result.success, result
     assert result.chunks == -(-len(replay.frames_seen) // replay.action_steps)
-    if first:
-        _assert_observations_match(reader, replay.frames_seen)
+    _assert_observations_match(reader, replay.frames_seen)
 
 
 def _chamfer_m(a: np.ndarray, b: np.ndarray) -> float:
@@ -157,14 +153,14 @@ def _assert_observations_match(reader: DatasetReader, frames: list[dict[str, np.
 def test_a_slower_replay_is_judged_on_its_own_timeline(demos, task: str):
     """Started 1 s late (the robot waits at the demonstration's first target), the replay still succeeds:
     the judge reads the world, not the expert's schedule."""
-    seed = REPLAY_SEEDS[task][0]
+    seed = REPLAY_SEEDS[task]
     result, _ = replay_demonstration(demos(task, seed), 0, task, seed, delay_s=1.0)
     assert result.success, result
 
 
 @pytest.mark.parametrize("task", REPLAY_SEEDS)
 def test_a_policy_that_holds_still_never_grasps(demos, task: str):
-    seed = REPLAY_SEEDS[task][0]
+    seed = REPLAY_SEEDS[task]
     reader = demos(task, seed)
     rig, convert = reader.rig(), dataset_conversion(reader)
     arrays = reader.get_episode(0, (keys.TIMESTAMP, keys.ACTION))
@@ -217,7 +213,7 @@ def test_chunks_join_without_a_pause(small_rig):
 
 
 def test_a_dataset_without_its_conversion_settings_is_refused(demos, monkeypatch):
-    reader = demos("shake", REPLAY_SEEDS["shake"][0])
+    reader = demos("shake", REPLAY_SEEDS["shake"])
     for info in reader.episodes:
         monkeypatch.delitem(info.extra, "conversion")
     with pytest.raises(FormatError, match="conversion: missing"):
@@ -227,7 +223,7 @@ def test_a_dataset_without_its_conversion_settings_is_refused(demos, monkeypatch
 def test_the_privileged_pose_is_the_datasets(demos):
     """The closed loop hands the privileged-state policy the object pose and shape its dataset derives for the
     same seed (both from the objects' description the recorder writes); pour records no pose and is refused."""
-    seed = REPLAY_SEEDS["shake"][0]
+    seed = REPLAY_SEEDS["shake"]
     reader = demos("shake", seed)
     privileged = (keys.OBJECT_POSE, keys.OBJECT_SHAPE)
     _, replay = replay_demonstration(reader, 0, "shake", seed, observe=privileged, time_limit=0.05)
@@ -240,5 +236,5 @@ def test_the_privileged_pose_is_the_datasets(demos):
     )
     with pytest.raises(ConfigError, match="object_pose"):
         replay_demonstration(
-            demos("pour", REPLAY_SEEDS["pour"][0]), 0, "pour", 0, observe=(keys.OBJECT_POSE,), time_limit=0.05
+            demos("pour", REPLAY_SEEDS["pour"]), 0, "pour", 0, observe=(keys.OBJECT_POSE,), time_limit=0.05
         )
