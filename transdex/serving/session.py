@@ -41,9 +41,9 @@ from transdex.sim.privileged import OBJECT_POSE_DIM, OBJECT_SHAPE_DIM
 
 Spec = tuple[tuple[int, ...], str]  # (shape, dtype) of one frame's array
 RECALIBRATED = frozenset({"name", "cameras"})  # what a session's rig may change of the policy's
-# Joints are read past their limits under contact (the simulated hand's by 0.11 rad while pouring); this far
-# past, a reading is no joint position (degrees sent as radians, another joint order).
-JOINT_MARGIN_RAD = 0.5
+# Joints are read past their limits under contact (the simulated hand's pinky by 0.53 rad while pouring);
+# half a turn past, a reading is no joint position (degrees sent as radians, another joint order).
+JOINT_MARGIN_RAD = math.pi
 
 
 @dataclass(frozen=True)

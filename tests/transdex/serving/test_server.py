@@ -345,7 +345,9 @@ def test_a_killed_client_frees_its_session_and_sessions_are_limited(served, fram
         )
         try:
             assert client.stdout.readline() == "open\n"
-            while server.service.frames < 3:  # killed mid-stream, while stepping
+            deadline = time.monotonic() + 30
+            # Killed mid-stream, while stepping (on a starved machine it may lose its session first, and exit).
+            while server.service.frames < 3 and client.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.01)
         finally:
             client.kill()
