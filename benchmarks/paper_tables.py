@@ -12,8 +12,10 @@ Stages, each through the library calls the CLI commands make, and each reused wh
 
 1. rig: the default rig with its cameras scaled down by ``camera_scale`` (rendering bounds the simulation);
 2. demonstrations: ``transdex sim record`` of each task's scripted expert from seed 0 up, keeping the first
-   ``demos`` successful episodes (teleoperators keep their good demonstrations too);
-3. datasets: ``transdex convert`` of each task's demonstrations into ``<task>.zarr``;
+   ``demos`` successful episodes (teleoperators keep their good demonstrations too), and ``recoveries`` more
+   with DART recoveries (``--perturb perturb_m``) from seed ``RECOVERY_SEED`` up;
+3. datasets: ``transdex convert`` of each task's demonstrations into ``<task>.zarr`` (``<task>-dart<N>.zarr``
+   with N recoveries, its runs in ``runs/<task>-dart<N>-<policy>``);
 4. pre-training: ``transdex gen-pretrain`` + ``transdex train pretrain`` for the encoder of the budget's preset
    (or ``--encoder``);
 5. policies: ``transdex train policy`` of TransDex, its three ablations and the three baselines per task, each
@@ -55,6 +57,7 @@ TABLE2 = (
 TABLE3 = (("Strong depth corruption", "strong_depth"), ("Unseen objects", "unseen_objects"))
 TASK_TITLES = {"pour": "Pouring", "shake": "Shaking", "rotate": "Rotating"}
 EVAL_SEED = 1000
+RECOVERY_SEED = 200  # past the demonstrations' seeds (at most 3 x demos tried) and before EVAL_SEED
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,10 @@ class Budget:
     camera_scale: int  # cameras at 1/scale of the rig's pixels per side
     corpus_grasps: int  # pre-training corpus (x 4 noisy variants each)
     pretrain_steps: int | None
+    # Successful demonstrations with DART recoveries per task, on top of ``demos`` (docs/results.md: on shake
+    # they lift the privileged rung from 0 to 15% at the cpu budget).
+    recoveries: int = 0
+    perturb_m: float = 0.005  # their offset's std (transdex sim record --perturb)
 
 
 BUDGETS = {
@@ -129,21 +136,30 @@ def write_rig(out: Path, scale: int) -> Path:
     return path
 
 
-def record_demos(task: str, out: Path, rig: Path, demos: int) -> list[Path]:
-    """The first ``demos`` successful sessions of ``task``'s expert from seed 0 up (at most 3x as many tried)."""
+def record_demos(
+    task: str, out: Path, rig: Path, demos: int, first_seed: int = 0, perturb_m: float = 0.0
+) -> list[Path]:
+    """The first ``demos`` successful sessions of ``task``'s expert from ``first_seed`` up (at most 3x as many
+    tried); with ``perturb_m`` > 0, demonstrations with DART recoveries (``<task>-dart-seed<N>``)."""
+    from transdex.sim.perturbation import PerturbationConfig
     from transdex.sim.recorder import RecordConfig, record_session
 
+    # Cameras at the dataset's 10 Hz: conversion would drop the other frames anyway.
+    config = RecordConfig(
+        camera_rate_hz=10.0,
+        perturbation=PerturbationConfig(position_std_m=perturb_m) if perturb_m > 0 else None,
+    )
+    prefix = f"{task}-dart" if perturb_m > 0 else task
     kept: list[Path] = []
-    for seed in range(3 * demos):
+    for seed in range(first_seed, first_seed + 3 * demos):
         if len(kept) == demos:
             break
-        session = out / "demos" / f"{task}-seed{seed}"
-        failed = out / "demos" / f"{task}-seed{seed}.failed"
+        session = out / "demos" / f"{prefix}-seed{seed}"
+        failed = out / "demos" / f"{prefix}-seed{seed}.failed"
         if failed.exists():
             continue
         if not (session / "session.json").exists():
-            # Cameras at the dataset's 10 Hz: conversion would drop the other frames anyway.
-            summary = record_session(task, session, seed, RecordConfig(camera_rate_hz=10.0), rig)
+            summary = record_session(task, session, seed, config, rig)
             if not summary.outcome.success:
                 shutil.rmtree(session)
                 failed.write_text(summary.outcome.reason + "\n")
@@ -152,14 +168,14 @@ def record_demos(task: str, out: Path, rig: Path, demos: int) -> list[Path]:
     return kept
 
 
-def convert_task(task: str, sessions: list[Path], out: Path) -> Path:
+def convert_task(name: str, sessions: list[Path], out: Path) -> Path:
     from transdex.pipeline.config import ConvertConfig
     from transdex.pipeline.convert import convert_sessions
 
-    dataset = out / f"{task}.zarr"
+    dataset = out / f"{name}.zarr"
     summary = convert_sessions(sessions, dataset, None, ConvertConfig(), append=dataset.exists())
     if summary.failed:
-        raise RuntimeError(f"{task}: {summary.failed[0].session}: {summary.failed[0].error}")
+        raise RuntimeError(f"{name}: {summary.failed[0].session}: {summary.failed[0].error}")
     return dataset
 
 
@@ -215,7 +231,7 @@ def train_one(
     from transdex.training.policy import policy_train_config, train_policy
 
     torch.set_num_threads(1)  # workers share the cores
-    run = out / "runs" / f"{task}-{name}"
+    run = out / "runs" / f"{dataset.stem}-{name}"  # the dataset's name: <task> or <task>-dart<N>
     if (run / "policy.pt").exists():
         return run / "policy.pt"
     uses_encoder = getattr(policy_config(name, budget.preset), "pretrained_encoder", False)
@@ -366,6 +382,8 @@ def main() -> None:
         ("camera-scale", int),
         ("corpus-grasps", int),
         ("pretrain-steps", int),
+        ("recoveries", int),
+        ("perturb-m", float),
         ("preset", str),
     ):
         parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
@@ -435,7 +453,23 @@ def main() -> None:
         demos = timed(
             "demonstrations", {t: pool.submit(record_demos, t, out, rig, budget.demos) for t in tasks}
         )
-        datasets = timed("conversion", {t: pool.submit(convert_task, t, demos[t], out) for t in tasks})
+        if budget.recoveries:
+            recoveries = timed(
+                "recoveries",
+                {
+                    t: pool.submit(
+                        record_demos, t, out, rig, budget.recoveries, RECOVERY_SEED, budget.perturb_m
+                    )
+                    for t in tasks
+                },
+            )
+            for t in tasks:  # an expert that cannot recover from the push on 3x as many seeds comes up short
+                print(f"{t}: {len(recoveries[t])} of {budget.recoveries} recoveries", file=sys.stderr)
+            demos = {t: demos[t] + recoveries[t] for t in tasks}
+        suffix = f"-dart{budget.recoveries}" if budget.recoveries else ""
+        datasets = timed(
+            "conversion", {t: pool.submit(convert_task, t + suffix, demos[t], out) for t in tasks}
+        )
         began = time.perf_counter()
         encoder = args.encoder or pretrain_encoder(out, budget, args.device, args.workers)
         walls["pre-training"] = time.perf_counter() - began
