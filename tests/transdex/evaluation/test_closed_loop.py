@@ -87,9 +87,10 @@ READS = (
 @pytest.mark.parametrize("task,seed", REPLAY_SEEDS.items())
 def test_the_demonstrations_own_actions_succeed_in_closed_loop(demos, task: str, seed: int):
     """Replaying the recorded actions through the closed loop (actions -> executor -> IK -> physics, judged
-    as a policy is) repeats the demonstration's success: the action definition and its execution carry it."""
+    as a policy is) repeats the demonstration's success within its own duration (time limit 1: no frame is
+    rendered past the dataset's): the action definition and its execution carry it."""
     reader = demos(task, seed)
-    result, replay = replay_demonstration(reader, 0, task, seed, observe=READS)
+    result, replay = replay_demonstration(reader, 0, task, seed, observe=READS, time_limit=1.0)
     assert result.success, result
     assert result.chunks == -(-len(replay.frames_seen) // replay.action_steps)
     _assert_observations_match(reader, replay.frames_seen)
