@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import torch
 from factories import record_hold_session, write_small_rig
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # The suite runs as two xdist workers on two cores: two torch threads per worker oversubscribe them and
+    # stall. One thread per worker, inherited by the CLI subprocesses the tests start.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
