@@ -1,5 +1,6 @@
-"""transdex/sim/experts/shake.py: the pinch fits the neck, a scripted episode shakes its flask, and
-the same episode with the shaking fingers pressed still is judged not shaken."""
+"""transdex/sim/experts/shake.py: the pinch fits the neck, a scripted episode shakes its flask, the
+same episode with the shaking fingers pressed still is judged not shaken, and one whose pinch opens
+after the lift is dropped, timed."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from formats.rig import load_default_rig
 from transdex.geometry.transforms import invert_pose, transform_points
 from transdex.robot import RobotModel
+from transdex.sim.experts.base import Command
 from transdex.sim.experts.shake import THUMB_INDEX_JOINT_NAMES, ShakeConfig, ShakeExpert, pinch_configuration
 from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.rollout import run
@@ -51,6 +53,7 @@ def test_expert_shakes_the_flask() -> None:
     assert outcome.success, outcome
     assert outcome.score == 1.0
     assert outcome.metrics["swinging_s"] >= ShakeConfig().min_shake_s
+    assert outcome.metrics["grasp_s"] > 0 and "dropped_s" not in outcome.metrics
 
 
 def test_fingers_pressed_still_is_not_shaken() -> None:
@@ -62,3 +65,33 @@ def test_fingers_pressed_still_is_not_shaken() -> None:
         outcome = expert.outcome(scene)
     assert (outcome.success, outcome.reason, outcome.score) == (False, "not_shaken", 0.0), outcome
     assert outcome.metrics["swinging_s"] == 0.0 and outcome.metrics["held_s"] > ShakeConfig().min_shake_s
+
+
+class OpensAfterTheLift(ShakeExpert):
+    """The expert, but thumb and index open (the approach's jaw) from ``open_s`` on."""
+
+    def __init__(self, open_s: float):
+        super().__init__()
+        self.open_s = open_s
+
+    def command(self, t_s: float, scene: RigScene) -> Command:
+        command = super().command(t_s, scene)
+        if t_s >= self.open_s:
+            command.hand_q[:7] = self._open_hand[:7]
+        return command
+
+
+def test_a_drop_is_timed_after_the_grasp() -> None:
+    probe = ShakeExpert()
+    with RigScene(load_default_rig()) as scene:
+        probe.setup(scene, expert_rng(SEED))
+    open_s = float(probe._ends[2]) + 0.2  # just after the lift: lifted, not yet shaken
+    expert = OpensAfterTheLift(open_s)
+    with RigScene(load_default_rig()) as scene:
+        expert.setup(scene, expert_rng(SEED))
+        run(scene, expert, expert.duration_s)
+        outcome = expert.outcome(scene)
+    assert outcome.reason == "dropped", outcome
+    metrics = outcome.metrics
+    assert metrics["grasp_s"] < open_s < metrics["dropped_s"] < open_s + 1.0
+    assert metrics["swinging_before_drop_s"] < ShakeConfig().min_shake_s

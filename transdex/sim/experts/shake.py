@@ -333,22 +333,30 @@ class ShakeExpert:
         if not self._grasped:
             return Outcome(False, "never_grasped", 0.0, {})
         t = np.asarray(track.t_s)
-        released = _longest_run(~np.asarray(track.held), t)
-        lowest = float(np.min(track.bottom_z_m))
+        held = np.asarray(track.held)
+        bottom = np.asarray(track.bottom_z_m)
         poses = np.asarray(track.palm_from_flask)
         rates = _relative_angular_speed(poses, t)
         tilt = rotation_angle_between(poses[0, :3, :3], poses[:, :3, :3])
         swinging = _swinging_s(rates, t[1:], c.window_s, c.min_swing_rms_rad_s)
         metrics = {
-            "longest_release_s": float(released),
-            "lowest_bottom_m": lowest,
+            "longest_release_s": float(_longest_run(~held, t)),
+            "lowest_bottom_m": float(np.min(bottom)),
             "pinched_fraction": float(np.mean(track.pinched)),
             "swing_rms_rad_s": float(np.sqrt(np.mean(rates**2))) if len(rates) else 0.0,
             "swinging_s": swinging,
             "held_s": float(t[-1] - t[0]),
             "tilt_range_deg": float(np.degrees(np.ptp(tilt))),
+            "grasp_s": float(t[0]),
         }
-        if released > c.max_release_s or lowest < c.drop_height_m:
+        drop = _first_drop(held, bottom, t, c.max_release_s, c.drop_height_m)
+        if drop is not None:
+            # When it fell, and how long it had swung by then: a drop after the task's swinging is
+            # still a drop, but it is a different failure from one during the lift.
+            metrics["dropped_s"] = float(t[drop])
+            metrics["swinging_before_drop_s"] = _swinging_s(
+                rates[:drop], t[1 : drop + 1], c.window_s, c.min_swing_rms_rad_s
+            )
             return Outcome(False, "dropped", 0.0, metrics)
         if swinging >= c.min_shake_s:
             return Outcome(True, "shaken", 1.0, metrics)
@@ -374,6 +382,26 @@ def _longest_run(flags: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64]) -> 
         if start is not None:
             longest = max(longest, t - start)
     return longest
+
+
+def _first_drop(
+    held: npt.NDArray[np.bool_],
+    bottom_z_m: npt.NDArray[np.float64],
+    t_s: npt.NDArray[np.float64],
+    max_release_s: float,
+    drop_height_m: float,
+) -> int | None:
+    """The first sample at which the flask counts as dropped: released for over ``max_release_s`` (the
+    run measured as ``_longest_run`` measures it) or its bottom under ``drop_height_m``; None if never."""
+    start = None
+    for i, (flag, t) in enumerate(zip(held, t_s)):
+        if not flag and start is None:
+            start = t
+        elif flag:
+            start = None
+        if (start is not None and t - start > max_release_s) or bottom_z_m[i] < drop_height_m:
+            return i
+    return None
 
 
 def _relative_angular_speed(
