@@ -28,6 +28,7 @@ import open3d as o3d
 
 from formats.errors import FormatError
 from formats.rig import ARM_JOINT_COUNT, FORCE_IMAGE_COLS, FORCE_IMAGE_ROWS, HAND_JOINT_COUNT, JOINT_COUNT
+from formats.timeseries import check_unit_quaternions
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +43,6 @@ SUCCESS_KEY = "success"  # optional scalar bool; absent means the demonstration 
 # Fx, Fy, Fz ranges (N) of the authors' force image, mapped linearly onto 0..2**bits - 1.
 FORCE_RANGES_N = np.array([[-15.0, 15.0], [-15.0, 15.0], [0.0, 25.0]])
 RED_TOLERANCE = 0.5 / 255.0  # "pure red" within half an 8-bit level, whatever the PCD's colour encoding
-QUATERNION_NORM_TOLERANCE = 1e-3  # float32 quaternions written by a ROS node are unit to about 1e-7
 _FRAME_NAME = re.compile(r"[0-9]+")
 _EPISODE_FOLDER = "an authors' episode folder (meta.npz, point_cloud/, point_cloud2/, tactile_image/)"
 
@@ -220,15 +220,7 @@ def _read_meta(path: Path) -> dict[str, np.ndarray]:
             )
         _finite(path, key, pose)
         if pose.shape[1] == 7:
-            norms = np.linalg.norm(pose[:, 3:], axis=1)
-            bad = np.flatnonzero(np.abs(norms - 1.0) > QUATERNION_NORM_TOLERANCE)
-            if bad.size:
-                raise FormatError(
-                    path,
-                    f"{key}[{int(bad[0])}]",
-                    f"quaternion norm {norms[bad[0]]:.6g}",
-                    f"1 within {QUATERNION_NORM_TOLERANCE:g}",
-                )
+            check_unit_quaternions(path, pose[:, 3:], lambda row, key=key: f"{key}[{row}]")
         meta[key] = pose
     meta["success"] = True
     if SUCCESS_KEY in raw:

@@ -35,7 +35,8 @@ from formats.atomic import AtomicWriter, atomic_path
 from formats.camera import CameraIntrinsics
 from formats.decoding import decoding
 from formats.errors import FormatError
-from formats.timeseries import Locate, check_increasing
+from formats.rosbags_io import NS_PER_S, message_locator, require_topic, ros_header
+from formats.timeseries import check_increasing
 
 logger = logging.getLogger(__name__)
 
@@ -48,7 +49,6 @@ IMAGE_TYPE = "sensor_msgs/msg/Image"
 INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 FLOAT_TYPE = "std_msgs/msg/Float32"
 DEFAULT_DEPTH_SCALE_M = 0.001  # librealsense's default Depth Units for D400 cameras: 1 unit = 1 mm
-NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -198,10 +198,7 @@ class RealSenseBagWriter(AtomicWriter):
         self._bag.write(self._connections[topic], stamp_ns, raw)
 
     def _header(self, seq: int, stamp_ns: int, frame_id: str) -> object:
-        types = self._typestore.types
-        stamp = types["builtin_interfaces/msg/Time"](sec=stamp_ns // NS_PER_S, nanosec=stamp_ns % NS_PER_S)
-        sequence = {"seq": seq} if self.header_seq else {}  # ROS 2 headers have no seq
-        return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id, **sequence)
+        return ros_header(self._typestore, stamp_ns, frame_id, seq if self.header_seq else None)
 
     def _camera_info(self, stream: _Stream, stamp_ns: int = 0) -> object:
         k = self.intrinsics
@@ -348,17 +345,7 @@ class RealSenseBag:
                 yield connection, timestamp, raw
 
     def _require_topic(self, topic: str, msgtype: str) -> Connection:
-        connection = self._connections.get(topic)
-        if connection is None or connection.msgcount == 0:
-            raise FormatError(
-                self.path,
-                f'topic "{topic}"',
-                "missing" if connection is None else "no messages",
-                f"a RealSense bag with {msgtype} messages there",
-            )
-        if connection.msgtype != msgtype:
-            raise FormatError(self.path, f'topic "{topic}"', f"message type {connection.msgtype}", msgtype)
-        return connection
+        return require_topic(self.path, self._connections, topic, msgtype, "a RealSense bag")
 
     def _first(self, topic: str, msgtype: str) -> object:
         _, _, raw = next(self._messages([self._connections[topic]]))
@@ -415,7 +402,7 @@ class RealSenseBag:
         for connection, _, raw in self._messages([self._connections[t] for t in checks]):
             stream, expected = checks[connection.topic]
             i = len(stamps_ns[connection.topic])
-            with self._decoding(_message_locator(stream.topic)(i)):
+            with self._decoding(message_locator(stream.topic)(i)):
                 header = self._codec.image_header(raw)
             found = (
                 header.encoding,
@@ -427,12 +414,12 @@ class RealSenseBag:
             )
             if found[0] != expected[0]:
                 raise FormatError(
-                    self.path, _message_locator(stream.topic)(i), f'encoding "{found[0]}"', f'"{expected[0]}"'
+                    self.path, message_locator(stream.topic)(i), f'encoding "{found[0]}"', f'"{expected[0]}"'
                 )
             if found != expected:
                 raise FormatError(
                     self.path,
-                    _message_locator(stream.topic)(i),
+                    message_locator(stream.topic)(i),
                     f"{found[2]}x{found[1]} image, step {found[3]}, {found[4]} bytes, big-endian {found[5]}",
                     f"{expected[2]}x{expected[1]}, step {expected[3]}, {expected[4]} bytes, little-endian (camera_info)",
                 )
@@ -441,7 +428,7 @@ class RealSenseBag:
         for topic, values in stamps_ns.items():
             stamps = np.array(values, dtype=np.int64)
             # In integer ns: exact, unlike float seconds.
-            check_increasing(self.path, stamps, "header.stamp (ns)", _message_locator(topic))
+            check_increasing(self.path, stamps, "header.stamp (ns)", message_locator(topic))
             result[topic] = stamps / NS_PER_S
         return result
 
@@ -510,13 +497,6 @@ def open_realsense_bag(path: str | Path) -> RealSenseBag:
         "opened %s: %d depth, %d color frames", path, len(bag.depth_stamps_s), len(bag.color_stamps_s)
     )
     return bag
-
-
-def _message_locator(topic: str) -> Locate:
-    def locate(row: int) -> str:
-        return f'"{topic}" message {row}'
-
-    return locate
 
 
 def _checked_indices(indices: Iterable[int], count: int) -> frozenset[int]:

@@ -19,22 +19,15 @@ times are ``header.stamp``; the wrapper publishes no depth-units topic, so the d
 
 from __future__ import annotations
 
-import sqlite3
 import struct
-from contextlib import ExitStack
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
-from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-from formats.atomic import atomic_path
 from formats.camera import CameraIntrinsics
-from formats.decoding import decoding
-from formats.errors import FormatError
 from formats.realsense_bag import (
     IMAGE_TYPE,
     INFO_TYPE,
@@ -46,17 +39,23 @@ from formats.realsense_bag import (
     _ImageHeader,
     _Stream,
 )
+from formats.rosbags_io import (
+    ROSBAG2_ERRORS,
+    ROSBAG2_EXPECTED,
+    cdr_aligned,
+    cdr_header,
+    create_rosbag2,
+    open_rosbag2,
+    ros2_typestore,
+    write_cdr,
+)
 
 DEFAULT_NAMESPACE = "/camera/camera"  # the wrapper's camera_namespace/camera_name defaults
 TF_STATIC_TOPIC = "/tf_static"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
-METADATA = "metadata.yaml"
-STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
-ROSBAG2_VERSION = 8  # Humble's metadata version; Jazzy reads it too
 # The optical frame's rotation from the camera's body frame (x forward, z up) to OpenCV's
 # (x right, y down, z forward), as the wrapper's /tf_static gives it.
 OPTICAL_FROM_BODY_XYZW = (-0.5, 0.5, -0.5, 0.5)
-EXPECTED = "a rosbag2 folder (metadata.yaml and its sqlite3 or MCAP files) whose messages parse"
 
 
 def ros2_layout(namespace: str = DEFAULT_NAMESPACE) -> BagLayout:
@@ -79,74 +78,43 @@ def ros2_layout(namespace: str = DEFAULT_NAMESPACE) -> BagLayout:
 
 
 def _cdr_image_header(raw: bytes | memoryview) -> _ImageHeader:
-    """Parse a CDR sensor_msgs/msg/Image's fields before its pixels, without copying them.
-
-    CDR: a 4-byte encapsulation header (0x00 0x01 for little-endian), then each field aligned to its size
-    counted from byte 4; strings carry a uint32 length that includes their terminating NUL.
-    """
-    if bytes(raw[:2]) != b"\x00\x01":
-        raise ValueError(f"CDR encapsulation {bytes(raw[:2]).hex()}, expected 0001 (little-endian)")
-    sec, nsec, frame_id_length = struct.unpack_from("<iII", raw, 4)
-    offset = _aligned(16 + frame_id_length)
+    """Parse a CDR sensor_msgs/msg/Image's fields before its pixels, without copying them."""
+    stamp_ns, offset = cdr_header(raw)
+    offset = cdr_aligned(offset)
     height, width, encoding_length = struct.unpack_from("<III", raw, offset)
     offset += 12
     encoding = bytes(raw[offset : offset + max(encoding_length - 1, 0)]).decode("ascii", errors="replace")
     offset += encoding_length
     is_bigendian = raw[offset]
-    step, data_length = struct.unpack_from("<II", raw, _aligned(offset + 1))
+    step, data_length = struct.unpack_from("<II", raw, cdr_aligned(offset + 1))
     return _ImageHeader(
-        sec * NS_PER_S + nsec,
+        stamp_ns,
         height,
         width,
         encoding,
         is_bigendian,
         step,
         data_length,
-        _aligned(offset + 1) + 8,
+        cdr_aligned(offset + 1) + 8,
     )
-
-
-def _aligned(offset: int) -> int:
-    """``offset`` rounded up to a 4-byte boundary of the CDR body (which starts at byte 4)."""
-    return 4 + -(-(offset - 4) // 4) * 4
 
 
 def _deserialize_cdr(typestore: Typestore, raw: bytes, msgtype: str) -> object:
     return typestore.deserialize_cdr(raw, msgtype)
 
 
-CDR_CODEC = BagCodec(EXPECTED, (ReaderError, sqlite3.Error), _deserialize_cdr, _cdr_image_header, "k")
+CDR_CODEC = BagCodec(ROSBAG2_EXPECTED, ROSBAG2_ERRORS, _deserialize_cdr, _cdr_image_header, "k")
 
 
 def open_realsense_rosbag2(path: str | Path, namespace: str = DEFAULT_NAMESPACE) -> RealSenseBag:
     """Open the camera at ``namespace`` in the rosbag2 folder ``path``, with every check of a ROS1 bag."""
     path = Path(path)
-    if not (path / METADATA).is_file():
-        raise FormatError(path, None, f"no {METADATA}", "a rosbag2 folder as ros2 bag record writes it")
-    root = path.resolve()
-    for entry in path.iterdir():
-        if root not in entry.resolve().parents:  # a storage file linked out of its folder
-            raise FormatError(
-                path, entry.name, "resolves outside the bag folder (symlink)", "a file inside it"
-            )
-    reader = Reader(path)
-    with decoding(path / METADATA, EXPECTED, None, (ReaderError, sqlite3.Error)):
-        reader.open()  # closes what it opened when it fails
+    reader = open_rosbag2(path)
     try:
-        return RealSenseBag(
-            path, reader, get_typestore(Stores.ROS2_HUMBLE), ros2_layout(namespace), CDR_CODEC
-        )
+        return RealSenseBag(path, reader, ros2_typestore(), ros2_layout(namespace), CDR_CODEC)
     except BaseException:
         reader.close()
         raise
-
-
-def _move_up(folder: Path) -> None:
-    """Move the files of ``folder`` into its parent and remove it."""
-    if folder.is_dir():
-        for entry in folder.iterdir():
-            entry.rename(folder.parent / entry.name)
-        folder.rmdir()
 
 
 class RealSenseRosbag2Writer(RealSenseBagWriter):
@@ -166,19 +134,8 @@ class RealSenseRosbag2Writer(RealSenseBagWriter):
     ) -> RealSenseRosbag2Writer:
         """Start the bag folder ``path``; ``storage`` is sqlite3 (Humble's default) or mcap (Jazzy's)."""
         path = Path(path)
-        if storage not in STORAGES:
-            raise FormatError(path, "storage", f"{storage!r}", "'sqlite3' or 'mcap'")
-        stack = ExitStack()
-        tmp = stack.enter_context(atomic_path(path))
-        # rosbag2 names its storage file after its folder: write it in a folder of the final name inside
-        # the temporary one, then move its files up, so that no temporary name is left in the bag.
-        tmp.mkdir()
-        bag = Writer(tmp / path.name, version=ROSBAG2_VERSION, storage_plugin=STORAGES[storage])
-        with decoding(path, "a new rosbag2 folder", None, (WriterError,)):
-            bag.open()
-        stack.callback(_move_up, tmp / path.name)
-        stack.callback(bag.close)
-        writer = cls(path, intrinsics, stack, bag, get_typestore(Stores.ROS2_HUMBLE))
+        stack, bag = create_rosbag2(path, storage)
+        writer = cls(path, intrinsics, stack, bag, ros2_typestore())
         topics = [(TF_STATIC_TOPIC, TF_TYPE)] + [
             (topic, msgtype)
             for stream in (cls.layout.depth, cls.layout.color)
@@ -197,8 +154,7 @@ class RealSenseRosbag2Writer(RealSenseBagWriter):
             self._write(stream.info_topic, stamp_ns, self._camera_info(stream, stamp_ns))
 
     def _write(self, topic: str, stamp_ns: int, message: object) -> None:
-        raw = self._typestore.serialize_cdr(message, self._connections[topic].msgtype)
-        self._bag.write(self._connections[topic], stamp_ns, raw)
+        write_cdr(self._bag, self._connections[topic], self._typestore, stamp_ns, message)
 
     def _tf_static(self) -> object:
         types = self._typestore.types

@@ -65,7 +65,7 @@ def write_robot_csv(path: str | Path, log: RobotLog) -> None:
     """Write ``log`` to ``path`` (temporary file, then rename), after checking its shapes and values."""
     path = Path(path)
     columns = header_columns(log.joint_names, log.hand_joint_names)
-    table = _log_table(path, log)
+    table = log_table(path, log)
     lines = [",".join(columns)]
     lines.extend(",".join(map(repr, row)) for row in table.tolist())
     write_text_atomic(path, "\n".join(lines) + "\n")
@@ -166,7 +166,7 @@ def _check_names(
             raise FormatError(path, where, problem, wanted)
 
 
-def _log_table(path: Path, log: RobotLog) -> npt.NDArray[np.float64]:
+def log_table(path: Path, log: RobotLog) -> npt.NDArray[np.float64]:
     """Check the log as the reader would, then lay it out as the (N, 1 + J + 6 + H) table of the file."""
     n = len(log.t_s)
     expected_shapes = {

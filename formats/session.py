@@ -8,7 +8,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +22,18 @@ MANIFEST_NAME = "session.json"
 FORMAT_NAME = "transdex-session"
 FORMAT_VERSION = 1
 
-# Which stream kind each stream name must have.
-KIND_OF_STREAM = {"robot": "robot_csv", "glove": "manus_csv", "mocap": "motive_csv", "tactile": "tactile_log"}
+# Which stream kinds each stream name may have: the device's own file, or a ROS 2 rosbag2 folder.
+KINDS_OF_STREAM = {
+    "robot": ("robot_csv", "robot_rosbag2"),
+    "glove": ("manus_csv",),
+    "mocap": ("motive_csv",),
+    "tactile": ("tactile_log", "tactile_rosbag2"),
+}
 CAMERA_KINDS = ("realsense_bag", "realsense_rosbag2")  # a ROS1 bag file, or a ROS 2 wrapper's bag folder
-FOLDER_KINDS = ("realsense_rosbag2",)  # streams whose path is a folder
+FOLDER_KINDS = ("realsense_rosbag2", "robot_rosbag2", "tactile_rosbag2")  # streams whose path is a folder
+# The keys of a stream's optional ``topics``, per kind: the topics its reader reads, renamed from their
+# defaults (formats/robot_rosbag2.py's RobotTopics, formats/tactile_rosbag2.py's DEFAULT_TOPIC).
+TOPIC_KEYS = {"robot_rosbag2": ("joint_states", "target_ee", "target_hand"), "tactile_rosbag2": ("forces",)}
 
 
 @dataclass(frozen=True)
@@ -41,6 +49,7 @@ class StreamEntry:
     namespace: str | None = (
         None  # realsense_rosbag2: the camera's topic namespace; None: the wrapper's default
     )
+    topics: dict[str, str] = field(default_factory=dict)  # robot_/tactile_rosbag2: renamed topics by key
 
 
 @dataclass(frozen=True)
@@ -99,7 +108,7 @@ def read_session(root: str | Path) -> Session:
     for name in sorted(document["streams"]):
         entry = document["streams"][name]
         field = f"streams.{name}"
-        allowed = CAMERA_KINDS if name.startswith("camera/") else (KIND_OF_STREAM[name],)
+        allowed = CAMERA_KINDS if name.startswith("camera/") else KINDS_OF_STREAM[name]
         if entry["kind"] not in allowed:
             raise FormatError(
                 manifest,
@@ -109,6 +118,7 @@ def read_session(root: str | Path) -> Session:
             )
         if "namespace" in entry and entry["kind"] != "realsense_rosbag2":
             raise FormatError(manifest, f"{field}.namespace", "given", "only for a realsense_rosbag2 stream")
+        _check_topics(manifest, field, entry)
         path = confined_path(root, entry["path"], manifest, f"{field}.path")
         folder = entry["kind"] in FOLDER_KINDS
         if not (path.is_dir() if folder else path.is_file()):
@@ -122,6 +132,7 @@ def read_session(root: str | Path) -> Session:
             clock_offset_s=float(entry["clock_offset_s"]),
             rate_hz=float(entry["rate_hz"]),
             namespace=entry.get("namespace"),
+            topics=dict(entry.get("topics", {})),
         )
     rig_path = confined_path(root, document["rig"], manifest, "rig")
     if not rig_path.is_file():
@@ -137,6 +148,24 @@ def read_session(root: str | Path) -> Session:
         streams=streams,
         document=document,
     )
+
+
+def _check_topics(manifest: Path, field: str, entry: dict[str, Any]) -> None:
+    """A stream's ``topics`` names only topics its kind reads."""
+    if "topics" not in entry:
+        return
+    keys = TOPIC_KEYS.get(entry["kind"])
+    if keys is None:
+        kinds = " or ".join(TOPIC_KEYS)
+        raise FormatError(manifest, f"{field}.topics", "given", f"only for a {kinds} stream")
+    for key in sorted(entry["topics"]):
+        if key not in keys:
+            raise FormatError(
+                manifest,
+                f"{field}.topics.{key}",
+                f"not a topic of a {entry['kind']} stream",
+                " or ".join(repr(k) for k in keys),
+            )
 
 
 def _check_start_time(value: str, manifest: Path) -> None:

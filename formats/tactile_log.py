@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +57,47 @@ def record_dtype(taxels: int) -> np.dtype:
     return np.dtype([("t_s", TIME_DTYPE), ("forces", FORCE_DTYPE, (taxels, len(AXES)))])
 
 
-class TactileLogWriter(AtomicWriter):
+class TactileWriter(AtomicWriter):
+    """Checks and counts the frames of a tactile recording; each storage appends them in ``_append``
+    (this module's ``.tactile`` log, formats/tactile_rosbag2.py's bag). A context manager, as AtomicWriter."""
+
+    def __init__(
+        self, path: Path, pad_names: tuple[str, ...], taxels_per_pad: tuple[int, ...], stack: ExitStack
+    ):
+        self.path = path
+        self.pad_names = pad_names
+        self.taxels_per_pad = taxels_per_pad
+        self.frames = 0
+        self._shape = (sum(taxels_per_pad), len(AXES))
+        self._last_t_s: float | None = None
+        self._stack = stack
+
+    def add_frame(self, t_s: float, forces: npt.ArrayLike) -> None:
+        """Append one frame: ``forces`` (T, 3) in N (Fx, Fy, Fz), at ``t_s`` seconds after the previous frame."""
+        forces = np.asarray(forces)
+        where = f"frame {self.frames}"
+        if forces.shape != self._shape:
+            raise FormatError(self.path, f"{where}, forces", f"shape {forces.shape}", f"{self._shape}")
+        if not np.isfinite(t_s) or not np.isfinite(forces).all():
+            raise FormatError(self.path, where, "NaN or inf in time or forces", "finite numbers")
+        if self._last_t_s is not None and not t_s > self._last_t_s:
+            raise FormatError(
+                self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time"
+            )
+        self._append(float(t_s), forces)
+        self._last_t_s = float(t_s)
+        self.frames += 1
+
+    def close(self) -> None:
+        """Finish the recording and rename it into place."""
+        self._stack.close()
+        logger.info("wrote %d tactile frames to %s", self.frames, self.path)
+
+    def _append(self, t_s: float, forces: npt.NDArray) -> None:
+        raise NotImplementedError
+
+
+class TactileLogWriter(TactileWriter):
     """Appends frames to a ``.tactile`` log under a temporary name, renamed into place at close.
 
     Use as a context manager: ``with TactileLogWriter.create(path, pads, counts) as log: log.add_frame(t, f)``.
@@ -71,13 +111,8 @@ class TactileLogWriter(AtomicWriter):
         stack: ExitStack,
         file: BinaryIO,
     ):
-        self.path = path
-        self.pad_names = pad_names
-        self.taxels_per_pad = taxels_per_pad
-        self.frames = 0
+        super().__init__(path, pad_names, taxels_per_pad, stack)
         self._dtype = record_dtype(sum(taxels_per_pad))
-        self._last_t_s: float | None = None
-        self._stack = stack
         self._file = file
 
     @classmethod
@@ -87,37 +122,18 @@ class TactileLogWriter(AtomicWriter):
         """Start a log at ``path`` for these pads (one taxel count per pad) and write its header."""
         path = Path(path)
         pad_names, taxels_per_pad = tuple(pad_names), tuple(int(n) for n in taxels_per_pad)
-        _check_layout(path, pad_names, taxels_per_pad)
+        check_layout(path, pad_names, taxels_per_pad)
         stack = ExitStack()
         tmp = stack.enter_context(atomic_path(path))
         file = stack.enter_context(tmp.open("wb"))
         file.write(encode_header(pad_names, taxels_per_pad))
         return cls(path, pad_names, taxels_per_pad, stack, file)
 
-    def add_frame(self, t_s: float, forces: npt.ArrayLike) -> None:
-        """Append one frame: ``forces`` (T, 3) in N (Fx, Fy, Fz), at ``t_s`` seconds after the previous frame."""
-        forces = np.asarray(forces)
-        where = f"frame {self.frames}"
-        expected = self._dtype["forces"].shape
-        if forces.shape != expected:
-            raise FormatError(self.path, f"{where}, forces", f"shape {forces.shape}", f"{expected}")
-        if not np.isfinite(t_s) or not np.isfinite(forces).all():
-            raise FormatError(self.path, where, "NaN or inf in time or forces", "finite numbers")
-        if self._last_t_s is not None and not t_s > self._last_t_s:
-            raise FormatError(
-                self.path, f"{where}, t_s", f"{float(t_s)!r} after {self._last_t_s!r}", "increasing time"
-            )
+    def _append(self, t_s: float, forces: npt.NDArray) -> None:
         record = np.empty((), dtype=self._dtype)
         record["t_s"] = t_s
         record["forces"] = forces
         self._file.write(record.tobytes())
-        self._last_t_s = float(t_s)
-        self.frames += 1
-
-    def close(self) -> None:
-        """Finish the file and rename it into place."""
-        self._stack.close()
-        logger.info("wrote %d tactile frames to %s", self.frames, self.path)
 
 
 def encode_header(pad_names: tuple[str, ...], taxels_per_pad: tuple[int, ...]) -> bytes:
@@ -182,13 +198,19 @@ def read_tactile_log(path: str | Path) -> TactileLog:
     check_finite(path, t_s[:, None], ("t_s",), _record_locator(offset, dtype.itemsize, 0))
     check_increasing(path, t_s, "t_s", _record_locator(offset, dtype.itemsize, 0))
     forces = table["forces"]
-    names = [f"forces[{taxel}, {axis}]" for taxel in range(forces.shape[1]) for axis in AXES]
-    for start in range(0, records, CHECK_RECORDS):
-        chunk = forces[start : start + CHECK_RECORDS]
-        check_finite(
-            path, chunk.reshape(len(chunk), -1), names, _record_locator(offset, dtype.itemsize, start)
-        )
+    check_forces_finite(path, forces, lambda start: _record_locator(offset, dtype.itemsize, start))
     return TactileLog(t_s=t_s, forces=forces, pad_names=pad_names, taxels_per_pad=taxels_per_pad)
+
+
+def check_forces_finite(
+    path: Path, forces: npt.NDArray[np.float32], locator: Callable[[int], Locate]
+) -> None:
+    """Reject NaN and inf in (N, T, 3) ``forces``, CHECK_RECORDS frames at a time; ``locator(start)``
+    is the ``locate`` of frames counted from frame ``start``."""
+    names = [f"forces[{taxel}, {axis}]" for taxel in range(forces.shape[1]) for axis in AXES]
+    for start in range(0, len(forces), CHECK_RECORDS):
+        chunk = forces[start : start + CHECK_RECORDS]
+        check_finite(path, chunk.reshape(len(chunk), -1), names, locator(start))
 
 
 def _record_locator(offset: int, record_bytes: int, first: int) -> Locate:
@@ -221,11 +243,11 @@ def _parse_header(path: Path, body: bytes) -> tuple[tuple[str, ...], tuple[int, 
         raise FormatError(path, 'header, "pad_names"', f"{pad_names!r}", "a list of names")
     if not isinstance(taxels_per_pad, list) or not all(isinstance(n, int) for n in taxels_per_pad):
         raise FormatError(path, 'header, "taxels_per_pad"', f"{taxels_per_pad!r}", "a list of integers")
-    _check_layout(path, tuple(pad_names), tuple(taxels_per_pad))
+    check_layout(path, tuple(pad_names), tuple(taxels_per_pad))
     return tuple(pad_names), tuple(taxels_per_pad)
 
 
-def _check_layout(path: Path, pad_names: tuple[str, ...], taxels_per_pad: tuple[int, ...]) -> None:
+def check_layout(path: Path, pad_names: tuple[str, ...], taxels_per_pad: tuple[int, ...]) -> None:
     if not pad_names or len(set(pad_names)) != len(pad_names):
         raise FormatError(path, "pad_names", f"{list(pad_names)}", "one or more unique pad names")
     if len(taxels_per_pad) != len(pad_names) or min(taxels_per_pad) < 1:

@@ -18,6 +18,7 @@ from formats.decoding import decode_utf8, decoding
 from formats.errors import FormatError
 
 Locate = Callable[[int], str]
+QUATERNION_NORM_TOLERANCE = 1e-3  # float32 quaternions written by a ROS node are unit to about 1e-7
 INT64_MIN, INT64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
 
 
@@ -150,6 +151,19 @@ def check_increasing(path: Path, values: npt.NDArray, name: str, locate: Locate,
         row = int(bad[0]) + 1
         now, before = values[row].item(), values[row - 1].item()
         raise FormatError(path, _where(locate, row, name), f"{now!r} after {before!r}", f"increasing {what}")
+
+
+def check_unit_quaternions(path: Path, quats: npt.NDArray[np.float64], locate: Locate) -> None:
+    """Reject the first of the (N, 4) quaternions whose norm is off 1 by more than the tolerance."""
+    norms = np.linalg.norm(quats, axis=1)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > QUATERNION_NORM_TOLERANCE)
+    if bad.size:
+        raise FormatError(
+            path,
+            locate(int(bad[0])),
+            f"quaternion norm {norms[bad[0]]:.6g}",
+            f"1 within {QUATERNION_NORM_TOLERANCE:g}",
+        )
 
 
 def require_columns(

@@ -19,9 +19,9 @@ from formats.errors import FormatError
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
 from formats.rig import read_rig
-from formats.robot_csv import read_robot_csv
+from formats.robot_stream import read_robot_stream
 from formats.session import Session, is_session_dir, read_session
-from formats.tactile_log import read_tactile_log
+from formats.tactile_stream import read_tactile_stream
 
 logger = logging.getLogger(__name__)
 
@@ -129,8 +129,8 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
     entry = session.streams[name]
     ranges: dict[str, tuple[float, float]] = {}
     warnings: tuple[str, ...] = ()
-    if entry.kind == "robot_csv":
-        log = read_robot_csv(entry.path, rig.joint_names, rig.hand_action_joints)
+    if name == "robot":
+        log = read_robot_stream(entry, rig)
         t = log.t_s
         ranges["joint_positions_rad"] = _range(log.joint_positions)
         ranges["target_ee_position_m"] = _range(log.target_ee[:, :3])
@@ -149,8 +149,8 @@ def _stream_report(session: Session, name: str, rig: Any) -> StreamReport:
             )
         ranges["position_m"] = _range(body.position_m)
         ranges["visible_fraction"] = (float(np.isfinite(body.position_m[:, 0]).mean()),) * 2
-    elif entry.kind == "tactile_log":
-        tactile = read_tactile_log(entry.path)
+    elif name == "tactile":
+        tactile = read_tactile_stream(entry, rig)
         t = tactile.t_s
         ranges["fx_fy_n"] = _range(tactile.forces[..., :2])
         ranges["fz_n"] = _range(tactile.forces[..., 2])

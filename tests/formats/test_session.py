@@ -110,7 +110,7 @@ def test_wrong_kind(tmp_path):
     (root / "session.json").write_text(json.dumps(document))
     assert (
         _error(root)
-        == "session.json: streams.robot.kind: 'manus_csv' for stream 'robot', expected 'robot_csv'"
+        == "session.json: streams.robot.kind: 'manus_csv' for stream 'robot', expected 'robot_csv' or 'robot_rosbag2'"
     )
 
 
@@ -157,14 +157,21 @@ def test_symlink_out_of_folder(tmp_path):
     )
 
 
-def _rosbag2_session(root: Path, **entry) -> Path:
+def _rosbag2_session(
+    root: Path,
+    stream: str = "camera/table",
+    kind: str = "realsense_rosbag2",
+    folder: str = "cameras/table",
+    **entry,
+) -> Path:
+    """A session whose ``stream`` is a rosbag2 folder of ``kind``; ``entry``: more fields of that stream."""
     root = _make_session(root)
-    (root / "cameras" / "table").mkdir()
-    (root / "cameras" / "table" / "metadata.yaml").write_text("bag")
+    (root / folder).mkdir()
+    (root / folder / "metadata.yaml").write_text("bag")
     document = json.loads((root / "session.json").read_text())
-    document["streams"]["camera/table"] = {
-        "kind": "realsense_rosbag2",
-        "path": "cameras/table",
+    document["streams"][stream] = {
+        "kind": kind,
+        "path": folder,
         "clock_offset_s": 0.0,
         "rate_hz": 30.0,
     } | entry
@@ -194,4 +201,40 @@ def test_rosbag2_faults(tmp_path):
     (root / "session.json").write_text(json.dumps(document))
     assert _error(root) == (
         "session.json: streams.camera/wrist.namespace: given, expected only for a realsense_rosbag2 stream"
+    )
+
+
+def _device_rosbag2_session(root: Path, **entry) -> Path:
+    return _rosbag2_session(root, "robot", "robot_rosbag2", "robot", **entry)
+
+
+def test_robot_rosbag2_is_a_folder_with_renamed_topics(tmp_path):
+    root = _device_rosbag2_session(tmp_path / "s", topics={"joint_states": "/arm/joint_states"})
+    entry = read_session(root).streams["robot"]
+    assert entry.kind == "robot_rosbag2" and entry.path.is_dir()
+    assert entry.topics == {"joint_states": "/arm/joint_states"}
+    assert read_session(_device_rosbag2_session(tmp_path / "t")).streams["robot"].topics == {}
+
+
+def test_topics_faults(tmp_path):
+    root = _device_rosbag2_session(tmp_path / "a", topics={"forces": "/tactile/forces"})
+    assert _error(root) == (
+        "session.json: streams.robot.topics.forces: not a topic of a robot_rosbag2 stream, "
+        "expected 'joint_states' or 'target_ee' or 'target_hand'"
+    )
+    root = _device_rosbag2_session(tmp_path / "b", topics={"target_ee": "ee pose"})
+    assert _error(root).startswith("session.json: streams.robot.topics.target_ee: 'ee pose' does not match")
+    root = _device_rosbag2_session(tmp_path / "c", topics={"commands": "/x"})
+    assert _error(root).startswith("session.json: streams.robot.topics: 'commands' is not one of")
+    root = _make_session(tmp_path / "d")
+    document = json.loads((root / "session.json").read_text())
+    document["streams"]["robot"]["topics"] = {"joint_states": "/joint_states"}
+    (root / "session.json").write_text(json.dumps(document))
+    assert _error(root) == (
+        "session.json: streams.robot.topics: given, expected only for a robot_rosbag2 or tactile_rosbag2 stream"
+    )
+    root = _rosbag2_session(tmp_path / "e", "robot", "tactile_rosbag2", "robot")
+    assert _error(root) == (
+        "session.json: streams.robot.kind: 'tactile_rosbag2' for stream 'robot', "
+        "expected 'robot_csv' or 'robot_rosbag2'"
     )

@@ -19,7 +19,8 @@ from scipy.spatial import cKDTree
 
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
-from formats.robot_csv import RobotLog, read_robot_csv
+from formats.robot_csv import RobotLog
+from formats.robot_stream import read_robot_stream
 from transdex.check.config import CheckConfig
 from transdex.check.extrinsics import hand_points_of
 from transdex.check.frames import SessionFrames
@@ -91,7 +92,7 @@ def check_timing(frames: SessionFrames) -> list[Finding]:
     """The estimated offset of mocap, glove and each camera against the robot."""
     session, rig, config = frames.session, frames.rig, frames.config
     max_lag = config.max_lag_ms / 1000
-    robot = read_robot_csv(session.streams["robot"].path, rig.joint_names, rig.hand_action_joints)
+    robot = read_robot_stream(session.streams["robot"], rig)
     robot_t = robot.t_s + session.streams["robot"].clock_offset_s
     signals = {}
     if "mocap" in session.streams:

@@ -19,9 +19,9 @@ from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
 from formats.realsense_bag import RealSenseBag
 from formats.rig import Rig
-from formats.robot_csv import read_robot_csv
+from formats.robot_stream import read_robot_stream
 from formats.session import Session
-from formats.tactile_log import read_tactile_log
+from formats.tactile_stream import read_tactile_stream
 from transdex.pipeline.alignment import (
     Gap,
     align_nearest,
@@ -87,16 +87,9 @@ def align_session(
             session.manifest_path, "streams", f"no stream for camera {missing[0]!r}", "one bag per rig camera"
         )
 
-    robot = read_robot_csv(entries["robot"].path, rig.joint_names, rig.hand_action_joints)
+    robot = read_robot_stream(entries["robot"], rig)
     robot_t = robot.t_s + entries["robot"].clock_offset_s
-    tactile = read_tactile_log(entries["tactile"].path)
-    if tactile.forces.shape[1] != rig.tactile.taxel_count:
-        raise FormatError(
-            entries["tactile"].path,
-            None,
-            f"{tactile.forces.shape[1]} taxels",
-            f"{rig.tactile.taxel_count} as in the rig",
-        )
+    tactile = read_tactile_stream(entries["tactile"], rig)
     tactile_t = tactile.t_s + entries["tactile"].clock_offset_s
 
     camera_stamps = {}

@@ -34,9 +34,9 @@ from formats.errors import FormatError
 from formats.manus_csv import read_manus_csv
 from formats.motive_csv import read_motive_csv
 from formats.rig import Rig, read_rig
-from formats.robot_csv import read_robot_csv
+from formats.robot_stream import read_robot_stream
 from formats.session import Session, read_session, session_checksum
-from formats.tactile_log import read_tactile_log
+from formats.tactile_stream import read_tactile_stream
 from transdex import keys
 from transdex.geometry.tactile import forces_to_image
 from transdex.robot.assembly import RobotModel
@@ -118,7 +118,7 @@ def log_robot_stream(
     """Links from FK of the measured joints, and the joint and command series; returns (robot times (N,) s,
     link poses (N, L, 4, 4))."""
     entry = session.streams[keys.STREAM_ROBOT]
-    log = read_robot_csv(entry.path, rig.joint_names, rig.hand_action_joints)
+    log = read_robot_stream(entry, rig)
     t_s = log.t_s + entry.clock_offset_s
     indexes = time_columns(session_time_s=t_s)
     poses = log_robot_motion(model, log.joint_positions, indexes)
@@ -251,12 +251,8 @@ def log_glove_stream(session: Session) -> None:
 def log_tactile_stream(session: Session, rig: Rig) -> None:
     """Each pad's force image and the magnitude of its resultant force, on the tactile timestamps."""
     entry = session.streams[keys.STREAM_TACTILE]
-    log = read_tactile_log(entry.path)
+    log = read_tactile_stream(entry, rig)
     layout = rig.tactile
-    if log.forces.shape[1] != layout.taxel_count:
-        raise FormatError(
-            entry.path, None, f"{log.forces.shape[1]} taxels", f"{layout.taxel_count} as in the rig"
-        )
     t_s = log.t_s + entry.clock_offset_s
     starts = np.cumsum([0] + [pad.taxel_count for pad in layout.pads])
     totals = np.empty((len(t_s), len(layout.pads)))
