@@ -12,6 +12,7 @@ from transdex_cli.common import Json, Task, print_json, progress_bars, reported_
 
 BagFormat = StrEnum("BagFormat", {"ros1": "ros1", "ros2": "ros2"})
 Ros2Storage = StrEnum("Ros2Storage", {"mcap": "mcap", "sqlite3": "sqlite3"})
+RobotTactileFormat = StrEnum("RobotTactileFormat", {"log": "log", "ros2": "ros2"})
 
 app = typer.Typer(
     help="The simulated rig: record real-format sessions of the scripted experts.", no_args_is_help=True
@@ -44,8 +45,15 @@ def record(
             "RealSense ROS 2 wrapper records them)."
         ),
     ] = BagFormat.ros1,
+    robot_tactile_format: Annotated[
+        RobotTactileFormat,
+        typer.Option(
+            help="Robot and tactile streams: log (robot.csv, tactile.tactile) or ros2 (rosbag2 folders: "
+            "JointState and PoseStamped topics, taxel forces as Float32MultiArray)."
+        ),
+    ] = RobotTactileFormat.log,
     ros2_storage: Annotated[
-        Ros2Storage, typer.Option(help="rosbag2 storage with --bag-format ros2: mcap or sqlite3.")
+        Ros2Storage, typer.Option(help="rosbag2 storage of the ros2 formats: mcap or sqlite3.")
     ] = Ros2Storage.mcap,
     perturb: Annotated[
         float,
@@ -69,6 +77,8 @@ def record(
         transdex sim record --task pour --out out/pour-dart-seed5 --seed 5 --perturb 0.01
 
         transdex sim record --task shake --out out/shake-ros2 --bag-format ros2 --ros2-storage sqlite3
+
+        transdex sim record --task pour --out out/pour-all-ros2 --bag-format ros2 --robot-tactile-format ros2
     """
     from transdex.sim.perturbation import PerturbationConfig
     from transdex.sim.recorder import RecordConfig, record_session
@@ -83,6 +93,7 @@ def record(
                 camera_rate_hz=camera_rate,
                 bag_compression=None if bag_compression == "none" else bag_compression,
                 bag_format=bag_format.value,
+                robot_tactile_format=robot_tactile_format.value,
                 ros2_storage=ros2_storage.value,
                 perturbation=PerturbationConfig(position_std_m=perturb) if perturb > 0 else None,
             ),

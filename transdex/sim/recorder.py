@@ -27,8 +27,10 @@ from formats.realsense_bag import RealSenseBagWriter
 from formats.realsense_rosbag2 import RealSenseRosbag2Writer
 from formats.rig import CameraSpec, Rig, read_rig
 from formats.robot_csv import RobotLog, write_robot_csv
+from formats.robot_rosbag2 import write_robot_rosbag2
 from formats.session import manifest_document, write_manifest
-from formats.tactile_log import TactileLogWriter
+from formats.tactile_log import TactileLogWriter, TactileWriter
+from formats.tactile_rosbag2 import TactileRosbag2Writer
 from transdex.geometry.transforms import pose6_from_matrix
 from transdex.sim.experts.base import Command, Expert, Outcome, objects_source
 from transdex.sim.experts.registry import make_expert
@@ -67,6 +69,10 @@ class RecordConfig:
     bag_compression: str | None = "lz4"  # "bz2" for the shipped samples (half the size, slower to write)
     # "ros1": librealsense's ROS1 bag files; "ros2": rosbag2 folders as the RealSense ROS 2 wrapper records.
     bag_format: str = "ros1"
+    # "log": robot.csv and tactile.tactile; "ros2": both as rosbag2 folders (formats/robot_rosbag2.py,
+    # tactile_rosbag2.py). Apart from bag_format: a ROS 2 camera rig often logs the robot and PaXini's
+    # pads outside ROS, and the tactile topic's message layout is our convention, not a driver's.
+    robot_tactile_format: str = "log"
     ros2_storage: str = "mcap"  # rosbag2 storage: "mcap" (ROS 2 Jazzy's default) or "sqlite3" (Humble's)
     operator: OperatorNoiseConfig = field(default_factory=OperatorNoiseConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
@@ -188,12 +194,9 @@ def record_session(
             if config.perturbation is None
             else PerturbedExpert(expert, config.perturbation, rngs["perturbation"])
         )
+        device_files = _device_files(config)
         bags = {c.name: _camera_writer(staging, c, config) for c in rig.cameras}
-        tactile_writer = TactileLogWriter.create(
-            staging / "tactile.tactile",
-            [p.name for p in rig.tactile.pads],
-            [p.taxel_count for p in rig.tactile.pads],
-        )
+        tactile_writer = _tactile_writer(staging / device_files["tactile"][1], rig, config)
 
         def hook(t: float, scene: RigScene, executed: Command) -> None:
             # The robot log, glove and mocap hold what the operator commanded, not a perturbation's push.
@@ -234,17 +237,17 @@ def record_session(
             tactile_writer.close()
         outcome = expert.outcome(scene)
 
-        _write_robot(staging / "robot.csv", rig, robot_rows)
+        _write_robot(staging / device_files["robot"][1], rig, robot_rows, config)
         _write_glove(staging / "glove.csv", rig, glove_rows, config.operator, rngs["glove"])
         _write_mocap(
             staging / "mocap.csv", rig, mocap_rows, config.operator, rngs["mocap"], rngs["occlusion"]
         )
         counts |= {"robot": len(robot_rows), "glove": len(glove_rows), "mocap": len(mocap_rows)}
         stream_files = {
-            "robot": ("robot_csv", "robot.csv", rig.robot_rate_hz),
+            "robot": (*device_files["robot"], rig.robot_rate_hz),
             "glove": ("manus_csv", "glove.csv", config.glove_rate_hz),
             "mocap": ("motive_csv", "mocap.csv", rig.mocap.rate_hz),
-            "tactile": ("tactile_log", "tactile.tactile", rig.tactile_rate_hz),
+            "tactile": (*device_files["tactile"], rig.tactile_rate_hz),
         }
         stream_files |= {
             f"camera/{c.name}": (*BAG_FORMATS[config.bag_format](c.name), camera_rate or c.rate_hz)
@@ -299,19 +302,44 @@ def _camera_writer(staging: Path, camera: CameraSpec, config: RecordConfig) -> R
     return RealSenseBagWriter.create(path, camera.intrinsics, camera.depth_scale_m, config.bag_compression)
 
 
-def _write_robot(path: Path, rig: Rig, rows: list) -> None:
+# Per robot_tactile_format: the stream kind and the path in the session of the robot and tactile streams.
+DEVICE_FORMATS: dict[str, dict[str, tuple[str, str]]] = {
+    "log": {"robot": ("robot_csv", "robot.csv"), "tactile": ("tactile_log", "tactile.tactile")},
+    "ros2": {"robot": ("robot_rosbag2", "robot"), "tactile": ("tactile_rosbag2", "tactile")},
+}
+
+
+def _device_files(config: RecordConfig) -> dict[str, tuple[str, str]]:
+    if config.robot_tactile_format not in DEVICE_FORMATS:
+        raise ConfigError(
+            "robot_tactile_format",
+            f"{config.robot_tactile_format!r}, expected one of {', '.join(DEVICE_FORMATS)}",
+        )
+    return DEVICE_FORMATS[config.robot_tactile_format]
+
+
+def _tactile_writer(path: Path, rig: Rig, config: RecordConfig) -> TactileWriter:
+    """The tactile writer of the session being written, in ``config.robot_tactile_format``."""
+    pads = ([p.name for p in rig.tactile.pads], [p.taxel_count for p in rig.tactile.pads])
+    if config.robot_tactile_format == "ros2":
+        return TactileRosbag2Writer.create(path, *pads, config.ros2_storage)
+    return TactileLogWriter.create(path, *pads)
+
+
+def _write_robot(path: Path, rig: Rig, rows: list, config: RecordConfig) -> None:
     hand_idx = rig.hand_action_indices
-    write_robot_csv(
-        path,
-        RobotLog(
-            t_s=np.array([r[0] for r in rows]),
-            joint_names=rig.joint_names,
-            joint_positions=np.array([r[1] for r in rows]),
-            target_ee=np.array([r[2] for r in rows]),
-            hand_joint_names=tuple(rig.joint_names[i] for i in hand_idx),
-            hand_targets=np.array([r[3] for r in rows]),
-        ),
+    log = RobotLog(
+        t_s=np.array([r[0] for r in rows]),
+        joint_names=rig.joint_names,
+        joint_positions=np.array([r[1] for r in rows]),
+        target_ee=np.array([r[2] for r in rows]),
+        hand_joint_names=tuple(rig.joint_names[i] for i in hand_idx),
+        hand_targets=np.array([r[3] for r in rows]),
     )
+    if config.robot_tactile_format == "ros2":
+        write_robot_rosbag2(path, log, rig.ee_reference, config.ros2_storage)
+    else:
+        write_robot_csv(path, log)
 
 
 def _write_glove(
