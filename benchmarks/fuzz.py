@@ -28,11 +28,12 @@ sys.path.append(
 )  # the harness and factories; after the package so tests/transdex shadows nothing
 
 from factories import record_hold_session, write_small_rig, write_toy_corpus  # noqa: E402
-from fuzz_harness import DAMAGE_KINDS, Damage, check, targets  # noqa: E402
+from fuzz_harness import DAMAGE_KINDS, Damage, build_ros2_sessions, check, targets  # noqa: E402
 
 
 def build_fixtures(root: Path) -> Path:
-    """The undamaged originals the targets name: a session, a dataset, a corpus and a pre-training run."""
+    """The undamaged originals the targets name: a session, its rosbag2 variants, a dataset, a corpus and a
+    pre-training run."""
     from factories import tiny_pretrain_config
 
     from transdex.pipeline.config import ConvertConfig
@@ -42,6 +43,7 @@ def build_fixtures(root: Path) -> Path:
     root.mkdir(parents=True)
     rig = write_small_rig(root / "rig.yaml")
     record_hold_session(root / "session", rig)
+    build_ros2_sessions(root, rig)
     convert_sessions([root / "session"], root / "dataset.zarr", None, ConvertConfig())
     write_toy_corpus(root / "corpus.zarr")
     train_pretrain(tiny_pretrain_config(total_steps=1), root / "corpus.zarr", root / "run")

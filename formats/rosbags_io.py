@@ -16,8 +16,10 @@ from functools import cache
 from pathlib import Path
 from typing import TypeVar
 
+import apsw
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -30,7 +32,10 @@ METADATA = "metadata.yaml"
 STORAGES = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
 ROSBAG2_VERSION = 8  # Humble's metadata version; Jazzy reads it too
 ROSBAG2_EXPECTED = "a rosbag2 folder (metadata.yaml and its sqlite3 or MCAP files) whose messages parse"
-ROSBAG2_ERRORS = (ReaderError, sqlite3.Error)  # what the reader raises on damaged metadata or storage
+# What rosbags raises on damaged metadata, storage or messages: ReaderError; apsw's errors, through which
+# its sqlite3 storage reads (sqlite3's too); SerdeError, a CDR message that does not parse; MemoryError
+# and OverflowError, an MCAP record length damaged past what one read of it can allocate.
+ROSBAG2_ERRORS = (ReaderError, apsw.Error, sqlite3.Error, SerdeError, MemoryError, OverflowError)
 NS_PER_S = 1_000_000_000
 T = TypeVar("T")
 
@@ -85,7 +90,34 @@ def open_rosbag2(path: str | Path) -> Reader:
     reader = Reader(path)
     with decoding(path / METADATA, ROSBAG2_EXPECTED, None, ROSBAG2_ERRORS):
         reader.open()  # closes what it opened when it fails
+    try:
+        _require_stored_topics(path, reader)
+    except BaseException:
+        reader.close()
+        raise
     return reader
+
+
+def _require_stored_topics(path: Path, reader: Reader) -> None:
+    """Each topic that metadata.yaml counts messages of has a first message in the storage files.
+
+    rosbags gives a topic's messages only where its metadata entry (name, type, serialization format,
+    type hash) matches the storage's, and none, silently, where a damaged entry differs.
+    """
+    for connection in reader.connections:
+        if connection.msgcount == 0:
+            continue
+        messages = reader.messages([connection])
+        with decoding(path, ROSBAG2_EXPECTED, None, ROSBAG2_ERRORS):
+            first = next(messages, None)
+        messages.close()
+        if first is None:
+            raise FormatError(
+                path / METADATA,
+                f'topic "{connection.topic}"',
+                f"{connection.msgcount} messages, none of them in the storage files",
+                "the name, type, serialization format and type hash the storage files give the topic",
+            )
 
 
 def topic_messages(

@@ -19,6 +19,16 @@ from typer.testing import CliRunner
 
 from transdex_cli.app import app
 
+# A session recorded with every camera, robot and tactile stream as a rosbag2 folder, per storage: the
+# folder the rosbag2 targets name (build_ros2_sessions writes them). A rosbag2 folder names its storage
+# file after itself: cameras/table/table.mcap.
+ROS2_SESSIONS = {"mcap": "session-ros2-mcap", "sqlite3": "session-ros2-sqlite3"}
+ROS2_STREAMS = (
+    ("RealSense rosbag2", "cameras/table"),
+    ("robot rosbag2", "robot"),
+    ("tactile rosbag2", "tactile"),
+)
+STORAGE_SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 HUGE_NUMBERS = (b"1e999", b"-1e999", b"9" * 400, b"18446744073709551617", b"nan")
 DAMAGE_KINDS = ("truncate", "flip", "zero", "non_utf8", "nul", "huge", "empty", "folder")
 
@@ -119,7 +129,18 @@ def targets(corpus: Path) -> list[Target]:
         ("tactile log", "tactile.tactile"),
         ("RealSense bag", "cameras/table.bag"),
     ]
-    return [Target(name, "session", member, _convert) for name, member in session] + [
+    ros2 = [
+        (f"{name} {part} ({storage})", folder, f"{bag}/{file}")
+        for storage, folder in ROS2_SESSIONS.items()
+        for name, bag in ROS2_STREAMS
+        for part, file in (
+            ("storage", Path(bag).name + STORAGE_SUFFIX[storage]),
+            ("metadata (YAML)", "metadata.yaml"),
+        )
+    ]
+    return [
+        *(Target(name, "session", member, _convert) for name, member in session),
+        *(Target(name, folder, member, _convert) for name, folder, member in ros2),
         Target("dataset attributes (zarr JSON)", "dataset.zarr", ".zattrs", _inspect),
         Target("dataset array metadata (zarr JSON)", "dataset.zarr", "data/state/.zarray", _inspect),
         Target("dataset episode ends (zarr JSON)", "dataset.zarr", "meta/episode_ends/.zarray", _inspect),
@@ -131,6 +152,22 @@ def targets(corpus: Path) -> list[Target]:
 
 
 _runner = CliRunner()
+
+
+def build_ros2_sessions(root: Path, rig: Path) -> None:
+    """The rosbag2 targets' sessions under ``root``: short recordings (0.5 s) whose camera bags and robot and
+    tactile streams are rosbag2 folders, one session per storage."""
+    from factories import record_hold_session
+
+    for storage, folder in ROS2_SESSIONS.items():
+        record_hold_session(
+            root / folder,
+            rig,
+            seconds=0.5,
+            bag_format="ros2",
+            robot_tactile_format="ros2",
+            ros2_storage=storage,
+        )
 
 
 def check(target: Target, fixtures: Path, damage: Damage, work: Path) -> str:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 from factories import write_toy_corpus
-from fuzz_harness import Damage, check, damages, targets
+from fuzz_harness import Damage, build_ros2_sessions, check, damages, targets
 from hypothesis import HealthCheck, given, settings
 
 EXAMPLES = {"pre-training checkpoint (torch zip)": 4}  # each accepted checkpoint runs an evaluation
@@ -20,14 +20,18 @@ DEFAULT_EXAMPLES = 5  # the suite stays under 10 minutes; benchmarks/fuzz.py --e
 
 
 @pytest.fixture(scope="module")
-def fixtures(tmp_path_factory: pytest.TempPathFactory, hold_session: Path, hold_dataset: Path) -> Path:
-    """Undamaged originals: a session, a dataset, a corpus and a pre-training run, as the targets name them."""
+def fixtures(
+    tmp_path_factory: pytest.TempPathFactory, hold_session: Path, hold_dataset: Path, small_rig: Path
+) -> Path:
+    """Undamaged originals: a session, its rosbag2 variants, a dataset, a corpus and a pre-training run, as
+    the targets name them."""
     from factories import tiny_pretrain_config
 
     from transdex.training.pretrain import train_pretrain
 
     root = tmp_path_factory.mktemp("fuzz")
     shutil.copytree(hold_session, root / "session")
+    build_ros2_sessions(root, small_rig)
     shutil.copytree(hold_dataset, root / "dataset.zarr")
     write_toy_corpus(root / "corpus.zarr")
     train_pretrain(tiny_pretrain_config(total_steps=1), root / "corpus.zarr", root / "run")

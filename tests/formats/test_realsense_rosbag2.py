@@ -233,3 +233,14 @@ def test_rejects_a_storage_file_linked_out_of_the_folder(tmp_path: Path) -> None
     assert fault(tmp_path / "cam") == (
         f"cam: {db.name}: resolves outside the bag folder (symlink), expected a file inside it"
     )
+
+
+def test_rejects_storage_damaged_past_its_opening(tmp_path: Path) -> None:
+    # Regression (fuzzing): a damaged page that opening the database does not read raised apsw's
+    # CorruptError, through which rosbags reads sqlite3, as a traceback.
+    wrapper_bag(tmp_path / "cam", StoragePlugin.SQLITE3, good_images())
+    (db,) = (tmp_path / "cam").glob("*.db3")
+    data = bytearray(db.read_bytes())
+    data[5 * 4096 + 9] ^= 0x40  # the header of the messages table's page
+    db.write_bytes(bytes(data))
+    assert fault(tmp_path / "cam").startswith("cam: cannot be decoded (CorruptError: ")

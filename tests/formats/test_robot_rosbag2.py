@@ -3,6 +3,7 @@ our writer's round trip, and the faults, each a one-line error."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -265,19 +266,34 @@ def test_faults_are_one_line(tmp_path: Path, name: str) -> None:
     assert fault(robot_bag(tmp_path / "robot", StoragePlugin.SQLITE3, messages, types)) == expected
 
 
+def raw_bag(path: Path, damage: Callable[[bytes], bytes], i: int) -> Path:
+    """The good messages as an MCAP rosbag2 folder, the raw CDR of "/joint_states" message ``i`` damaged."""
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic, messages in good_messages().items():
+            msgtype = "geometry_msgs/msg/PoseStamped" if topic == EE else "sensor_msgs/msg/JointState"
+            connection = writer.add_connection(topic, msgtype, typestore=STORE)
+            for k, message in enumerate(messages):
+                raw = STORE.serialize_cdr(message, msgtype)
+                writer.write(connection, 10**9 + k, damage(raw) if topic == JS and k == i else raw)
+    return path
+
+
 def test_rejects_damaged_storage_and_a_message_that_does_not_parse(tmp_path: Path) -> None:
     bag = robot_bag(tmp_path / "robot", StoragePlugin.SQLITE3, good_messages())
     (db,) = bag.glob("*.db3")
     db.write_bytes(b"not a database" * 100)
     assert fault(bag).startswith("metadata.yaml: cannot be decoded (")
-    with Writer(tmp_path / "cut", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        for topic, messages in good_messages().items():
-            msgtype = "geometry_msgs/msg/PoseStamped" if topic == EE else "sensor_msgs/msg/JointState"
-            connection = writer.add_connection(topic, msgtype, typestore=STORE)
-            for i, message in enumerate(messages):
-                raw = STORE.serialize_cdr(message, msgtype)
-                writer.write(connection, 10**9 + i, raw[:20] if topic == JS and i == 1 else raw)
-    assert fault(tmp_path / "cut").startswith(f'cut: "{JS}" message 1: cannot be decoded (')
+    assert fault(raw_bag(tmp_path / "cut", lambda raw: raw[:20], 1)).startswith(
+        f'cut: "{JS}" message 1: cannot be decoded ('
+    )
+
+
+def test_rejects_a_message_that_rosbags_does_not_parse(tmp_path: Path) -> None:
+    # Regression (fuzzing): bytes after a joint state pass our parser, but rosbags', which reads a new
+    # name list, raised SerdeError as a traceback.
+    assert fault(raw_bag(tmp_path / "long", lambda raw: bytes(raw) + bytes(16), 0)).startswith(
+        f'long: "{JS}" message 0: cannot be decoded (SerdeError: CDR message size mismatch'
+    )
 
 
 def test_rejects_a_folder_without_metadata(tmp_path: Path) -> None:

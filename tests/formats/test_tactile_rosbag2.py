@@ -3,6 +3,7 @@ trip, and the faults, each a one-line error."""
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -144,3 +145,28 @@ def test_rejects_another_topic(tmp_path: Path) -> None:
         FormatError, match='tactile: topic "/paxini/forces": missing, expected a tactile rosbag2'
     ):
         read_tactile_rosbag2(bag, PADS, COUNTS, "/paxini/forces")
+
+
+@pytest.mark.parametrize(("length", "error"), [(2**62, "MemoryError"), (2**64 - 1, "OverflowError")])
+def test_rejects_an_mcap_record_length_past_memory(tmp_path: Path, length: int, error: str) -> None:
+    # Regression (fuzzing): rosbags reads an MCAP record in one read of its length, and a damaged length
+    # raised MemoryError or OverflowError as a traceback.
+    bag = tactile_bag(tmp_path / "tactile", StoragePlugin.MCAP, good_frames())
+    (mcap,) = bag.glob("*.mcap")
+    data = bytearray(mcap.read_bytes())
+    summary_start = struct.unpack_from("<Q", data, len(data) - 28)[0]  # the footer's, before the magic
+    struct.pack_into("<Q", data, summary_start + 1, length)  # its first record's length
+    mcap.write_bytes(bytes(data))
+    assert fault(bag).startswith(f"metadata.yaml: cannot be decoded ({error}")
+
+
+def test_rejects_metadata_whose_topic_differs_from_the_storage(tmp_path: Path) -> None:
+    # Regression (fuzzing): rosbags gives no messages of a topic whose metadata.yaml entry (here its type
+    # hash) differs from the storage's; the reader then failed on no frames with a traceback.
+    bag = tactile_bag(tmp_path / "tactile", StoragePlugin.SQLITE3, good_frames())
+    metadata = bag / "metadata.yaml"
+    metadata.write_text(metadata.read_text().replace("RIHS01_0", "RIHS01_1"))
+    assert fault(bag) == (
+        f'metadata.yaml: topic "{DEFAULT_TOPIC}": 3 messages, none of them in the storage files, '
+        "expected the name, type, serialization format and type hash the storage files give the topic"
+    )
