@@ -46,6 +46,7 @@ from formats.rosbags_io import (
     cdr_header,
     create_rosbag2,
     open_rosbag2,
+    require_stored,
     ros2_typestore,
     write_cdr,
 )
@@ -110,8 +111,14 @@ def open_realsense_rosbag2(path: str | Path, namespace: str = DEFAULT_NAMESPACE)
     """Open the camera at ``namespace`` in the rosbag2 folder ``path``, with every check of a ROS1 bag."""
     path = Path(path)
     reader = open_rosbag2(path)
+    layout = ros2_layout(namespace)
     try:
-        return RealSenseBag(path, reader, ros2_typestore(), ros2_layout(namespace), CDR_CODEC)
+        # The camera's topics that the bag has (a missing one is RealSenseBag's one-line error).
+        topics = {s.topic for s in (layout.depth, layout.color)} | {
+            s.info_topic for s in (layout.depth, layout.color)
+        }
+        require_stored(path, reader, [c for c in reader.connections if c.topic in topics])
+        return RealSenseBag(path, reader, ros2_typestore(), layout, CDR_CODEC)
     except BaseException:
         reader.close()
         raise

@@ -40,6 +40,7 @@ from formats.rosbags_io import (
     create_rosbag2,
     message_locator,
     open_rosbag2,
+    require_stored,
     require_topic,
     ros2_typestore,
     ros_header,
@@ -201,6 +202,7 @@ def _read_topics(
     chosen = [
         require_topic(path, connections, topic, msgtype, WHAT) for topic, (msgtype, _) in wanted.items()
     ]
+    require_stored(path, reader, chosen)
     store = ros2_typestore()
     columns: dict[tuple[str, bytes, int], npt.NDArray[np.int64]] = {}  # per name list seen
     last_names: dict[str, bytes] = {}

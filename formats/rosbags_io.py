@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sqlite3
 import struct
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import ExitStack
 from functools import cache
 from pathlib import Path
@@ -90,21 +90,18 @@ def open_rosbag2(path: str | Path) -> Reader:
     reader = Reader(path)
     with decoding(path / METADATA, ROSBAG2_EXPECTED, None, ROSBAG2_ERRORS):
         reader.open()  # closes what it opened when it fails
-    try:
-        _require_stored_topics(path, reader)
-    except BaseException:
-        reader.close()
-        raise
     return reader
 
 
-def _require_stored_topics(path: Path, reader: Reader) -> None:
-    """Each topic that metadata.yaml counts messages of has a first message in the storage files.
+def require_stored(path: Path, reader: Reader, connections: Iterable[Connection]) -> None:
+    """Each of ``connections`` that metadata.yaml counts messages of has a first message in the storage.
 
-    rosbags gives a topic's messages only where its metadata entry (name, type, serialization format,
-    type hash) matches the storage's, and none, silently, where a damaged entry differs.
+    rosbags gives a topic's messages only where its metadata entry (name, type, serialization format, QoS
+    profiles, type hash) matches the storage's, and none, silently, where they differ: a damaged entry,
+    or a ROS 2 Foxy bag that wrote infinite QoS durations differently in the two (ros2/rosbag2#656).
+    Checked for the topics a stream reads only, so that a mismatch elsewhere in the bag does not matter.
     """
-    for connection in reader.connections:
+    for connection in connections:
         if connection.msgcount == 0:
             continue
         messages = reader.messages([connection])
@@ -116,7 +113,7 @@ def _require_stored_topics(path: Path, reader: Reader) -> None:
                 path / METADATA,
                 f'topic "{connection.topic}"',
                 f"{connection.msgcount} messages, none of them in the storage files",
-                "the name, type, serialization format and type hash the storage files give the topic",
+                "the name, type, serialization format, QoS profiles and type hash the storage gives it",
             )
 
 

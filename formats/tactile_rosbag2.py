@@ -33,6 +33,7 @@ from formats.rosbags_io import (
     create_rosbag2,
     message_locator,
     open_rosbag2,
+    require_stored,
     require_topic,
     ros2_typestore,
     topic_messages,
@@ -85,6 +86,7 @@ def read_tactile_rosbag2(
     try:
         connections = {c.topic: c for c in reader.connections}
         connection = require_topic(path, connections, topic, FORCES_TYPE, "a tactile rosbag2")
+        require_stored(path, reader, [connection])
         stamps, frames = [], []
         for _, _, received_ns, forces in topic_messages(path, reader, [connection], parse):
             stamps.append(received_ns)

@@ -12,7 +12,7 @@ from formats.errors import FormatError
 from formats.realsense_rosbag2 import open_realsense_rosbag2
 from formats.rig import load_default_rig
 from formats.robot_rosbag2 import RobotTopics, read_robot_rosbag2
-from formats.rosbags_io import open_rosbag2
+from formats.rosbags_io import open_rosbag2, require_stored
 from formats.tactile_rosbag2 import read_tactile_rosbag2
 
 REAL = Path(__file__).parent / "fixtures" / "real-rosbag2"
@@ -65,3 +65,18 @@ def test_another_message_type_on_the_topic_is_refused_in_one_line(bag: Path) -> 
             read()
         message = str(error.value)
         assert "\n" not in message and bag.name in message and "std_msgs/msg/String" in message
+
+
+@pytest.mark.parametrize("bag", BAGS, ids=lambda p: p.name)
+def test_a_topic_whose_qos_differs_in_metadata_and_storage_is_refused_in_one_line(bag: Path) -> None:
+    # These bags' metadata.yaml and storage give /topic different infinite QoS durations (ros2/rosbag2#656),
+    # so rosbags reads none of its messages: a stream reading such a topic must say so, not read nothing.
+    reader = open_rosbag2(bag)
+    try:
+        topic = next(c for c in reader.connections if c.topic == "/topic")
+        with pytest.raises(FormatError) as error:
+            require_stored(bag, reader, [topic])
+    finally:
+        reader.close()
+    message = str(error.value)
+    assert "\n" not in message and "metadata.yaml" in message and '"/topic"' in message and "QoS" in message

@@ -168,5 +168,5 @@ def test_rejects_metadata_whose_topic_differs_from_the_storage(tmp_path: Path) -
     metadata.write_text(metadata.read_text().replace("RIHS01_0", "RIHS01_1"))
     assert fault(bag) == (
         f'metadata.yaml: topic "{DEFAULT_TOPIC}": 3 messages, none of them in the storage files, '
-        "expected the name, type, serialization format and type hash the storage files give the topic"
+        "expected the name, type, serialization format, QoS profiles and type hash the storage gives it"
     )
