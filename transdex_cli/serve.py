@@ -40,6 +40,10 @@ def serve(
     ] = 30.0,
     max_sessions: Annotated[int, typer.Option(min=1, help="Sessions open at once.")] = 16,
     max_message_mb: Annotated[float, typer.Option(min=0.1, help="Largest message either way, MiB.")] = 16.0,
+    threads: Annotated[
+        int,
+        typer.Option(min=1, help="torch CPU threads; 1 leaves the other cores to gRPC and the clients."),
+    ] = 1,
     json_output: Json = False,
 ) -> None:
     """Serve a trained policy over gRPC until SIGTERM or Ctrl-C (then drain running calls and exit 0).
@@ -54,10 +58,18 @@ def serve(
 
         transdex serve --policy runs/pour/policy.pt --port 0 --json-log serve.jsonl --json
 
+        transdex serve --policy runs/pour/policy.pt --threads 4    # a machine with cores to spare
+
         TRANSDEX_SERVE_TOKEN=secret transdex serve --policy runs/pour/policy.pt --host 0.0.0.0
     """
+    import torch
+
     from transdex.serving.server import PolicyServer, ServeConfig
     from transdex.serving.session import ServedPolicy
+
+    # Measured on 2 cores (docs/deploy.md): two torch threads contend with gRPC's threads and the client,
+    # and the p99 overhead over in-process is 74-80 ms; with one it is 6-7 ms.
+    torch.set_num_threads(threads)
 
     with reported_errors():
         config = ServeConfig(
