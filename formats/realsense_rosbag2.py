@@ -114,9 +114,7 @@ def open_realsense_rosbag2(path: str | Path, namespace: str = DEFAULT_NAMESPACE)
     layout = ros2_layout(namespace)
     try:
         # The camera's topics that the bag has (a missing one is RealSenseBag's one-line error).
-        topics = {s.topic for s in (layout.depth, layout.color)} | {
-            s.info_topic for s in (layout.depth, layout.color)
-        }
+        topics = {topic for s in (layout.depth, layout.color) for topic in (s.topic, s.info_topic)}
         require_stored(path, reader, [c for c in reader.connections if c.topic in topics])
         return RealSenseBag(path, reader, ros2_typestore(), layout, CDR_CODEC)
     except BaseException:

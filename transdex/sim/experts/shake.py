@@ -333,14 +333,14 @@ class ShakeExpert:
         if not self._grasped:
             return Outcome(False, "never_grasped", 0.0, {})
         t = np.asarray(track.t_s)
-        held = np.asarray(track.held)
+        released = _run_lengths(~np.asarray(track.held), t)  # neither thumb nor index on the flask
         bottom = np.asarray(track.bottom_z_m)
         poses = np.asarray(track.palm_from_flask)
         rates = _relative_angular_speed(poses, t)
         tilt = rotation_angle_between(poses[0, :3, :3], poses[:, :3, :3])
         swinging = _swinging_s(rates, t[1:], c.window_s, c.min_swing_rms_rad_s)
         metrics = {
-            "longest_release_s": float(_longest_run(~held, t)),
+            "longest_release_s": float(released.max()),
             "lowest_bottom_m": float(np.min(bottom)),
             "pinched_fraction": float(np.mean(track.pinched)),
             "swing_rms_rad_s": float(np.sqrt(np.mean(rates**2))) if len(rates) else 0.0,
@@ -349,8 +349,9 @@ class ShakeExpert:
             "tilt_range_deg": float(np.degrees(np.ptp(tilt))),
             "grasp_s": float(t[0]),
         }
-        drop = _first_drop(held, bottom, t, c.max_release_s, c.drop_height_m)
-        if drop is not None:
+        dropped = np.flatnonzero((released > c.max_release_s) | (bottom < c.drop_height_m))
+        if dropped.size:
+            drop = int(dropped[0])
             # When it fell, and how long it had swung by then: a drop after the task's swinging is
             # still a drop, but it is a different failure from one during the lift.
             metrics["dropped_s"] = float(t[drop])
@@ -371,37 +372,14 @@ def _smooth(s: float) -> float:
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
-def _longest_run(flags: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64]) -> float:
-    """Longest stretch of time (s) over which ``flags`` holds."""
-    longest, start = 0.0, None
-    for flag, t in zip(flags, t_s):
-        if flag and start is None:
-            start = t
-        elif not flag:
-            start = None
+def _run_lengths(flags: npt.NDArray[np.bool_], t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Per sample, how long (s) ``flags`` has held since the run it is in began; 0 where it does not hold."""
+    lengths, start = np.zeros(len(t_s)), None
+    for i, (flag, t) in enumerate(zip(flags, t_s)):
+        start = (t if start is None else start) if flag else None
         if start is not None:
-            longest = max(longest, t - start)
-    return longest
-
-
-def _first_drop(
-    held: npt.NDArray[np.bool_],
-    bottom_z_m: npt.NDArray[np.float64],
-    t_s: npt.NDArray[np.float64],
-    max_release_s: float,
-    drop_height_m: float,
-) -> int | None:
-    """The first sample at which the flask counts as dropped: released for over ``max_release_s`` (the
-    run measured as ``_longest_run`` measures it) or its bottom under ``drop_height_m``; None if never."""
-    start = None
-    for i, (flag, t) in enumerate(zip(held, t_s)):
-        if not flag and start is None:
-            start = t
-        elif flag:
-            start = None
-        if (start is not None and t - start > max_release_s) or bottom_z_m[i] < drop_height_m:
-            return i
-    return None
+            lengths[i] = t - start
+    return lengths
 
 
 def _relative_angular_speed(
