@@ -27,8 +27,17 @@ def record(
     ],
     seed: Annotated[int, typer.Option(help="Seed of the object, pose, timing and every sensor's noise.")] = 0,
     seconds: Annotated[
-        float | None, typer.Option(min=0.1, help="Sim time to record; default: the expert's duration.")
+        float | None,
+        typer.Option(min=0.1, help="Sim time to record; default: --time-limit x the expert's duration."),
     ] = None,
+    time_limit: Annotated[
+        float,
+        typer.Option(
+            min=1.0,
+            help="Without --seconds: sim time over the expert's own duration; 1.5 keeps recording the expert's "
+            "hold for as long as `eval policy --sim` runs an episode.",
+        ),
+    ] = 1.0,
     camera_rate: Annotated[
         float | None, typer.Option(min=0.1, help="Camera rate (Hz); default: the rig's 30 Hz.")
     ] = None,
@@ -76,6 +85,8 @@ def record(
 
         transdex sim record --task pour --out out/pour-dart-seed5 --seed 5 --perturb 0.01
 
+        transdex sim record --task shake --out out/shake-seed2 --seed 2 --time-limit 1.5
+
         transdex sim record --task shake --out out/shake-ros2 --bag-format ros2 --ros2-storage sqlite3
 
         transdex sim record --task pour --out out/pour-all-ros2 --bag-format ros2 --robot-tactile-format ros2
@@ -90,6 +101,7 @@ def record(
             seed,
             RecordConfig(
                 seconds=seconds,
+                time_limit=time_limit,
                 camera_rate_hz=camera_rate,
                 bag_compression=None if bag_compression == "none" else bag_compression,
                 bag_format=bag_format.value,

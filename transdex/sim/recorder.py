@@ -60,7 +60,10 @@ SEED_STREAMS = (
 class RecordConfig:
     """How a simulated session is recorded."""
 
-    seconds: float | None = None  # None: the expert's own duration
+    seconds: float | None = None  # None: time_limit x the expert's own duration
+    # Without seconds, the sim time over the expert's duration: 1.5 records the hold that follows the task for as
+    # long as the closed loop's default episode runs (transdex.evaluation.closed_loop), which the policy must cover.
+    time_limit: float = 1.0
     camera_rate_hz: float | None = None  # None: the rig's (30 Hz); the samples use a lower rate
     glove_rate_hz: float = 60.0  # Manus Core streams ergonomics at 60-120 Hz
     max_clock_offset_s: float = 0.2  # each device's clock is off the session clock by up to this
@@ -166,7 +169,7 @@ def record_session(
         (staging / "cameras").mkdir()
         shutil.copyfile(rig_path, staging / "rig.yaml")
         expert.setup(scene, rngs["expert"])
-        duration = config.seconds if config.seconds is not None else expert.duration_s
+        duration = config.seconds if config.seconds is not None else config.time_limit * expert.duration_s
         transparent = tuple(o.body for o in expert.objects if o.transparent)
 
         robot_rows: list[tuple[float, npt.NDArray, npt.NDArray, npt.NDArray]] = []

@@ -76,3 +76,27 @@ def test_dart_perturbation_pushes_the_robot_and_records_the_experts_command(tmp_
         ]  # after settling
     assert np.median(offsets["still"]) < 0.002
     assert 0.004 < np.median(offsets["pushed"]) < 0.03
+
+
+def test_time_limit_records_past_the_experts_duration(tmp_path: Path, small_rig: Path):
+    """``time_limit`` 1.5 records half the expert's duration again, so a demonstration covers a closed-loop
+    episode's default length; the first second is the same session."""
+    import numpy as np
+
+    from formats.rig import read_rig
+    from formats.robot_csv import read_robot_csv
+
+    rig = read_rig(small_rig)
+    logs = {
+        limit: read_robot_csv(
+            record_hold_session(tmp_path / str(limit), small_rig, seconds=1.0, time_limit=limit)
+            / "robot.csv",
+            rig.joint_names,
+            rig.hand_action_joints,
+        )
+        for limit in (1.0, 1.5)
+    }
+    spans = {limit: np.ptp(log.t_s) for limit, log in logs.items()}
+    assert 0.95 < spans[1.0] < 1.0 and 1.45 < spans[1.5] < 1.5
+    n = len(logs[1.0].t_s)
+    np.testing.assert_array_equal(logs[1.5].joint_positions[: n // 2], logs[1.0].joint_positions[: n // 2])
