@@ -213,8 +213,8 @@ class ChunkGenerator:
         # The pool is a function of the seed alone, the same in every worker.
         self.pool = LinkSurfacePool.build(links, config.hand_pool_points, child_rng(seed, 2**31))
         self.meshes: dict[str, SurfaceMesh] = {}
-        self.sim = GraspSimulator(self.hand, config.grasp)
         self.viewer = DepthViewer(config.depth_view) if config.depth_view.enabled else None
+        self.sim = GraspSimulator(self.hand, config.grasp, visuals=self.viewer is not None)
 
     def __enter__(self) -> ChunkGenerator:
         self.sim.__enter__()

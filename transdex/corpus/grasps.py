@@ -483,13 +483,16 @@ class GraspSimulator:
     Use as a context manager (``with GraspSimulator(hand, config) as sim``); ``reset()`` restores a
     canonical world (empty but for the hand) so that what follows depends on nothing simulated before,
     whatever ran in this client earlier. Glass URDFs are generated once per shape into a private
-    temporary folder and kept, bounded by ``cache_size``.
+    temporary folder and kept, bounded by ``cache_size``. ``visuals=False`` leaves the glass's visual mesh
+    out, for a world that is never rendered: writing and parsing the OBJ cost more per glass than its
+    collision shapes, and visual shapes do not touch the dynamics.
     """
 
-    def __init__(self, hand: HandModel, config: GraspConfig, cache_size: int = 512):
+    def __init__(self, hand: HandModel, config: GraspConfig, cache_size: int = 512, visuals: bool = True):
         self.hand = hand
         self.config = config
         self.cache_size = cache_size
+        self.visuals = visuals
         self.client = -1
         self._folder: tempfile.TemporaryDirectory[str] | None = None
         self._urdfs: OrderedDict[str, Path] = OrderedDict()
@@ -550,15 +553,16 @@ class GraspSimulator:
             self._urdfs.move_to_end(key)
             return self._urdfs[key]
         folder = Path(self._folder.name)
-        mesh_path = folder / f"{key}.obj"
-        glass_mesh(spec).export(mesh_path)
+        mesh, mesh_path = glass_mesh(spec), folder / f"{key}.obj"
+        if self.visuals:
+            mesh.export(mesh_path)
         path = folder / f"{key}.urdf"
-        path.write_text(glass_urdf(spec, mesh_path.name))
+        path.write_text(glass_urdf(spec, mesh_path.name if self.visuals else None, mesh=mesh))
         self._urdfs[key] = path
         while len(self._urdfs) > self.cache_size:
             _, old = self._urdfs.popitem(last=False)
             old.unlink()
-            old.with_suffix(".obj").unlink()
+            old.with_suffix(".obj").unlink(missing_ok=True)
         return path
 
     def load_object(self, spec: GlassSpec) -> None:

@@ -151,16 +151,14 @@ def matrix_from_rpy(rpy: npt.ArrayLike) -> FloatArray:
 
 
 def rpy_from_matrix(matrix: npt.ArrayLike) -> FloatArray:
-    """URDF roll-pitch-yaw (3,) of a rotation (3, 3); the inverse of ``matrix_from_rpy``."""
+    """URDF roll-pitch-yaw (..., 3) of rotations (..., 3, 3); the inverse of ``matrix_from_rpy``."""
     m = np.asarray(matrix, dtype=np.float64)
-    pitch = np.arcsin(np.clip(-m[2, 0], -1.0, 1.0))
-    if abs(m[2, 0]) < 1.0 - 1e-12:
-        roll = np.arctan2(m[2, 1], m[2, 2])
-        yaw = np.arctan2(m[1, 0], m[0, 0])
-    else:  # gimbal lock: only roll - yaw (or roll + yaw) is defined; put it all in yaw
-        roll = 0.0
-        yaw = np.arctan2(-m[0, 1], m[1, 1])
-    return np.array([roll, pitch, yaw])
+    pitch = np.arcsin(np.clip(-m[..., 2, 0], -1.0, 1.0))
+    # Gimbal lock: only roll - yaw (or roll + yaw) is defined; put it all in yaw.
+    locked = np.abs(m[..., 2, 0]) >= 1.0 - 1e-12
+    roll = np.where(locked, 0.0, np.arctan2(m[..., 2, 1], m[..., 2, 2]))
+    yaw = np.where(locked, np.arctan2(-m[..., 0, 1], m[..., 1, 1]), np.arctan2(m[..., 1, 0], m[..., 0, 0]))
+    return np.stack([roll, pitch, yaw], axis=-1)
 
 
 def pose_matrix(xyz: npt.ArrayLike, quat_xyzw: npt.ArrayLike) -> FloatArray:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import pybullet
+import trimesh
 
 from formats.errors import ConfigError
 from transdex.geometry.transforms import invert_pose, pose_matrix, rpy_from_matrix, transform_points
@@ -140,6 +141,10 @@ def collision_pieces(spec: GlassSpec) -> CollisionPieces:
     wall = _split_by_radius(_simplify(wall, COLLISION_PROFILE_TOLERANCE_M), COLLISION_MAX_RADIUS_RATIO)
     half_extents, positions, orientations = [], [], []
     angles = 2 * np.pi * np.arange(COLLISION_SIDES) / COLLISION_SIDES
+    zeros = np.zeros(COLLISION_SIDES)
+    e_r = np.stack([np.cos(angles), np.sin(angles), zeros], axis=1)  # (sides, 3)
+    e_phi = np.stack([-np.sin(angles), np.cos(angles), zeros], axis=1)
+    e_z = np.array([0.0, 0.0, 1.0])
     for index, (start, end) in enumerate(zip(wall[:-1], wall[1:])):
         d = end - start
         length = float(np.linalg.norm(d))
@@ -156,17 +161,13 @@ def collision_pieces(spec: GlassSpec) -> CollisionPieces:
             float(max(start[0], end[0]) * np.tan(np.pi / COLLISION_SIDES)),
             0.5 * (length + extend_low + extend_high),
         )
-        for angle in angles:
-            e_r = np.array([np.cos(angle), np.sin(angle), 0.0])
-            e_phi = np.array([-np.sin(angle), np.cos(angle), 0.0])
-            e_z = np.array([0.0, 0.0, 1.0])
-            # Box axes: x = outward normal, y = circumferential, z = up the profile (right-handed).
-            rotation = np.stack(
-                [outward[0] * e_r + outward[1] * e_z, e_phi, tangent[0] * e_r + tangent[1] * e_z], axis=1
-            )
-            half_extents.append(half)
-            positions.append(tuple(float(v) for v in centre_rz[0] * e_r + centre_rz[1] * e_z))
-            orientations.append(tuple(float(v) for v in rpy_from_matrix(rotation)))
+        # Box axes: x = outward normal, y = circumferential, z = up the profile (right-handed).
+        rotation = np.stack(
+            [outward[0] * e_r + outward[1] * e_z, e_phi, tangent[0] * e_r + tangent[1] * e_z], axis=2
+        )
+        half_extents += [half] * COLLISION_SIDES
+        positions += [tuple(row) for row in (centre_rz[0] * e_r + centre_rz[1] * e_z).tolist()]
+        orientations += [tuple(row) for row in rpy_from_matrix(rotation).tolist()]
     return CollisionPieces(
         tuple(radii),
         tuple(lengths),
@@ -177,13 +178,17 @@ def collision_pieces(spec: GlassSpec) -> CollisionPieces:
     )
 
 
-def glass_urdf(spec: GlassSpec, mesh_filename: str, mass: float | None = None) -> str:
+def glass_urdf(
+    spec: GlassSpec, mesh_filename: str | None, mass: float | None = None, mesh: trimesh.Trimesh | None = None
+) -> str:
     """URDF text of the glass: one link, its inertia at the centre of mass, one collision per piece.
 
-    ``mesh_filename`` is the visual OBJ, relative to the URDF's folder. ``mass`` in kg; None uses
-    the glass volume x ``GLASS_DENSITY_KG_M3``, and the inertia scales with it.
+    ``mesh_filename`` is the visual OBJ, relative to the URDF's folder; None leaves the visual out, for a
+    world that is never rendered (pybullet then skips parsing the OBJ). ``mass`` in kg; None uses the glass
+    volume x ``GLASS_DENSITY_KG_M3``, and the inertia scales with it. ``mesh`` is ``glass_mesh(spec)`` when
+    the caller has it already.
     """
-    mesh = glass_mesh(spec)
+    mesh = glass_mesh(spec) if mesh is None else mesh
     volume_mass = float(mesh.volume * GLASS_DENSITY_KG_M3)
     mass_kg = volume_mass if mass is None else float(mass)
     # trimesh's inertia is for unit density about the centre of mass; a body of revolution has its
@@ -197,8 +202,11 @@ def glass_urdf(spec: GlassSpec, mesh_filename: str, mass: float | None = None) -
         '  <link name="glass">',
         f'    <inertial><origin xyz="{com[0]:.9g} {com[1]:.9g} {com[2]:.9g}"/><mass value="{mass_kg:.9g}"/>',
         f'      <inertia ixx="{ixx:.9g}" iyy="{iyy:.9g}" izz="{izz:.9g}" ixy="0" ixz="0" iyz="0"/></inertial>',
-        f'    <visual><geometry><mesh filename="{mesh_filename}"/></geometry><material name="glass"/></visual>',
     ]
+    if mesh_filename is not None:
+        lines.append(
+            f'    <visual><geometry><mesh filename="{mesh_filename}"/></geometry><material name="glass"/></visual>'
+        )
     pieces = collision_pieces(spec)
     for radius, length, z in zip(pieces.cylinder_radii, pieces.cylinder_lengths, pieces.cylinder_centres_z):
         lines.append(
@@ -235,8 +243,9 @@ def create_glass_body(
     with tempfile.TemporaryDirectory(prefix="transdex-glass-") as folder:
         mesh_path = Path(folder) / f"{spec.object_id}.obj"
         urdf_path = Path(folder) / f"{spec.object_id}.urdf"
-        glass_mesh(spec).export(mesh_path)
-        urdf_path.write_text(glass_urdf(spec, mesh_path.name, mass))
+        mesh = glass_mesh(spec)
+        mesh.export(mesh_path)
+        urdf_path.write_text(glass_urdf(spec, mesh_path.name, mass, mesh))
         # Implicit cylinders: by default the URDF importer turns them into hulls with a 1 mm margin,
         # which leaves the glass floating 1 mm above a plane.
         body = pybullet.loadURDF(

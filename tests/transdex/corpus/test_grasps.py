@@ -57,6 +57,21 @@ def test_grasp_is_a_function_of_seed_and_index(hand_setup):
     np.testing.assert_array_equal(first.palm_from_object, second.palm_from_object)
 
 
+def test_a_world_without_visual_meshes_grasps_the_same(hand_setup):
+    hand, spheres = hand_setup
+    spec = sample_glass("wine_glass", 2, 0)
+    grasps = []
+    for visuals in (True, False):
+        with GraspSimulator(hand, GraspConfig(), visuals=visuals) as sim:
+            grasps.append(synthesize_grasp(sim, spheres, spec, 3, 1))
+            urdf = sim.glass_urdf_path(spec)
+            assert ("<visual>" in urdf.read_text()) == visuals
+            assert urdf.with_suffix(".obj").exists() == visuals
+    assert grasps[0].attempts == grasps[1].attempts
+    np.testing.assert_array_equal(grasps[0].q_hand, grasps[1].q_hand)
+    np.testing.assert_array_equal(grasps[0].palm_from_object, grasps[1].palm_from_object)
+
+
 def test_profile_distance_sign_and_value():
     spec = sample_glass("water_cup", 0, 0)
     distance = ProfileDistance.from_spec(spec)
