@@ -62,7 +62,8 @@ class RecordConfig:
 
     seconds: float | None = None  # None: time_limit x the expert's own duration
     # Without seconds, the sim time over the expert's duration: 1.5 records the hold that follows the task for as
-    # long as the closed loop's default episode runs (transdex.evaluation.closed_loop), which the policy must cover.
+    # long as the closed loop's default episode runs; on shake, policies trained on such demonstrations did worse
+    # (docs/sim/experts.md), so it is off by default.
     time_limit: float = 1.0
     camera_rate_hz: float | None = None  # None: the rig's (30 Hz); the samples use a lower rate
     glove_rate_hz: float = 60.0  # Manus Core streams ergonomics at 60-120 Hz
