@@ -12,6 +12,10 @@ fusion, one denoising step. ``flop_bound_ms`` = model FLOPs of a cached chunk (t
 fp32 matmul GFLOP/s measured in this run; ``weight_bound_ms`` = weight bytes a chunk must stream (the hand UNet
 once per denoising step) / matrix-vector GB/s measured in this run: at batch 1 the UNet reads far more bytes
 than it computes on. Weights are random: latency does not depend on them.
+
+``int8_ms`` is the same cached loop with ``transdex.models.quantize`` (``--precision int8``), ``int8_speedup``
+the fp32 cached time over it, ``int8_max_diff`` the largest action difference from fp32 over the timed chunks
+(random weights: how far a trained policy moves is ``transdex eval policy --precision int8``, docs/policies.md).
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from transdex import keys
 from transdex.inference import Policy
+from transdex.models.quantize import quantize_int8
 from transdex.models.registry import build_policy, policy_config
 from transdex.models.transdex_policy import TransDexPolicy
 
@@ -100,6 +105,8 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
     cached_ms, cached_actions = run_chunks(Policy(model, seed=1, action_steps=1), frames)
     uncached_ms, uncached_actions = run_chunks(Policy(model, seed=1, action_steps=1, cache=False), frames)
     same = all(np.allclose(a, b, rtol=1e-5, atol=1e-5) for a, b in zip(cached_actions, uncached_actions))
+    int8_ms, int8_actions = run_chunks(Policy(quantize_int8(model), seed=1, action_steps=1), frames)
+    int8_diff = max(float(np.abs(a - b).max()) for a, b in zip(cached_actions, int8_actions))
 
     one = Policy(model).frame_tensors(frames[0])
     window = {key: value.expand(1, model.config.obs_T, *value.shape[2:]) for key, value in one.items()}
@@ -136,6 +143,9 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
         "speedup": uncached_ms / cached_ms,
         "chunks_per_s": 1e3 / cached_ms,
         "same_outputs": same,
+        "int8_ms": int8_ms,
+        "int8_speedup": cached_ms / int8_ms,
+        "int8_max_diff": int8_diff,
         **split,
         "gflop_per_chunk": flops / 1e9,
         "flop_bound_ms": flops / gflops / 1e6,
@@ -176,6 +186,9 @@ def main() -> None:
         "weight_bound_ms",
         "weight_bound_ratio",
         "same_outputs",
+        "int8_ms",
+        "int8_speedup",
+        "int8_max_diff",
     ]
     print(" | ".join(columns))
     for row in rows:

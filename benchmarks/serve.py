@@ -3,6 +3,7 @@
 Examples:
     .venv/bin/python benchmarks/serve.py                                   # 300 requests per row, 60 s load
     .venv/bin/python benchmarks/serve.py --requests 50 --load-seconds 10 --json
+    .venv/bin/python benchmarks/serve.py --precision int8                  # the int8 policy, both sides
 
 The TransDex policy at ``--preset`` (weights from seed 0: latency does not depend on them) serves frames of the
 default rig (two 640x480 D435s) and the default conversion. The frames are the simulated rig's first seconds
@@ -42,7 +43,9 @@ from formats.stats import RunningStats, stats_to_dict
 from transdex import keys
 from transdex.client import CameraReading, RemotePolicy, ServerError
 from transdex.inference import Policy
+from transdex.models.quantize import quantize_int8
 from transdex.models.registry import build_policy, policy_config
+from transdex.names import PRECISIONS
 from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.live import LiveObservations
 from transdex.pipeline.observations import CameraFrame
@@ -115,16 +118,19 @@ def frame_stats(frames: list[dict[str, np.ndarray]]) -> dict[str, dict[str, list
     return stats | {keys.ACTION: stats[keys.STATE]}
 
 
-def build_served(preset: str, stats: dict[str, Any]) -> ServedPolicy:
+def build_served(preset: str, stats: dict[str, Any], precision: str) -> ServedPolicy:
     model = build_policy("transdex", policy_config("transdex", preset), torch.Generator().manual_seed(0))
     model.set_normalizer(stats)
-    return ServedPolicy.of("transdex", model.eval(), load_default_rig(), ConvertConfig())
+    model = quantize_int8(model) if precision == "int8" else model.eval()
+    return ServedPolicy.of("transdex", model, load_default_rig(), ConvertConfig())
 
 
-def serve_child(preset: str, stats: dict[str, Any], threads: int, ready: Any, stop: Any) -> None:
+def serve_child(
+    preset: str, stats: dict[str, Any], precision: str, threads: int, ready: Any, stop: Any
+) -> None:
     """The server process: the same model (seed 0), port 0, until ``stop`` is set."""
     torch.set_num_threads(threads)
-    server = PolicyServer(build_served(preset, stats), ServeConfig(port=0, max_sessions=64))
+    server = PolicyServer(build_served(preset, stats, precision), ServeConfig(port=0, max_sessions=64))
     ready.put(server.start())
     stop.wait()
     ready.put(server.stop(grace_s=1))
@@ -136,6 +142,7 @@ WARMUP = 5  # calls before the timed ones: the first calls allocate, and fill th
 def baseline_child(
     preset: str,
     stats: dict[str, Any],
+    precision: str,
     threads: int,
     frames: list[dict[str, np.ndarray]],
     readings: list[Reading],
@@ -146,7 +153,7 @@ def baseline_child(
     """In-process timings of both rows: ``Policy.step`` on the frames; the frames built from the readings
     (``transdex.pipeline.live``) and then ``Policy.step``."""
     torch.set_num_threads(threads)
-    served = build_served(preset, stats)
+    served = build_served(preset, stats, precision)
     policy = Policy(served.model, action_steps=1)
     observation = paced(count, rate, lambda i: policy.step(frames[i % len(frames)]))
     live, policy = (
@@ -206,7 +213,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     # weigh on its torch timings and not on the server's.
     results = context.Queue()
     baseline = context.Process(
-        target=baseline_child, args=(args.preset, stats, threads, frames, readings, n, rate, results)
+        target=baseline_child,
+        args=(args.preset, stats, args.precision, threads, frames, readings, n, rate, results),
     )
     baseline.start()
     in_process = results.get()
@@ -214,7 +222,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     print(f"in-process: {[percentiles(t) for t in in_process]}", file=sys.stderr, flush=True)
 
     ready, stop = context.Queue(), context.Event()
-    child = context.Process(target=serve_child, args=(args.preset, stats, threads, ready, stop), daemon=True)
+    child = context.Process(
+        target=serve_child, args=(args.preset, stats, args.precision, threads, ready, stop), daemon=True
+    )
     child.start()
     address = f"127.0.0.1:{ready.get(timeout=300)}"
     try:
@@ -233,6 +243,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         child.join(timeout=30)
     return {
         "preset": args.preset,
+        "precision": args.precision,
         "rate_hz": rate,
         "requests": n,
         "threads": torch.get_num_threads(),
@@ -303,6 +314,9 @@ def load_run(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="fast", help="TransDex preset (fast, paper, cpu, tiny)")
+    parser.add_argument(
+        "--precision", choices=PRECISIONS, default="fp32", help="the policy's (transdex serve's)"
+    )
     parser.add_argument("--requests", type=int, default=300, help="requests per row")
     parser.add_argument("--rate", type=float, default=10.0, help="requests per second per client")
     parser.add_argument(

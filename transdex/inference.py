@@ -27,11 +27,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from formats.errors import ConfigError
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.config import config_from_dict, config_to_dict
 from transdex.models.blocks import FrameFeatures
 from transdex.models.interface import PolicyModel
+from transdex.models.quantize import quantize_int8
 from transdex.models.registry import build_policy, policy_entry
+from transdex.names import PRECISIONS
 from transdex.policy_api import ActionChunk
 
 logger = logging.getLogger(__name__)
@@ -47,14 +50,25 @@ def save_policy(path: str | Path, name: str, model: PolicyModel, step: int = 0) 
     )
 
 
-def load_policy(path: str | Path, device: str | torch.device = "cpu") -> tuple[str, PolicyModel]:
-    """(registry name, model in eval mode) from a checkpoint written by ``save_policy`` (weights_only load)."""
+def load_policy(
+    path: str | Path, device: str | torch.device = "cpu", precision: str = "fp32"
+) -> tuple[str, PolicyModel]:
+    """(registry name, model in eval mode) from a checkpoint written by ``save_policy`` (weights_only load).
+
+    ``precision`` "int8" quantises the linear layers and UNet convolutions for CPU inference
+    (``transdex.models.quantize``); the checkpoint itself stays fp32.
+    """
+    if precision not in PRECISIONS:
+        raise ConfigError("precision", f"{precision!r}, expected one of {', '.join(PRECISIONS)}")
+    if precision == "int8" and torch.device(device).type != "cpu":
+        raise ConfigError("precision", f"int8 runs on the CPU only, not on device {device}")
     checkpoint = load_checkpoint(path, kind=POLICY_KIND, map_location=device)
     name = checkpoint.config["name"]
     config = config_from_dict(policy_entry(name).config_type, checkpoint.config["policy"])
     model = build_policy(name, config)
     model.load_state_dict(checkpoint.state_dict)
-    return name, model.to(device).eval()
+    model = model.to(device).eval()
+    return name, quantize_int8(model) if precision == "int8" else model
 
 
 class Policy:
@@ -86,9 +100,10 @@ class Policy:
         seed: int = 0,
         action_steps: int | None = None,
         cache: bool = True,
+        precision: str = "fp32",
     ) -> Policy:
-        name, model = load_policy(path, device)
-        logger.info("policy %s loaded from %s", name, path)
+        name, model = load_policy(path, device, precision)
+        logger.info("policy %s loaded from %s (%s)", name, path, precision)
         return cls(model, device, seed, action_steps, cache)
 
     def reset(self) -> None:

@@ -17,3 +17,6 @@ POLICIES = (
 
 # Settings of the closed-loop evaluation (evaluation.closed_loop): the paper's Tables 1 and 3.
 CLOSED_LOOP_SETTINGS = ("seen", "unseen_objects", "strong_depth")
+
+# Weight precisions a trained policy runs inference in (models.quantize): fp32 as trained, int8 on the CPU.
+PRECISIONS = ("fp32", "int8")

@@ -33,7 +33,7 @@ from rich.progress import (
 from formats.corpus_zarr import SPLIT_SELECTIONS
 from formats.errors import TransDexError
 from transdex.keys import TASKS, UNKNOWN_TASK
-from transdex.names import CLOSED_LOOP_SETTINGS, POLICIES
+from transdex.names import CLOSED_LOOP_SETTINGS, POLICIES, PRECISIONS
 from transdex.training.sampler import EPISODE_SPLITS
 
 # soft_wrap: a message stays one line at any terminal width (a wrapped error would read as two).
@@ -54,6 +54,7 @@ CorpusSplit = _choices("CorpusSplit", SPLIT_SELECTIONS)
 EpisodeSplit = _choices("EpisodeSplit", EPISODE_SPLITS)
 PolicyName = _choices("PolicyName", POLICIES)
 Setting = _choices("Setting", CLOSED_LOOP_SETTINGS)
+Precision = _choices("Precision", PRECISIONS)
 
 
 def usage_error(option: str, message: str) -> typer.BadParameter:

@@ -12,6 +12,7 @@ from transdex_cli.common import (
     CorpusSplit,
     EpisodeSplit,
     Json,
+    Precision,
     Setting,
     Task,
     print_json,
@@ -126,6 +127,10 @@ def policy(
     token: Annotated[
         str | None, typer.Option(envvar="TRANSDEX_SERVE_TOKEN", help="--server: the server's shared token.")
     ] = None,
+    precision: Annotated[
+        Precision,
+        typer.Option(help="int8: quantised CPU inference (offline: also its distance from fp32)."),
+    ] = Precision("fp32"),
     device: Device = "cpu",
     json_output: Json = False,
 ) -> None:
@@ -134,7 +139,8 @@ def policy(
     Offline (arm mm / deg, hand deg, per step and task) writes report.md, report.json and per_step.png to
     offline_<split>/ beside the checkpoint. Closed loop runs the episodes in simulation through the
     recordings' sensor models and writes report.md, report.json and rollout_<seed>.rrd to
-    closed_loop/<task>-<setting>/ beside the checkpoint.
+    closed_loop/<task>-<setting>/ beside the checkpoint (with --precision int8: offline_<split>_int8/,
+    closed_loop/<task>-<setting>-int8/).
 
     Examples:
 
@@ -145,7 +151,11 @@ def policy(
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --setting unseen_objects
 
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --server 127.0.0.1:50051
+
+        transdex eval policy --checkpoint runs/pour/policy.pt --dataset out/samples.zarr --precision int8
     """
+    if server is not None and precision.value != "fp32":
+        raise usage_error("--precision", "set it on the server (transdex serve --precision)")
     if sim is not None:
         _closed_loop(
             checkpoint,
@@ -162,6 +172,7 @@ def policy(
             json_output,
             server,
             token,
+            precision.value,
         )
         return
     if server is not None:
@@ -177,6 +188,7 @@ def policy(
             split.value,
             device=device,
             progress=lambda done, total: bars(f"{split} windows", done, total),
+            precision=precision.value,
         )
     if json_output:
         print_json(report.to_dict())
@@ -186,6 +198,12 @@ def policy(
         f"{report.policy} on {split} ({report.num_samples} windows): arm {o.arm_position_mm:.1f} mm, "
         f"{o.arm_rotation_deg:.2f} deg; hand {o.hand_joint_deg:.2f} deg -> {report.report_path}"
     )
+    if report.against_fp32 is not None:
+        d = report.against_fp32
+        stdout.print(
+            f"{report.precision} against fp32, mean / max: arm {d['arm_position_mm_mean']:.2f} / "
+            f"{d['arm_position_mm_max']:.2f} mm; hand {d['hand_joint_deg_mean']:.3f} / {d['hand_joint_deg_max']:.3f} deg"
+        )
 
 
 def _closed_loop(
@@ -203,6 +221,7 @@ def _closed_loop(
     json_output: bool,
     server: str | None,
     token: str | None,
+    precision: str,
 ) -> None:
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
 
@@ -220,6 +239,7 @@ def _closed_loop(
             rrd_episodes=rrd_episodes,
             action_steps=action_steps,
             time_limit=time_limit,
+            precision=precision,
         )
         with contextlib.ExitStack() as stack:
             remote = None if server is None else stack.enter_context(remote_policy())

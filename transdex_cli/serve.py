@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from transdex_cli.common import Json, print_json, reported_errors, stderr, stdout
+from transdex_cli.common import Json, Precision, print_json, reported_errors, stderr, stdout
 
 TOKEN_ENV = "TRANSDEX_SERVE_TOKEN"  # the token without putting it on a command line (ps shows those)
 
@@ -44,6 +44,9 @@ def serve(
         int,
         typer.Option(min=1, help="torch CPU threads; 1 leaves the other cores to gRPC and the clients."),
     ] = 1,
+    precision: Annotated[
+        Precision, typer.Option(help="int8: quantised weights, faster on the CPU (docs/policies.md).")
+    ] = Precision("fp32"),
     json_output: Json = False,
 ) -> None:
     """Serve a trained policy over gRPC until SIGTERM or Ctrl-C (then drain running calls and exit 0).
@@ -59,6 +62,8 @@ def serve(
         transdex serve --policy runs/pour/policy.pt --port 0 --json-log serve.jsonl --json
 
         transdex serve --policy runs/pour/policy.pt --threads 4    # a machine with cores to spare
+
+        transdex serve --policy runs/pour/policy.pt --precision int8
 
         TRANSDEX_SERVE_TOKEN=secret transdex serve --policy runs/pour/policy.pt --host 0.0.0.0
     """
@@ -80,7 +85,7 @@ def serve(
             session_timeout_s=session_timeout,
             max_sessions=max_sessions,
         )
-        server = PolicyServer(ServedPolicy.load(policy, dataset, device), config, json_log)
+        server = PolicyServer(ServedPolicy.load(policy, dataset, device, precision.value), config, json_log)
         server.start()
     address = f"{host}:{server.port}"
     # On stderr, so that --json's stdout stays the one summary object; the port matters with --port 0.

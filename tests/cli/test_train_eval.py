@@ -69,6 +69,21 @@ def test_train_then_eval_policy_json(hold_dataset: Path, tmp_path: Path):
     report = json.loads(result.stdout)
     assert report["split"] == "val" and len(report["overall"]["arm_position_mm_per_step"]) == 4
     assert Path(report["report_path"]).is_file()
+    assert report["precision"] == "fp32" and report["against_fp32"] is None
+
+    eval_int8 = ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--dataset", str(hold_dataset)]
+    result = runner.invoke(app, [*eval_int8, "--precision", "int8", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    deviation = report["against_fp32"]
+    assert report["precision"] == "int8" and set(deviation) == {
+        f"{metric}_{stat}"
+        for metric in ("arm_position_mm", "arm_rotation_deg", "hand_joint_deg")
+        for stat in ("mean", "max")
+    }
+    assert 0 < deviation["hand_joint_deg_mean"] <= deviation["hand_joint_deg_max"]
+    result = runner.invoke(app, [*eval_int8, "--precision", "int8", "--sim", "pour", "--server", "h:1"])
+    assert result.exit_code == 2 and "--precision" in result.output
 
     result = runner.invoke(
         app,

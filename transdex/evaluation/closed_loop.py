@@ -28,8 +28,8 @@ Settings (the paper's Table 3, in simulation):
 - ``strong_depth``: every camera's depth much worse (``STRONG_DEPTH``), standing in for the lighting
   and background changes of the paper's perturbation tests.
 
-Outputs in ``OUT_DIR`` (default: ``closed_loop/<task>-<setting>/`` beside the checkpoint): ``report.md``,
-``report.json`` and ``rollout_<seed>.rrd`` for the first ``rrd_episodes`` episodes.
+Outputs in ``OUT_DIR`` (default: ``closed_loop/<task>-<setting>/`` beside the checkpoint, ``-int8`` appended
+for int8): ``report.md``, ``report.json`` and ``rollout_<seed>.rrd`` for the first ``rrd_episodes`` episodes.
 """
 
 from __future__ import annotations
@@ -98,6 +98,7 @@ class ClosedLoopConfig:
     rrd_episodes: int = 1  # the first this many episodes are also written as Rerun recordings
     action_steps: int | None = None  # actions executed per chunk; None: all pred_T
     time_limit: float = TIME_LIMIT
+    precision: str = "fp32"  # "int8": the in-process policy quantised (transdex.models.quantize)
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -105,6 +106,10 @@ class ClosedLoopConfig:
         if self.setting not in names.CLOSED_LOOP_SETTINGS:
             raise ConfigError(
                 "setting", f"{self.setting!r}, expected one of {', '.join(names.CLOSED_LOOP_SETTINGS)}"
+            )
+        if self.precision not in names.PRECISIONS:
+            raise ConfigError(
+                "precision", f"{self.precision!r}, expected one of {', '.join(names.PRECISIONS)}"
             )
         if self.time_limit < 1.0:
             raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
@@ -287,6 +292,11 @@ class PolicyController:
         return Command(base_from_ee, action[6:].astype(np.float64))
 
 
+def _suffix(precision: str) -> str:
+    """Report folders of a non-default precision sit beside the fp32 ones, not over them."""
+    return "" if precision == "fp32" else f"-{precision}"
+
+
 def evaluate_closed_loop(
     checkpoint: str | Path,
     config: ClosedLoopConfig,
@@ -304,7 +314,7 @@ def evaluate_closed_loop(
     """
     started = time.perf_counter()
     checkpoint = Path(checkpoint)
-    name, model = load_policy(checkpoint, device)
+    name, model = load_policy(checkpoint, device, config.precision if policy is None else "fp32")
     reader = DatasetReader.open(dataset if dataset is not None else trained_on(checkpoint))
     rig, convert = reader.rig(), dataset_conversion(reader)
     robot = RobotModel.from_rig(rig)
@@ -314,7 +324,7 @@ def evaluate_closed_loop(
     out_dir = (
         Path(out_dir)
         if out_dir is not None
-        else checkpoint.parent / "closed_loop" / f"{config.task}-{config.setting}"
+        else checkpoint.parent / "closed_loop" / f"{config.task}-{config.setting}{_suffix(config.precision)}"
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     sensor_config = STRONG_DEPTH if config.setting == "strong_depth" else SensorConfig()
@@ -361,6 +371,7 @@ def evaluate_closed_loop(
             "action_steps": policy.action_steps,
             "time_limit": config.time_limit,
             "device": device,
+            "precision": config.precision,
         },
     )
     report_path, json_path = out_dir / "report.md", out_dir / "report.json"

@@ -14,9 +14,11 @@ recorded action at the current frame + k (the episode's last frame repeated past
   angle is the geodesic one, not a difference of rotation vectors;
 - hand joint error: mean absolute error over the 16 hand joints, deg.
 
-Means over all samples, per prediction step and per task. ``split``: ``val`` or ``train`` (the episodes the
+Means over all samples, per prediction step and per task. With ``precision`` "int8" the quantised policy is
+scored, and its actions are also compared with the fp32 policy's for the same windows and sampling noise
+(``against_fp32``: mean and max of the same three errors). ``split``: ``val`` or ``train`` (the episodes the
 run held out / trained on, recorded in ``policy.pt``) or ``all``. Outputs beside the checkpoint, in
-``offline_<split>/``: ``report.md``, ``report.json`` and ``per_step.png``.
+``offline_<split>/`` (``offline_<split>_int8/`` for int8): ``report.md``, ``report.json`` and ``per_step.png``.
 """
 
 from __future__ import annotations
@@ -75,6 +77,8 @@ class OfflineReport:
     num_samples: int
     overall: ErrorSummary
     per_task: dict[str, ErrorSummary]
+    precision: str = "fp32"
+    against_fp32: dict[str, float] | None = None  # int8: {metric_mean, metric_max} against the fp32 actions
     report_path: Path | None = None
     json_path: Path | None = None
     plot_path: Path | None = None
@@ -120,6 +124,13 @@ def _summary(errors: dict[str, np.ndarray], where: np.ndarray) -> ErrorSummary:
     )
 
 
+def _extremes(values: dict[str, list[np.ndarray]]) -> dict[str, float]:
+    joined = {name: np.concatenate(values[name]) for name in METRICS}
+    return {
+        f"{name}_{stat}": float(getattr(v, stat)()) for name, v in joined.items() for stat in ("mean", "max")
+    }
+
+
 def _episode_mask(
     split: str, training: dict[str, Any] | None, reader: DatasetReader, checkpoint: Path
 ) -> npt.NDArray[np.bool_]:
@@ -157,6 +168,7 @@ def evaluate_policy_offline(
     out_dir: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
     device: str = "cpu",
+    precision: str = "fp32",
 ) -> OfflineReport:
     """Score the action chunks of the policy in ``checkpoint`` (``policy.pt``) on the windows of ``split``.
 
@@ -166,7 +178,8 @@ def evaluate_policy_offline(
     checkpoint = Path(checkpoint)
     if batch_size < 1:
         raise ConfigError("batch_size", f"{batch_size}, expected >= 1")
-    name, model = load_policy(checkpoint, device)
+    name, model = load_policy(checkpoint, device, precision)
+    fp32_model = None if precision == "fp32" else load_policy(checkpoint, device)[1]
     stored = load_checkpoint(checkpoint, kind=POLICY_KIND)
     reader = DatasetReader.open(dataset_path)
     reference = ee_reference(reader)
@@ -182,15 +195,22 @@ def evaluate_policy_offline(
     samples = windows.evenly_spaced(max_samples)
     logger.info("evaluating %s on %d windows of %d %s episodes", name, len(samples), int(mask.sum()), split)
     generator = torch.Generator(device).manual_seed(seed)
+    fp32_generator = torch.Generator(device)
     offset, pred_T = config.action_offset, config.pred_T
     chunks: dict[str, list[np.ndarray]] = {metric: [] for metric in METRICS}
+    deviations: dict[str, list[np.ndarray]] = {metric: [] for metric in METRICS}
     with torch.inference_mode():
         for first in range(0, len(samples), batch_size):
             batch = {
                 key: value.to(device)
                 for key, value in windows.batch(samples[first : first + batch_size]).items()
             }
+            noise = generator.get_state()
             predicted = model.predict_action(batch, generator).action.cpu().numpy()  # (B, pred_T, 22)
+            if fp32_model is not None:  # the same windows and noise through the fp32 weights
+                fp32 = fp32_model.predict_action(batch, fp32_generator.set_state(noise)).action.cpu().numpy()
+                for metric, value in action_errors(predicted, fp32, reference, config.arm_dim).items():
+                    deviations[metric].append(value)
             recorded = batch[keys.ACTION][:, offset : offset + pred_T].cpu().numpy()
             for metric, value in action_errors(predicted, recorded, reference, config.arm_dim).items():
                 chunks[metric].append(value)
@@ -209,9 +229,12 @@ def evaluate_policy_offline(
         num_samples=len(samples),
         overall=_summary(errors, np.ones(len(samples), dtype=bool)),
         per_task={task: _summary(errors, tasks == task) for task in sorted(set(tasks.tolist()))},
+        precision=precision,
+        against_fp32=None if fp32_model is None else _extremes(deviations),
         errors=errors,
     )
-    out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"offline_{split}"
+    suffix = "" if precision == "fp32" else f"_{precision}"  # beside the fp32 report, not over it
+    out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"offline_{split}{suffix}"
     out.mkdir(parents=True, exist_ok=True)
     report = replace(
         report, report_path=out / "report.md", json_path=out / "report.json", plot_path=out / "per_step.png"
@@ -236,7 +259,7 @@ def render_markdown(report: OfflineReport) -> str:
         return f"| {name} | {s.count} | {s.arm_position_mm:.1f} | {s.arm_rotation_deg:.2f} | {s.hand_joint_deg:.2f} |"
 
     lines = [
-        f"# Offline evaluation: {report.policy}, {report.split} split",
+        f"# Offline evaluation: {report.policy} ({report.precision}), {report.split} split",
         "",
         f"Checkpoint `{report.checkpoint}` ({report.steps_trained} steps), dataset `{report.dataset}`, "
         f"episodes {report.episodes}, {report.num_samples} windows, {report.pred_T} predicted steps each.",
@@ -246,6 +269,15 @@ def render_markdown(report: OfflineReport) -> str:
         row("all", report.overall),
     ]
     lines += [row(task, s) for task, s in report.per_task.items()]
+    if report.against_fp32 is not None:
+        d = report.against_fp32
+        lines += [
+            "",
+            f"{report.precision} against fp32 (same windows and noise), mean / max: arm "
+            f"{d['arm_position_mm_mean']:.2f} / {d['arm_position_mm_max']:.2f} mm, "
+            f"{d['arm_rotation_deg_mean']:.3f} / {d['arm_rotation_deg_max']:.3f} deg; hand "
+            f"{d['hand_joint_deg_mean']:.3f} / {d['hand_joint_deg_max']:.3f} deg.",
+        ]
     lines += [
         "",
         "## Per prediction step (all windows)",

@@ -77,16 +77,21 @@ class TemporalConv(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound, generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        B, C, T = x.shape
+        B, _, T = x.shape
+        cols, reach = temporal_columns(x, self.kernel_size)
         pad = self.kernel_size // 2
-        reach = min(pad, T - 1)  # taps with |offset| <= reach can touch the sequence
-        taps = 2 * reach + 1
-        weight = self.weight[:, pad - reach : pad + reach + 1].flatten(
-            1
-        )  # (C_out, taps * C_in), a strided view
-        padded = F.pad(x, (reach, reach)).transpose(1, 2)  # (B, T + 2 reach, C_in)
-        cols = padded.unfold(1, taps, 1).transpose(2, 3).reshape(B * T, taps * C)  # (B*T, taps * C_in)
+        weight = self.weight[:, pad - reach : pad + reach + 1].flatten(1)  # (C_out, taps * C_in), a view
         return F.linear(cols, weight, self.bias).reshape(B, T, -1).transpose(1, 2)  # (B, C_out, T)
+
+
+def temporal_columns(x: torch.Tensor, kernel_size: int) -> tuple[torch.Tensor, int]:
+    """(B, C_in, T) -> the same-length convolution's input columns (B*T, taps * C_in) and their reach:
+    only taps with |offset| <= reach = min(K // 2, T - 1) can touch the sequence, taps = 2 reach + 1."""
+    B, C, T = x.shape
+    reach = min(kernel_size // 2, T - 1)
+    taps = 2 * reach + 1
+    padded = F.pad(x, (reach, reach)).transpose(1, 2)  # (B, T + 2 reach, C_in)
+    return padded.unfold(1, taps, 1).transpose(2, 3).reshape(B * T, taps * C), reach
 
 
 class ConvBlock(nn.Module):

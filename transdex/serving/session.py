@@ -61,11 +61,16 @@ class ServedPolicy:
 
     @classmethod
     def load(
-        cls, checkpoint: str | Path, dataset: str | Path | None = None, device: str = "cpu"
+        cls,
+        checkpoint: str | Path,
+        dataset: str | Path | None = None,
+        device: str = "cpu",
+        precision: str = "fp32",
     ) -> ServedPolicy:
-        """``dataset``: for the rig and conversion settings; default: the one the checkpoint was trained on."""
+        """``dataset``: for the rig and conversion settings; default: the one the checkpoint was trained on.
+        ``precision``: fp32, or int8 (``transdex.models.quantize``)."""
         checkpoint = Path(checkpoint)
-        name, model = load_policy(checkpoint, device)
+        name, model = load_policy(checkpoint, device, precision)
         reader = DatasetReader.open(dataset if dataset is not None else trained_on(checkpoint))
         sha256 = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
         return cls.of(name, model, reader.rig(), dataset_conversion(reader), device, sha256)

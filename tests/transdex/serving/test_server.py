@@ -35,8 +35,12 @@ LIMIT = 2**20  # the test servers' message limit: ten times a frame of the tiny 
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory, hold_dataset: Path) -> ServedPolicy:
-    checkpoint = preset_policy(tmp_path_factory.mktemp("serve") / "policy.pt", hold_dataset)
+def checkpoint(tmp_path_factory: pytest.TempPathFactory, hold_dataset: Path) -> Path:
+    return preset_policy(tmp_path_factory.mktemp("serve") / "policy.pt", hold_dataset)
+
+
+@pytest.fixture(scope="module")
+def served(checkpoint: Path, hold_dataset: Path) -> ServedPolicy:
     return ServedPolicy.load(checkpoint, hold_dataset)
 
 
@@ -376,3 +380,11 @@ def test_stop_lets_a_running_call_finish(served, frames):
         with pytest.raises(ServerError, match="UNAVAILABLE"):
             remote.step(frames[1], 2.0)
         remote.channel.close()
+
+
+def test_an_int8_server_gives_the_in_process_int8_chunks(checkpoint, served, frames, hold_dataset):
+    int8 = ServedPolicy.load(checkpoint, hold_dataset, precision="int8")
+    with serving(int8) as server, RemotePolicy(address(server), seed=5) as remote:
+        got = served_actions(remote, frames)
+    assert same(got, reference(int8, frames, 5))
+    assert not same(got, reference(served, frames, 5))  # int8 weights, not the fp32 ones
