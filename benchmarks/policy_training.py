@@ -1,0 +1,141 @@
+"""Policy-training throughput of the `cpu` presets against this machine's fp32 matmul FLOP rate.
+
+Examples:
+    .venv/bin/python benchmarks/policy_training.py
+    .venv/bin/python benchmarks/policy_training.py --policies transdex dp3 --steps 5 --json
+
+For each policy a few full training steps (loss, backward, AdamW, EMA update: what ``transdex train policy``
+runs per step) on one synthetic batch of the contract's shapes (1024-point clouds, batch 32). TransDex reads
+its frozen pre-trained encoder's feature per frame, as the trainer does (``transdex.training.feature_cache``);
+the ``transdex (no feature cache)`` row, the baseline measured in the same run, encodes the hand-object
+cloud inside every step instead. FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
+over one step; ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s of large square matmuls, measured in
+the same run (``benchmarks/pretrain.py``'s bound). Weights are random: the cost does not depend on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+from pretrain import matmul_gflops
+from torch.utils.flop_counter import FlopCounterMode
+
+from transdex import keys
+from transdex.models.registry import build_policy, policy_config
+from transdex.sim.privileged import OBJECT_POSE_DIM, OBJECT_SHAPE_DIM
+from transdex.training.ema import EMA
+from transdex.training.loop import OptimConfig, make_optimizer
+
+NUM_POINTS = 1024  # p and n of the contract
+OBSERVATION_SHAPES = {
+    keys.GLOBAL_CLOUD_ZARR: (NUM_POINTS, 6),
+    keys.HAND_OBJECT_CLOUD: (NUM_POINTS, 3),
+    keys.HAND_OBJECT_CLOUD_VISION: (NUM_POINTS, 3),
+    keys.TACTILE_POINTS: (50, 3),
+    keys.TACTILE_POINT_FORCES: (50, 3),
+    keys.FORCE_IMAGE: (22, 30, 3),
+    keys.STATE: (22,),
+    keys.OBJECT_POSE: (OBJECT_POSE_DIM,),
+    keys.OBJECT_SHAPE: (OBJECT_SHAPE_DIM,),
+}
+
+
+def synthetic_batch(model: torch.nn.Module, batch: int, cached: bool) -> dict[str, torch.Tensor]:
+    """One batch of the policy's observation windows and action targets; frozen inputs as features if cached."""
+    config = model.config
+    generator = torch.Generator().manual_seed(1)
+    out: dict[str, torch.Tensor] = {}
+    for key in config.observation_keys:
+        if key == keys.TACTILE_POINTS_MASK:
+            out[key] = torch.rand(batch, config.obs_T, 50, generator=generator) < 0.3
+        else:
+            out[key] = 0.1 * torch.randn(batch, config.obs_T, *OBSERVATION_SHAPES[key], generator=generator)
+    for key, width in ((keys.ARM_ACTION, 6), (keys.HAND_ACTION, 16), (keys.ACTION, 22)):
+        out[key] = torch.randn(batch, config.horizon, width, generator=generator)
+    if cached:
+        for key, feature_key in model.frozen_features().items():
+            frames = out.pop(key)
+            features = model.encode_frozen(key, frames.flatten(0, 1))
+            out[feature_key] = features.reshape(batch, config.obs_T, -1)
+    return out
+
+
+def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) -> dict[str, object]:
+    model = build_policy(name, policy_config(name, "cpu"), torch.Generator().manual_seed(0))
+    data = synthetic_batch(model, batch, cached)
+    model.set_normalizer(
+        {
+            key: {"min": -np.ones(c), "max": np.ones(c), "mean": np.zeros(c), "std": np.ones(c)}
+            for key, field in model.normalizer.fields.items()
+            for c in [field.min.numel()]
+        }
+    )
+    model.train()
+    optimizer = make_optimizer(model, OptimConfig())
+    ema = EMA(model)
+
+    def step(i: int) -> None:
+        loss = model.compute_loss(data, torch.Generator().manual_seed(i)).loss
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        ema.update(model, i)
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step(0)
+    times = []
+    for i in range(steps):
+        start = time.perf_counter()
+        step(i + 1)
+        times.append(time.perf_counter() - start)
+    return {
+        "policy": label,
+        "batch": batch,
+        "params_m": sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6,
+        "samples_per_s": batch / statistics.median(times),
+        "gflop_per_sample": counter.get_total_flops() / batch / 1e9,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policies", nargs="+", default=["transdex", "dp3", "privileged"])
+    parser.add_argument("--batch", type=int, default=32, help="windows per step (the cpu presets' batch)")
+    parser.add_argument("--steps", type=int, default=3, help="timed steps per row (median)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    peak = matmul_gflops()
+    rows = [measure(name, name, args.batch, args.steps) for name in args.policies]
+    if "transdex" in args.policies:
+        rows.append(measure("transdex", "transdex (no feature cache)", args.batch, args.steps, cached=False))
+    for row in rows:
+        row["achieved_gflops"] = row["samples_per_s"] * row["gflop_per_sample"]
+        row["flop_ratio"] = row["achieved_gflops"] / peak
+    result = {"matmul_gflops": peak, "threads": torch.get_num_threads(), "rows": rows}
+    if args.json:
+        sys.stdout.write(json.dumps(result) + "\n")
+        return
+    sys.stdout.write(f"fp32 matmul 1024^3: {peak:.1f} GFLOP/s on {result['threads']} threads\n")
+    sys.stdout.write(
+        f"{'policy':<29}{'batch':>6}{'params M':>9}{'samples/s':>10}{'GFLOP/sample':>13}{'GFLOP/s':>9}"
+        f"{'ratio':>7}\n"
+    )
+    for r in rows:
+        sys.stdout.write(
+            f"{r['policy']:<29}{r['batch']:>6}{r['params_m']:>9.2f}{r['samples_per_s']:>10.2f}"
+            f"{r['gflop_per_sample']:>13.3f}{r['achieved_gflops']:>9.1f}{r['flop_ratio']:>7.2f}\n"
+        )
+
+
+if __name__ == "__main__":
+    main()
