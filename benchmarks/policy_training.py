@@ -10,20 +10,18 @@ its frozen pre-trained encoder's feature per frame, as the trainer does (``trans
 the ``transdex (no feature cache)`` row, the baseline measured in the same run, encodes the hand-object
 cloud inside every step instead. FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
 over one step; ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s of large square matmuls, measured in
-the same run (``benchmarks/pretrain.py``'s bound). Weights are random: the cost does not depend on them.
+the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses too). Weights are random: the cost does not depend on them.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import sys
 import time
 
 import numpy as np
 import torch
-from pretrain import matmul_gflops
+from flops import matmul_gflops, report
 from torch.utils.flop_counter import FlopCounterMode
 
 from transdex import keys
@@ -118,23 +116,8 @@ def main() -> None:
     rows = [measure(name, name, args.batch, args.steps) for name in args.policies]
     if "transdex" in args.policies:
         rows.append(measure("transdex", "transdex (no feature cache)", args.batch, args.steps, cached=False))
-    for row in rows:
-        row["achieved_gflops"] = row["samples_per_s"] * row["gflop_per_sample"]
-        row["flop_ratio"] = row["achieved_gflops"] / peak
-    result = {"matmul_gflops": peak, "threads": torch.get_num_threads(), "rows": rows}
-    if args.json:
-        sys.stdout.write(json.dumps(result) + "\n")
-        return
-    sys.stdout.write(f"fp32 matmul 1024^3: {peak:.1f} GFLOP/s on {result['threads']} threads\n")
-    sys.stdout.write(
-        f"{'policy':<29}{'batch':>6}{'params M':>9}{'samples/s':>10}{'GFLOP/sample':>13}{'GFLOP/s':>9}"
-        f"{'ratio':>7}\n"
-    )
-    for r in rows:
-        sys.stdout.write(
-            f"{r['policy']:<29}{r['batch']:>6}{r['params_m']:>9.2f}{r['samples_per_s']:>10.2f}"
-            f"{r['gflop_per_sample']:>13.3f}{r['achieved_gflops']:>9.1f}{r['flop_ratio']:>7.2f}\n"
-        )
+    columns = [("policy", "<27"), ("batch", ">5"), ("params_m", ".2f"), ("samples_per_s", ".2f")]
+    report(rows, peak, [*columns, ("gflop_per_sample", ".3f")], args.json)
 
 
 if __name__ == "__main__":

@@ -17,28 +17,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import statistics
-import sys
 import time
 
 import torch
+from flops import matmul_gflops, report
 from torch.utils.flop_counter import FlopCounterMode
 
 from transdex.models.reconstruction import ReconstructionNetwork
 from transdex.training.loop import make_optimizer
 from transdex.training.pretrain import PretrainConfig, cpu, paper
-
-
-def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - start)
-    return 2 * size**3 / statistics.median(times) / 1e9
 
 
 def _batch(config: PretrainConfig, batch: int, generator: torch.Generator):
@@ -94,23 +82,14 @@ def main() -> None:
         measure("cpu", cpu(), batch=16, steps=args.steps),
         measure("paper", paper(), batch=2, steps=args.steps),
     ]
-    for row in rows:
-        row["achieved_gflops"] = row["samples_per_s"] * row["gflop_per_sample"]
-        row["flop_ratio"] = row["achieved_gflops"] / peak
-    result = {"matmul_gflops": peak, "threads": torch.get_num_threads(), "presets": rows}
-    if args.json:
-        sys.stdout.write(json.dumps(result) + "\n")
-        return
-    sys.stdout.write(f"fp32 matmul 1024^3: {peak:.1f} GFLOP/s on {result['threads']} threads\n")
-    sys.stdout.write(
-        f"{'preset':<7}{'batch':>6}{'queries':>8}{'params M':>9}{'samples/s':>10}{'GFLOP/sample':>13}"
-        f"{'GFLOP/s':>9}{'ratio':>7}\n"
-    )
-    for r in rows:
-        sys.stdout.write(
-            f"{r['preset']:<7}{r['batch']:>6}{r['queries']:>8}{r['params_m']:>9.2f}{r['samples_per_s']:>10.2f}"
-            f"{r['gflop_per_sample']:>13.2f}{r['achieved_gflops']:>9.1f}{r['flop_ratio']:>7.2f}\n"
-        )
+    columns = [
+        ("preset", "<7"),
+        ("batch", ">5"),
+        ("queries", ">7"),
+        ("params_m", ".2f"),
+        ("samples_per_s", ".2f"),
+    ]
+    report(rows, peak, [*columns, ("gflop_per_sample", ".2f")], args.json, rows_key="presets")
 
 
 if __name__ == "__main__":

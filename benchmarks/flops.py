@@ -1,0 +1,47 @@
+"""The FLOP bound the training benchmarks compare against, and their shared table."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+from typing import Any
+
+import torch
+
+
+def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
+    """fp32 GFLOP/s of large square matmuls on this machine now: the best it does, the bound."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * size**3 / statistics.median(times) / 1e9
+
+
+def report(
+    rows: list[dict[str, Any]],
+    peak: float,
+    columns: list[tuple[str, str]],
+    as_json: bool,
+    rows_key: str = "rows",
+) -> None:
+    """Add ``achieved_gflops`` and ``flop_ratio`` to each row (samples/s x GFLOP/sample over ``peak``), then
+    print one JSON object (the rows under ``rows_key``) or a table of ``columns`` ((key, format spec) pairs;
+    the two added columns last)."""
+    for row in rows:
+        row["achieved_gflops"] = row["samples_per_s"] * row["gflop_per_sample"]
+        row["flop_ratio"] = row["achieved_gflops"] / peak
+    result = {"matmul_gflops": peak, "threads": torch.get_num_threads(), rows_key: rows}
+    if as_json:
+        sys.stdout.write(json.dumps(result) + "\n")
+        return
+    sys.stdout.write(f"fp32 matmul 1024^3: {peak:.1f} GFLOP/s on {result['threads']} threads\n")
+    columns = [*columns, ("achieved_gflops", ".1f"), ("flop_ratio", ".2f")]
+    sys.stdout.write(" | ".join(key for key, _ in columns) + "\n")
+    for row in rows:
+        sys.stdout.write(" | ".join(format(row[key], spec) for key, spec in columns) + "\n")
