@@ -13,6 +13,8 @@ fp32 matmul GFLOP/s measured in this run; ``weight_bound_ms`` = weight bytes a c
 once per denoising step) / matrix-vector GB/s measured in this run: at batch 1 the UNet reads far more bytes
 than it computes on. Weights are random: latency does not depend on them.
 
+``compiled_ms`` is the same cached loop with ``transdex.inference.compile_model`` (``torch.compile``, compiled
+before timing; ``compile_s`` its first chunk), ``compiled_max_diff`` its largest action difference from eager.
 ``int8_ms`` is the same cached loop with ``transdex.models.quantize`` (``--precision int8``), ``int8_speedup``
 the fp32 cached time over it, ``int8_max_diff`` the largest action difference from fp32 over the timed chunks
 (random weights: how far a trained policy moves is ``transdex eval policy --precision int8``, docs/policies.md).
@@ -21,6 +23,7 @@ the fp32 cached time over it, ``int8_max_diff`` the largest action difference fr
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 import sys
@@ -32,7 +35,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from transdex import keys
-from transdex.inference import Policy
+from transdex.inference import Policy, compile_model
 from transdex.models.quantize import quantize_int8
 from transdex.models.registry import build_policy, policy_config
 from transdex.models.transdex_policy import TransDexPolicy
@@ -105,6 +108,12 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
     cached_ms, cached_actions = run_chunks(Policy(model, seed=1, action_steps=1), frames)
     uncached_ms, uncached_actions = run_chunks(Policy(model, seed=1, action_steps=1, cache=False), frames)
     same = all(np.allclose(a, b, rtol=1e-5, atol=1e-5) for a, b in zip(cached_actions, uncached_actions))
+    compiled = compile_model(copy.deepcopy(model))
+    start = time.perf_counter()
+    Policy(compiled, seed=1).step(frames[0])
+    compile_s = time.perf_counter() - start
+    compiled_ms, compiled_actions = run_chunks(Policy(compiled, seed=1, action_steps=1), frames)
+    compiled_diff = max(float(np.abs(a - b).max()) for a, b in zip(cached_actions, compiled_actions))
     int8_ms, int8_actions = run_chunks(Policy(quantize_int8(model), seed=1, action_steps=1), frames)
     int8_diff = max(float(np.abs(a - b).max()) for a, b in zip(cached_actions, int8_actions))
 
@@ -143,6 +152,11 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
         "speedup": uncached_ms / cached_ms,
         "chunks_per_s": 1e3 / cached_ms,
         "same_outputs": same,
+        "compile_s": compile_s,
+        "compiled_ms": compiled_ms,
+        "compiled_speedup": cached_ms / compiled_ms,
+        "compiled_chunks_per_s": 1e3 / compiled_ms,
+        "compiled_max_diff": compiled_diff,
         "int8_ms": int8_ms,
         "int8_speedup": cached_ms / int8_ms,
         "int8_max_diff": int8_diff,
@@ -186,6 +200,10 @@ def main() -> None:
         "weight_bound_ms",
         "weight_bound_ratio",
         "same_outputs",
+        "compiled_ms",
+        "compiled_speedup",
+        "compiled_chunks_per_s",
+        "compiled_max_diff",
         "int8_ms",
         "int8_speedup",
         "int8_max_diff",

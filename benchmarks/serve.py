@@ -4,6 +4,7 @@ Examples:
     .venv/bin/python benchmarks/serve.py                                   # 300 requests per row, 60 s load
     .venv/bin/python benchmarks/serve.py --requests 50 --load-seconds 10 --json
     .venv/bin/python benchmarks/serve.py --precision int8                  # the int8 policy, both sides
+    .venv/bin/python benchmarks/serve.py --precision compiled              # torch.compile'd fp32, both sides
 
 The TransDex policy at ``--preset`` (weights from seed 0: latency does not depend on them) serves frames of the
 default rig (two 640x480 D435s) and the default conversion. The frames are the simulated rig's first seconds
@@ -42,7 +43,7 @@ from formats.rig import load_default_rig
 from formats.stats import RunningStats, stats_to_dict
 from transdex import keys
 from transdex.client import CameraReading, RemotePolicy, ServerError
-from transdex.inference import Policy
+from transdex.inference import Policy, compile_model
 from transdex.models.quantize import quantize_int8
 from transdex.models.registry import build_policy, policy_config
 from transdex.names import PRECISIONS
@@ -119,10 +120,15 @@ def frame_stats(frames: list[dict[str, np.ndarray]]) -> dict[str, dict[str, list
 
 
 def build_served(preset: str, stats: dict[str, Any], precision: str) -> ServedPolicy:
+    """``precision``: fp32, int8, or compiled (fp32 through ``compile_model``, warmed up before timing)."""
     model = build_policy("transdex", policy_config("transdex", preset), torch.Generator().manual_seed(0))
     model.set_normalizer(stats)
     model = quantize_int8(model) if precision == "int8" else model.eval()
-    return ServedPolicy.of("transdex", model, load_default_rig(), ConvertConfig())
+    model = compile_model(model) if precision == "compiled" else model
+    served = ServedPolicy.of("transdex", model, load_default_rig(), ConvertConfig())
+    if precision == "compiled":
+        served.warm_up()
+    return served
 
 
 def serve_child(
@@ -315,7 +321,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="fast", help="TransDex preset (fast, paper, cpu, tiny)")
     parser.add_argument(
-        "--precision", choices=PRECISIONS, default="fp32", help="the policy's (transdex serve's)"
+        "--precision",
+        choices=[*PRECISIONS, "compiled"],
+        default="fp32",
+        help="the policy's, both sides (compiled: fp32 as transdex serve --compile runs it)",
     )
     parser.add_argument("--requests", type=int, default=300, help="requests per row")
     parser.add_argument("--rate", type=float, default=10.0, help="requests per second per client")

@@ -30,8 +30,9 @@ import torch
 from formats.errors import ConfigError
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from transdex.config import config_from_dict, config_to_dict
-from transdex.models.blocks import FrameFeatures
+from transdex.models.blocks import DiffusionHead, FrameFeatures
 from transdex.models.interface import PolicyModel
+from transdex.models.normalizer import Normalizer
 from transdex.models.quantize import quantize_int8
 from transdex.models.registry import build_policy, policy_entry
 from transdex.names import PRECISIONS
@@ -50,25 +51,42 @@ def save_policy(path: str | Path, name: str, model: PolicyModel, step: int = 0) 
     )
 
 
+def compile_model(model: PolicyModel) -> PolicyModel:
+    """Compile ``model``'s networks in place with ``torch.compile`` (inductor: fused C++ kernels, which at batch 1
+    remove most of the per-op overhead; docs/policies.md, "Compiled"). The normalizer and the DDIM loop stay
+    eager; each diffusion head's UNet is compiled. The first chunk of each new input shape compiles (about a
+    minute on 2 cores for the fast preset); the actions agree with eager execution to 1e-5."""
+    for child in model.children():
+        if isinstance(child, DiffusionHead):
+            child.unet.compile(dynamic=False)
+        elif not isinstance(child, Normalizer):
+            child.compile(dynamic=False)
+    return model
+
+
 def load_policy(
-    path: str | Path, device: str | torch.device = "cpu", precision: str = "fp32"
+    path: str | Path, device: str | torch.device = "cpu", precision: str = "fp32", compile: bool = False
 ) -> tuple[str, PolicyModel]:
     """(registry name, model in eval mode) from a checkpoint written by ``save_policy`` (weights_only load).
 
     ``precision`` "int8" quantises the linear layers and UNet convolutions for CPU inference
-    (``transdex.models.quantize``); the checkpoint itself stays fp32.
+    (``transdex.models.quantize``); the checkpoint itself stays fp32. ``compile``: ``compile_model``.
     """
     if precision not in PRECISIONS:
         raise ConfigError("precision", f"{precision!r}, expected one of {', '.join(PRECISIONS)}")
     if precision == "int8" and torch.device(device).type != "cpu":
         raise ConfigError("precision", f"int8 runs on the CPU only, not on device {device}")
+    if precision == "int8" and compile:
+        # Each int8 layer is an opaque kernel to dynamo: graph breaks everywhere and recompilations (measured).
+        raise ConfigError("compile", "fp32 only, not with precision int8")
     checkpoint = load_checkpoint(path, kind=POLICY_KIND, map_location=device)
     name = checkpoint.config["name"]
     config = config_from_dict(policy_entry(name).config_type, checkpoint.config["policy"])
     model = build_policy(name, config)
     model.load_state_dict(checkpoint.state_dict)
     model = model.to(device).eval()
-    return name, quantize_int8(model) if precision == "int8" else model
+    model = quantize_int8(model) if precision == "int8" else model
+    return name, compile_model(model) if compile else model
 
 
 class Policy:
@@ -101,8 +119,9 @@ class Policy:
         action_steps: int | None = None,
         cache: bool = True,
         precision: str = "fp32",
+        compile: bool = False,
     ) -> Policy:
-        name, model = load_policy(path, device, precision)
+        name, model = load_policy(path, device, precision, compile)
         logger.info("policy %s loaded from %s (%s)", name, path, precision)
         return cls(model, device, seed, action_steps, cache)
 

@@ -1,10 +1,12 @@
+import copy
+
 import numpy as np
 import pytest
 import torch
 from model_factories import make_batch, stats_of
 
 from formats.errors import FormatError
-from transdex.inference import Policy, save_policy
+from transdex.inference import Policy, compile_model, save_policy
 from transdex.models.registry import build_policy, policy_config
 
 
@@ -82,3 +84,11 @@ def test_checkpoint_of_another_kind_is_refused(tmp_path):
     trained_model().hand_object_encoder.encoder.save(path)
     with pytest.raises(FormatError, match="kind"):
         Policy.from_checkpoint(path)
+
+
+def test_a_compiled_model_acts_like_the_eager_one():
+    model = trained_model("dp3")
+    compiled = compile_model(copy.deepcopy(model))
+    eager, fast = Policy(model, seed=3, action_steps=1), Policy(compiled, seed=3, action_steps=1)
+    for frame in episode_frames(model, 3):
+        np.testing.assert_allclose(fast.step(frame).action, eager.step(frame).action, rtol=1e-5, atol=1e-5)

@@ -66,3 +66,5 @@ def test_load_policy_quantizes_on_the_cpu_only(tmp_path):
         load_policy(path, device="cuda", precision="int8")
     with pytest.raises(ConfigError, match="expected one of fp32, int8"):
         load_policy(path, precision="fp16")
+    with pytest.raises(ConfigError, match="fp32 only"):
+        load_policy(path, precision="int8", compile=True)
