@@ -126,8 +126,9 @@ def build_served(preset: str, stats: dict[str, Any], precision: str) -> ServedPo
     model = quantize_int8(model) if precision == "int8" else model.eval()
     model = compile_model(model) if precision == "compiled" else model
     served = ServedPolicy.of("transdex", model, load_default_rig(), ConvertConfig())
-    if precision == "compiled":
-        served.warm_up()
+    if precision == "compiled":  # compile now, on a zero frame of the served shapes, not in a timed call
+        frame = {key: np.zeros(shape, dtype) for key, (shape, dtype) in served.observation.items()}
+        Policy(served.model).step(frame)
     return served
 
 
@@ -324,7 +325,7 @@ def main() -> None:
         "--precision",
         choices=[*PRECISIONS, "compiled"],
         default="fp32",
-        help="the policy's, both sides (compiled: fp32 as transdex serve --compile runs it)",
+        help="the policy's, both sides (compiled: fp32 through transdex.inference.compile_model)",
     )
     parser.add_argument("--requests", type=int, default=300, help="requests per row")
     parser.add_argument("--rate", type=float, default=10.0, help="requests per second per client")

@@ -47,10 +47,6 @@ def serve(
     precision: Annotated[
         Precision, typer.Option(help="int8: quantised weights, faster on the CPU (docs/policies.md).")
     ] = Precision("fp32"),
-    compile: Annotated[
-        bool,
-        typer.Option(help="torch.compile the fp32 networks at start-up (about a minute): faster chunks."),
-    ] = False,
     json_output: Json = False,
 ) -> None:
     """Serve a trained policy over gRPC until SIGTERM or Ctrl-C (then drain running calls and exit 0).
@@ -68,8 +64,6 @@ def serve(
         transdex serve --policy runs/pour/policy.pt --threads 4    # a machine with cores to spare
 
         transdex serve --policy runs/pour/policy.pt --precision int8
-
-        transdex serve --policy runs/pour/policy.pt --compile
 
         TRANSDEX_SERVE_TOKEN=secret transdex serve --policy runs/pour/policy.pt --host 0.0.0.0
     """
@@ -91,9 +85,7 @@ def serve(
             session_timeout_s=session_timeout,
             max_sessions=max_sessions,
         )
-        server = PolicyServer(
-            ServedPolicy.load(policy, dataset, device, precision.value, compile), config, json_log
-        )
+        server = PolicyServer(ServedPolicy.load(policy, dataset, device, precision.value), config, json_log)
         server.start()
     address = f"{host}:{server.port}"
     # On stderr, so that --json's stdout stays the one summary object; the port matters with --port 0.

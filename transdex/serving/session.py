@@ -66,19 +66,14 @@ class ServedPolicy:
         dataset: str | Path | None = None,
         device: str = "cpu",
         precision: str = "fp32",
-        compile: bool = False,
     ) -> ServedPolicy:
         """``dataset``: for the rig and conversion settings; default: the one the checkpoint was trained on.
-        ``precision``: fp32, or int8 (``transdex.models.quantize``). ``compile``: ``compile_model``, compiled
-        here on a zero frame, before any client's first chunk would wait for it."""
+        ``precision``: fp32, or int8 (``transdex.models.quantize``)."""
         checkpoint = Path(checkpoint)
-        name, model = load_policy(checkpoint, device, precision, compile)
+        name, model = load_policy(checkpoint, device, precision)
         reader = DatasetReader.open(dataset if dataset is not None else trained_on(checkpoint))
         sha256 = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
-        served = cls.of(name, model, reader.rig(), dataset_conversion(reader), device, sha256)
-        if compile:
-            served.warm_up()
-        return served
+        return cls.of(name, model, reader.rig(), dataset_conversion(reader), device, sha256)
 
     @classmethod
     def of(
@@ -97,11 +92,6 @@ class ServedPolicy:
         }
         observation = {key: specs[key] for key in model.config.observation_keys}
         return cls(name, model, device, rig, RobotModel.from_rig(rig), convert, observation, sha256)
-
-    def warm_up(self) -> None:
-        """One chunk on an all-zero frame: compiles a compiled model's kernels for the served shapes."""
-        frame = {key: np.zeros(shape, dtype) for key, (shape, dtype) in self.observation.items()}
-        Policy(self.model, self.device).step(frame)
 
     def max_skew_s(self, rate_hz: float) -> float:
         """How far a stream's sample may be from the frame's time: convert's gap rule for its rate."""

@@ -388,17 +388,3 @@ def test_an_int8_server_gives_the_in_process_int8_chunks(checkpoint, served, fra
         got = served_actions(remote, frames)
     assert same(got, reference(int8, frames, 5))
     assert not same(got, reference(served, frames, 5))  # int8 weights, not the fp32 ones
-
-
-def test_a_compiled_server_is_warmed_up_and_serves_the_eager_chunks(checkpoint, served, frames, hold_dataset):
-    compiled = ServedPolicy.load(
-        checkpoint, hold_dataset, compile=True
-    )  # dp3: point encoder, state MLP, UNet
-    model = compiled.model
-    assert all(m._compiled_call_impl is not None for m in (model.point_encoder, model.action_head.unet))
-    with serving(compiled) as server, RemotePolicy(address(server), seed=5) as remote:
-        got = served_actions(remote, frames)
-    for a, b in zip(got, reference(served, frames, 5)):
-        assert (a is None) == (b is None)
-        if a is not None:
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
