@@ -14,7 +14,8 @@ once per denoising step) / matrix-vector GB/s measured in this run: at batch 1 t
 than it computes on. Weights are random: latency does not depend on them.
 
 ``compiled_ms`` is the same cached loop with ``transdex.inference.compile_model`` (``torch.compile``, compiled
-before timing; ``compile_s`` its first chunk), ``compiled_max_diff`` its largest action difference from eager.
+before timing; ``compile_s`` its first chunk; only for ``--compiled-presets``, default fast), ``compiled_max_diff``
+its largest action difference from eager.
 ``int8_ms`` is the same cached loop with ``transdex.models.quantize`` (``--precision int8``), ``int8_speedup``
 the fp32 cached time over it, ``int8_max_diff`` the largest action difference from fp32 over the timed chunks
 (random weights: how far a trained policy moves is ``transdex eval policy --precision int8``, docs/policies.md).
@@ -41,6 +42,7 @@ from transdex.models.registry import build_policy, policy_config
 from transdex.models.transdex_policy import TransDexPolicy
 
 NUM_POINTS = 1024  # p and n of the contract
+COMPILED = ("compile_s", "compiled_ms", "compiled_speedup", "compiled_chunks_per_s", "compiled_max_diff")
 
 
 def synthetic_frame(rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -98,7 +100,30 @@ def run_chunks(policy: Policy, frames: list[dict[str, np.ndarray]]) -> tuple[flo
     return statistics.median(times) * 1e3, actions
 
 
-def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, object]:
+def compiled_row(
+    model: TransDexPolicy,
+    frames: list[dict[str, np.ndarray]],
+    cached_ms: float,
+    cached_actions: list[np.ndarray],
+) -> dict[str, float]:
+    """The cached loop again through ``compile_model``, compiled before timing."""
+    compiled = compile_model(copy.deepcopy(model))
+    start = time.perf_counter()
+    Policy(compiled, seed=1).step(frames[0])
+    compile_s = time.perf_counter() - start
+    compiled_ms, compiled_actions = run_chunks(Policy(compiled, seed=1, action_steps=1), frames)
+    return {
+        "compile_s": compile_s,
+        "compiled_ms": compiled_ms,
+        "compiled_speedup": cached_ms / compiled_ms,
+        "compiled_chunks_per_s": 1e3 / compiled_ms,
+        "compiled_max_diff": max(
+            float(np.abs(a - b).max()) for a, b in zip(cached_actions, compiled_actions)
+        ),
+    }
+
+
+def measure(preset: str, repeats: int, gflops: float, gbs: float, compiled: bool) -> dict[str, object]:
     model = build_policy("transdex", policy_config("transdex", preset), torch.Generator().manual_seed(0))
     assert isinstance(model, TransDexPolicy)
     model.set_normalizer(dataset_stats())
@@ -108,12 +133,6 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
     cached_ms, cached_actions = run_chunks(Policy(model, seed=1, action_steps=1), frames)
     uncached_ms, uncached_actions = run_chunks(Policy(model, seed=1, action_steps=1, cache=False), frames)
     same = all(np.allclose(a, b, rtol=1e-5, atol=1e-5) for a, b in zip(cached_actions, uncached_actions))
-    compiled = compile_model(copy.deepcopy(model))
-    start = time.perf_counter()
-    Policy(compiled, seed=1).step(frames[0])
-    compile_s = time.perf_counter() - start
-    compiled_ms, compiled_actions = run_chunks(Policy(compiled, seed=1, action_steps=1), frames)
-    compiled_diff = max(float(np.abs(a - b).max()) for a, b in zip(cached_actions, compiled_actions))
     int8_ms, int8_actions = run_chunks(Policy(quantize_int8(model), seed=1, action_steps=1), frames)
     int8_diff = max(float(np.abs(a - b).max()) for a, b in zip(cached_actions, int8_actions))
 
@@ -152,11 +171,7 @@ def measure(preset: str, repeats: int, gflops: float, gbs: float) -> dict[str, o
         "speedup": uncached_ms / cached_ms,
         "chunks_per_s": 1e3 / cached_ms,
         "same_outputs": same,
-        "compile_s": compile_s,
-        "compiled_ms": compiled_ms,
-        "compiled_speedup": cached_ms / compiled_ms,
-        "compiled_chunks_per_s": 1e3 / compiled_ms,
-        "compiled_max_diff": compiled_diff,
+        **(compiled_row(model, frames, cached_ms, cached_actions) if compiled else dict.fromkeys(COMPILED)),
         "int8_ms": int8_ms,
         "int8_speedup": cached_ms / int8_ms,
         "int8_max_diff": int8_diff,
@@ -174,13 +189,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["paper", "fast"])
     parser.add_argument("--repeats", type=int, default=5, help="chunks timed per row (median)")
+    parser.add_argument(
+        "--compiled-presets", nargs="*", default=["fast"], help="presets with compiled rows (paper: minutes)"
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     gflops, gbs = matmul_gflops(), matvec_gbs()
-    rows = [measure(preset, args.repeats, gflops, gbs) for preset in args.presets]
+    rows = [
+        measure(preset, args.repeats, gflops, gbs, preset in args.compiled_presets) for preset in args.presets
+    ]
     result = {"threads": torch.get_num_threads(), "matmul_gflops": gflops, "matvec_gbs": gbs, "rows": rows}
     if args.json:
         print(json.dumps(result))
@@ -200,10 +220,7 @@ def main() -> None:
         "weight_bound_ms",
         "weight_bound_ratio",
         "same_outputs",
-        "compiled_ms",
-        "compiled_speedup",
-        "compiled_chunks_per_s",
-        "compiled_max_diff",
+        *COMPILED[1:],
         "int8_ms",
         "int8_speedup",
         "int8_max_diff",
