@@ -53,9 +53,10 @@ def save_policy(path: str | Path, name: str, model: PolicyModel, step: int = 0) 
 
 def compile_model(model: PolicyModel) -> PolicyModel:
     """Compile ``model``'s networks in place with ``torch.compile`` (inductor: fused C++ kernels, which at batch 1
-    remove most of the per-op overhead; docs/policies.md, "Compiled"). The normalizer and the DDIM loop stay
-    eager; each diffusion head's UNet is compiled. The first chunk of each new input shape compiles (about a
-    minute on 2 cores for the fast preset); the actions agree with eager execution to 1e-5."""
+    cut the per-op overhead: the fast preset 1.36x faster on one thread, 1.06x on two; docs/policies.md,
+    "Compiled"). The normalizer and the DDIM loop stay eager; each diffusion head's UNet is compiled. The first
+    chunk of each new input shape compiles (1-2 minutes cold for the fast preset here, seconds with inductor's
+    cache warm); the actions agree with eager execution to 1e-5."""
     for child in model.children():
         if isinstance(child, DiffusionHead):
             child.unet.compile(dynamic=False)
