@@ -6,9 +6,11 @@ import json
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 
 def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
@@ -21,6 +23,19 @@ def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
         a @ b
         times.append(time.perf_counter() - start)
     return 2 * size**3 / statistics.median(times) / 1e9
+
+
+def step_cost(step: Callable[[int], None], steps: int) -> tuple[float, float]:
+    """(FLOPs of ``step(0)``, counted by FlopCounterMode; median seconds of ``step(1..steps)``)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step(0)
+    times = []
+    for i in range(steps):
+        start = time.perf_counter()
+        step(i + 1)
+        times.append(time.perf_counter() - start)
+    return counter.get_total_flops(), statistics.median(times)
 
 
 def report(

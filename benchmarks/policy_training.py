@@ -16,13 +16,10 @@ the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import torch
-from flops import matmul_gflops, report
-from torch.utils.flop_counter import FlopCounterMode
+from flops import matmul_gflops, report, step_cost
 
 from transdex import keys
 from transdex.models.registry import build_policy, policy_config
@@ -85,20 +82,13 @@ def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) 
         optimizer.step()
         ema.update(model, i)
 
-    counter = FlopCounterMode(display=False)
-    with counter:
-        step(0)
-    times = []
-    for i in range(steps):
-        start = time.perf_counter()
-        step(i + 1)
-        times.append(time.perf_counter() - start)
+    flops, seconds = step_cost(step, steps)
     return {
         "policy": label,
         "batch": batch,
         "params_m": sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6,
-        "samples_per_s": batch / statistics.median(times),
-        "gflop_per_sample": counter.get_total_flops() / batch / 1e9,
+        "samples_per_s": batch / seconds,
+        "gflop_per_sample": flops / batch / 1e9,
     }
 
 

@@ -17,12 +17,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import statistics
-import time
 
 import torch
-from flops import matmul_gflops, report
-from torch.utils.flop_counter import FlopCounterMode
+from flops import matmul_gflops, report, step_cost
 
 from transdex.models.reconstruction import ReconstructionNetwork
 from transdex.training.loop import make_optimizer
@@ -52,15 +49,7 @@ def measure(name: str, config: PretrainConfig, batch: int, steps: int) -> dict[s
         out.loss.backward()
         optimizer.step()
 
-    counter = FlopCounterMode(display=False)
-    with counter:
-        step(0)
-    times = []
-    for i in range(steps):
-        start = time.perf_counter()
-        step(i + 1)
-        times.append(time.perf_counter() - start)
-    seconds = statistics.median(times)
+    flops, seconds = step_cost(step, steps)
     params = sum(p.numel() for p in network.parameters() if p.requires_grad)
     return {
         "preset": name,
@@ -68,7 +57,7 @@ def measure(name: str, config: PretrainConfig, batch: int, steps: int) -> dict[s
         "queries": config.data.queries.num_queries,
         "params_m": params / 1e6,
         "samples_per_s": batch / seconds,
-        "gflop_per_sample": counter.get_total_flops() / batch / 1e9,
+        "gflop_per_sample": flops / batch / 1e9,
     }
 
 
