@@ -68,11 +68,27 @@ def compile_model(model: PolicyModel) -> PolicyModel:
 def load_policy(
     path: str | Path, device: str | torch.device = "cpu", precision: str = "fp32", compile: bool = False
 ) -> tuple[str, PolicyModel]:
-    """(registry name, model in eval mode) from a checkpoint written by ``save_policy`` (weights_only load).
+    """(registry name, model in eval mode) from a checkpoint written by ``save_policy`` (weights_only load),
+    made ready for inference at ``precision`` (``for_inference``); the checkpoint itself stays fp32."""
+    _check_inference(device, precision, compile)  # before loading: a checkpoint is not read for nothing
+    checkpoint = load_checkpoint(path, kind=POLICY_KIND, map_location=device)
+    name = checkpoint.config["name"]
+    config = config_from_dict(policy_entry(name).config_type, checkpoint.config["policy"])
+    model = build_policy(name, config)
+    model.load_state_dict(checkpoint.state_dict)
+    return name, _converted(model.to(device).eval(), precision, compile)
 
-    ``precision`` "int8" quantises the linear layers and UNet convolutions for CPU inference
-    (``transdex.models.quantize``); the checkpoint itself stays fp32. ``compile``: ``compile_model``.
-    """
+
+def for_inference(
+    model: PolicyModel, device: str | torch.device = "cpu", precision: str = "fp32", compile: bool = False
+) -> PolicyModel:
+    """An eval-mode ``model`` on ``device`` at ``precision``: itself for fp32, a quantised copy for "int8"
+    (``transdex.models.quantize``; CPU only); ``compile``: ``compile_model`` (fp32 only)."""
+    _check_inference(device, precision, compile)
+    return _converted(model, precision, compile)
+
+
+def _check_inference(device: str | torch.device, precision: str, compile: bool) -> None:
     if precision not in PRECISIONS:
         raise ConfigError("precision", f"{precision!r}, expected one of {', '.join(PRECISIONS)}")
     if precision == "int8" and torch.device(device).type != "cpu":
@@ -80,14 +96,11 @@ def load_policy(
     if precision == "int8" and compile:
         # Each int8 layer is an opaque kernel to dynamo: graph breaks everywhere and recompilations (measured).
         raise ConfigError("compile", "fp32 only, not with precision int8")
-    checkpoint = load_checkpoint(path, kind=POLICY_KIND, map_location=device)
-    name = checkpoint.config["name"]
-    config = config_from_dict(policy_entry(name).config_type, checkpoint.config["policy"])
-    model = build_policy(name, config)
-    model.load_state_dict(checkpoint.state_dict)
-    model = model.to(device).eval()
+
+
+def _converted(model: PolicyModel, precision: str, compile: bool) -> PolicyModel:
     model = quantize_int8(model) if precision == "int8" else model
-    return name, compile_model(model) if compile else model
+    return compile_model(model) if compile else model
 
 
 class Policy:

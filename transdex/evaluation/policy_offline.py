@@ -40,7 +40,7 @@ from formats.errors import ConfigError, FormatError
 from transdex import keys
 from transdex.checkpoint import load_checkpoint
 from transdex.geometry.transforms import matrix_from_pose6, matrix_from_quat, rotation_angle_between
-from transdex.inference import POLICY_KIND, load_policy
+from transdex.inference import POLICY_KIND, for_inference, load_policy
 from transdex.training.metrics import new_figure, png_bytes
 from transdex.training.policy_dataset import PolicyWindows, WindowSpec, observation_keys, open_arrays
 from transdex.training.sampler import EPISODE_SPLITS
@@ -178,8 +178,9 @@ def evaluate_policy_offline(
     checkpoint = Path(checkpoint)
     if batch_size < 1:
         raise ConfigError("batch_size", f"{batch_size}, expected >= 1")
-    name, model = load_policy(checkpoint, device, precision)
-    fp32_model = None if precision == "fp32" else load_policy(checkpoint, device)[1]
+    name, model = load_policy(checkpoint, device)
+    fp32_model = None if precision == "fp32" else model  # the reference the quantised copy is scored against
+    model = for_inference(model, device, precision)
     stored = load_checkpoint(checkpoint, kind=POLICY_KIND)
     reader = DatasetReader.open(dataset_path)
     reference = ee_reference(reader)
