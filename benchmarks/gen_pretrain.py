@@ -11,6 +11,8 @@ Two rows, measured in the same run on the same machine:
   and one glass body per grasp moved between attempts, cached glass URDFs and meshes, the hand
   sampled once into a pool and moved per grasp, vectorised noise), ``--workers`` processes,
   default config (n = m = 2048, V = 4), written to a temporary corpus.
+- ``fist_squeeze``: the same with the settling targets driven on to the fist (``grasp.squeeze`` 1.0, the
+  default before #23), which squeezes most glasses out of the hand: the acceptance lever, in the same run.
 - ``baseline``: ``--baseline-attempts`` attempts in one process, a fresh pybullet connection per
   grasp, fingers closed by physics stepping (``close_by_stepping``: 240 steps with a contact query
   each), every settling step run (``max_settle_steps``), the hand's collision shapes meshed and
@@ -126,6 +128,9 @@ def main() -> int:
     config = CorpusConfig()
     rows = {
         "generate_corpus": run_library(args.grasps, args.workers, config, args.seed),
+        "fist_squeeze": run_library(
+            args.grasps, args.workers, replace(config, grasp=replace(config.grasp, squeeze=1.0)), args.seed
+        ),
         "baseline": run_baseline(args.baseline_attempts, config, args.seed),
     }
     for row in rows.values():
@@ -155,7 +160,9 @@ def main() -> int:
             f"{r['physics_s']:>9.1f}{r['sampling_s']:>10.2f}{r['noise_s']:>7.2f}{r['writing_s']:>9.2f}"
             f"{r['seconds']:>9.1f}{r['extrapolated_100k_min']:>10.1f}{r['speedup']:>8.1f}{r['attempt_speedup']:>10.1f}"
         )
-    print(f"(physics/sampling/noise/writing: seconds summed over {args.workers} workers for generate_corpus)")
+    print(
+        f"(physics/sampling/noise/writing: seconds summed over {args.workers} workers for the library rows)"
+    )
     return 0
 
 

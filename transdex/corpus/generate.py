@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import trimesh
 
 from formats.corpus_zarr import SPLITS, CorpusLayout, create_corpus, done_chunks, write_chunk
 from formats.errors import ConfigError
@@ -212,7 +213,7 @@ class ChunkGenerator:
         links = [self.hand.urdf.link(name) for name in self.hand.tree.link_names]
         # The pool is a function of the seed alone, the same in every worker.
         self.pool = LinkSurfacePool.build(links, config.hand_pool_points, child_rng(seed, 2**31))
-        self.meshes: dict[str, SurfaceMesh] = {}
+        self.meshes: dict[str, tuple[trimesh.Trimesh, SurfaceMesh]] = {}
         self.viewer = DepthViewer(config.depth_view) if config.depth_view.enabled else None
         self.sim = GraspSimulator(self.hand, config.grasp, visuals=self.viewer is not None)
 
@@ -223,10 +224,12 @@ class ChunkGenerator:
     def __exit__(self, *exc: object) -> None:
         self.sim.__exit__(*exc)
 
-    def _mesh(self, key: str, spec: Any) -> SurfaceMesh:
-        if key not in self.meshes:
-            self.meshes[key] = SurfaceMesh.from_trimesh(glass_mesh(spec))
-        return self.meshes[key]
+    def _mesh(self, spec: Any) -> tuple[trimesh.Trimesh, SurfaceMesh]:
+        """The glass's mesh, built once: for its URDF on first use and for sampling its surface."""
+        if spec.object_id not in self.meshes:
+            mesh = glass_mesh(spec)
+            self.meshes[spec.object_id] = (mesh, SurfaceMesh.from_trimesh(mesh))
+        return self.meshes[spec.object_id]
 
     def _noisy_object(
         self,
@@ -279,13 +282,16 @@ class ChunkGenerator:
                 shape = (first_shape + redraw * config.shape_modulo) % config.shapes_per_category
                 spec = sample_glass(config.categories[category], shape, self.seed)
                 try:
-                    grasp = synthesize_grasp(self.sim, self.spheres, spec, self.seed, g, stats, redraw=redraw)
+                    mesh = self._mesh(spec)[0]
+                    grasp = synthesize_grasp(
+                        self.sim, self.spheres, spec, self.seed, g, stats, redraw=redraw, mesh=mesh
+                    )
                     break
                 except ConfigError:
                     if redraw == config.object_redraws:
                         raise
             began = time.perf_counter()
-            mesh = self._mesh(f"{spec.object_id}", spec)
+            mesh = self._mesh(spec)[1]
             link_poses = self.hand.link_poses(grasp.q_hand[None])[0]
             truth = transform_points(grasp.palm_from_object, mesh.sample(m, child_rng(self.seed, g, 2))[0])
             rows = slice(row * variants, (row + 1) * variants)
@@ -399,6 +405,8 @@ def generate_corpus(
     if processes <= 1:
         _process_chunks(out, config, num_grasps, seed, todo, collect)
     else:
+        # The parent is one of the workers: it has its imports loaded and starts at once, while each
+        # spawned process takes 2-3 s to start.
         context = multiprocessing.get_context("spawn")  # no inherited pybullet or torch state
         tasks, results = context.Queue(), context.Queue()
         for chunk in todo:
@@ -409,12 +417,24 @@ def generate_corpus(
             context.Process(
                 target=_worker, args=(out, config.to_dict(), num_grasps, seed, tasks, results), daemon=True
             )
-            for _ in range(processes)
+            for _ in range(processes - 1)
         ]
         for process in pool:
             process.start()
+        remaining = len(todo)
+
+        def report(message: Any) -> None:
+            nonlocal remaining
+            while True:  # the spawned workers' chunks that finished meanwhile, then the parent's own
+                collect(message)
+                remaining -= 1
+                try:
+                    message = results.get_nowait()
+                except queue.Empty:
+                    return
+
         try:
-            remaining = len(todo)
+            _process_chunks(out, config, num_grasps, seed, tasks, report)
             while remaining:
                 try:
                     message = results.get(timeout=1.0)

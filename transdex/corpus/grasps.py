@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import pybullet
+import trimesh
 
 from formats.errors import ConfigError
 from formats.rig import FINGERS, Rig
@@ -100,7 +101,10 @@ class GraspConfig:
     finger_spread_rad: float = 0.12  # largest spread of the other fingers
     close_scale: tuple[float, float] = (0.8, 1.0)  # the fist target, as a fraction of the flexion limits
     sweep_steps: int = 32  # synergy samples of the analytic closing
-    squeeze: float = 1.0  # position targets this far (synergy units, 0..1) past first contact: the fist
+    # Position targets this far (synergy units, 0..1) past first contact. Driven on to the fist (1.0) the
+    # fingers squeeze the glass out of the hand: 64 grasps, seed 0, accepted 22 % of attempts at 1.0,
+    # 34 % at 0.5, 44 % at 0.2, 49 % at 0.1, with more fingers on the glass (docs/corpus.md).
+    squeeze: float = 0.1
     closing_speed_rad_s: float = 1.5  # joint speed limit while settling (1 mm per step at a fingertip)
     grip_damping: float = 1.0  # pybullet damping of the glass while the fingers close (1: strongest)
     hand_friction: float = 1.0  # silicone skin of the fingers and palm
@@ -546,14 +550,16 @@ class GraspSimulator:
             )
         self.object_body = -1
 
-    def glass_urdf_path(self, spec: GlassSpec) -> Path:
-        """The cached URDF (and visual OBJ) of ``spec``, written on first use."""
+    def glass_urdf_path(self, spec: GlassSpec, mesh: trimesh.Trimesh | None = None) -> Path:
+        """The cached URDF (and visual OBJ) of ``spec``, written on first use from ``mesh``
+        (``glass_mesh(spec)``, built here when not given)."""
         key = f"{spec.object_id}-{spec.seed}"
         if key in self._urdfs:
             self._urdfs.move_to_end(key)
             return self._urdfs[key]
         folder = Path(self._folder.name)
-        mesh, mesh_path = glass_mesh(spec), folder / f"{key}.obj"
+        mesh = glass_mesh(spec) if mesh is None else mesh
+        mesh_path = folder / f"{key}.obj"
         if self.visuals:
             mesh.export(mesh_path)
         path = folder / f"{key}.urdf"
@@ -565,13 +571,14 @@ class GraspSimulator:
             old.with_suffix(".obj").unlink(missing_ok=True)
         return path
 
-    def load_object(self, spec: GlassSpec) -> None:
-        """Replace the glass in the world by a freshly loaded ``spec``, out of the way until ``pose_object``."""
+    def load_object(self, spec: GlassSpec, mesh: trimesh.Trimesh | None = None) -> None:
+        """Replace the glass in the world by a freshly loaded ``spec`` (``mesh``: its ``glass_mesh``, if
+        the caller has it), out of the way until ``pose_object``."""
         c = self.client
         if self.object_body >= 0:
             pybullet.removeBody(self.object_body, physicsClientId=c)
         self.object_body = pybullet.loadURDF(
-            str(self.glass_urdf_path(spec)),
+            str(self.glass_urdf_path(spec, mesh)),
             basePosition=[0.0, 0.0, 10.0],
             flags=pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER,
             physicsClientId=c,
@@ -751,17 +758,19 @@ def synthesize_grasp(
     stats: AttemptStats | None = None,
     stepping: bool = False,
     redraw: int = 0,
+    mesh: trimesh.Trimesh | None = None,
 ) -> Grasp:
     """The first accepted attempt of grasp ``grasp_index`` on ``spec``; a function of (seed, index, spec).
 
     ``stepping`` closes the fingers with physics steps (``close_by_stepping``), the slow reference;
-    ``redraw`` numbers the glass tried for this grasp (its attempts use their own seeds).
+    ``redraw`` numbers the glass tried for this grasp (its attempts use their own seeds); ``mesh`` is
+    the glass's ``glass_mesh(spec)`` when the caller built it already (the corpus samples it too).
     Raises ``ConfigError`` when ``max_attempts`` attempts are all rejected.
     """
     config, hand = sim.config, sim.hand
     stats = stats if stats is not None else AttemptStats()
     distance = ProfileDistance.from_spec(spec)
-    sim.load_object(spec)
+    sim.load_object(spec, mesh)
     for attempt in range(config.max_attempts):
         rng = attempt_rng(seed, grasp_index, attempt, redraw)
         stats.attempts += 1
