@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import jsonschema_rs
 import numpy as np
 import numpy.typing as npt
 import zstandard
@@ -85,12 +86,22 @@ class McapSummary:
     metadata: tuple[str, ...]  # names of the Metadata records, in file order
 
 
+def _passes(validator: jsonschema_rs.Draft202012Validator, message: Mapping[str, Any]) -> bool:
+    """Whether jsonschema-rs passes ``message``; False for what it cannot read or judges stricter than
+    jsonschema (numpy scalars, NaN), which then decides."""
+    try:
+        return validator.is_valid(message)
+    except ValueError:
+        return False
+
+
 @dataclass(frozen=True)
 class _Channel:
     channel_id: int
     schema_name: str
     schema_data: bytes
-    validator: jsonschema.Draft202012Validator | None  # JSON channels only
+    validator: jsonschema.Draft202012Validator | None  # JSON channels only: the one that words errors
+    fast_validator: jsonschema_rs.Draft202012Validator | None  # ... and the one that passes messages
 
 
 class SessionMcapWriter:
@@ -351,9 +362,13 @@ class SessionMcapWriter:
                 topic, schema_name, SchemaEncoding.JSONSchema, schema_data, MessageEncoding.JSON, validator
             )
         self._check_schema(topic, channel, schema_name, schema_data)
-        errors = sorted(
-            channel.validator.iter_errors(message), key=lambda e: [str(p) for p in e.absolute_path]
-        )
+        # jsonschema-rs passes a valid message in microseconds where jsonschema takes a millisecond
+        # (a fifth of a converting parent's time went there); jsonschema, the reference, words the errors.
+        errors = []
+        if not _passes(channel.fast_validator, message):
+            errors = sorted(
+                channel.validator.iter_errors(message), key=lambda e: [str(p) for p in e.absolute_path]
+            )
         if errors:
             where = ".".join(str(p) for p in errors[0].absolute_path) or "(top level)"
             raise FormatError(
@@ -385,7 +400,8 @@ class SessionMcapWriter:
         if key not in self._schemas:
             self._schemas[key] = self._writer.register_schema(schema_name, schema_encoding, schema_data)
         channel_id = self._writer.register_channel(topic, message_encoding, self._schemas[key])
-        channel = _Channel(channel_id, schema_name, schema_data, validator)
+        fast = None if validator is None else jsonschema_rs.Draft202012Validator(validator.schema)
+        channel = _Channel(channel_id, schema_name, schema_data, validator, fast)
         self._channels[topic] = channel
         return channel
 

@@ -19,6 +19,7 @@ import dataclasses
 import json
 import logging
 import multiprocessing
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -134,8 +135,7 @@ def convert_sessions(
     existing = DatasetReader.open(zarr_path).source_sessions() if zarr_path.exists() else {}
     known_checksums = set(existing.values())
     results: list[SessionResult] = []
-    context = multiprocessing.get_context("forkserver")
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) if workers > 1 else None
+    pool = _start_pool(workers) if workers > 1 else None
     try:
         for directory in sorted(Path(d) for d in session_dirs):
             session_started = time.perf_counter()
@@ -175,6 +175,30 @@ def convert_sessions(
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     return ConvertSummary(str(zarr_path), results, time.perf_counter() - started)
+
+
+def _start_pool(workers: int) -> cf.ProcessPoolExecutor:
+    """Worker processes, started now so that they get ready while the parent opens the first bags.
+
+    The fork server imports this module once (open3d and scipy among it) and forks each worker from
+    it ready to run, about 3 s after the call; workers of a plain fork server would each import it on
+    their first block, competing with the parent for the cores.
+    """
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([__name__])
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    # One process is started per submission, up to max_workers. Starting them blocks until the fork
+    # server has imported, so a thread does it while this one goes on; the first real block waits.
+    threading.Thread(target=_warm_up, args=(pool, workers), daemon=True).start()
+    return pool
+
+
+def _warm_up(pool: cf.ProcessPoolExecutor, workers: int) -> None:
+    try:
+        for _ in range(workers):
+            pool.submit(int)
+    except RuntimeError:  # the conversion ended (and shut the pool down) before the workers started
+        pass
 
 
 def _convert_one(
@@ -256,10 +280,10 @@ def _convert_open(
         blocks = _blocks(len(frames), config.icp_every)
         image_blocks = _image_blocks(bags, aligned, frames, blocks)
         done = 0
-        for (start, stop), images, block_clouds in _cloud_blocks(
+        for (start, stop), images, clouds_of_block in _cloud_blocks(
             rig, robot, config, image_blocks, blocks, link_poses, taxel_positions, aligned, frames, pool
         ):
-            for offset, cloud in enumerate(block_clouds):
+            for offset, cloud in enumerate(clouds_of_block):
                 i = start + offset
                 clouds.append(cloud)
                 if export is not None:
