@@ -441,7 +441,12 @@ class TransDexPolicy(nn.Module):
             action = self.normalizer.unnormalize(keys.ACTION, self.action_head.sample(cond, generator))
             arm, hand = action.split([self.config.arm_dim, self.config.hand_dim], dim=-1)
             return ActionOutput(arm_action=arm, hand_action=hand, action=action)
-        arm = self.normalizer.unnormalize(keys.ARM_ACTION, self.arm_head(arm_cond))
+        arm = self.arm_head(arm_cond)
+        if self.config.scheduler.clip_sample:
+            # Held to the demonstrations' range as the diffusion heads' x_0 is: the MLP extrapolates once the
+            # observation leaves the training states (targets metres off the table, docs/results.md, stop 31).
+            arm = arm.clamp(-self.config.scheduler.clip_sample_range, self.config.scheduler.clip_sample_range)
+        arm = self.normalizer.unnormalize(keys.ARM_ACTION, arm)
         hand = self.normalizer.unnormalize(keys.HAND_ACTION, self.hand_head.sample(hand_cond, generator))
         return ActionOutput(arm_action=arm, hand_action=hand, action=torch.cat([arm, hand], dim=-1))
 

@@ -131,3 +131,18 @@ def test_the_no_tactile_ablation_reads_the_vision_only_crop():
     )
     moved = dict(batch, **{keys.HAND_OBJECT_CLOUD_VISION: other})  # another shape (the encoder is scale-free)
     assert not torch.allclose(policy.encode_frames({k: moved[k] for k in reads}).tokens, base)
+
+
+REGRESSION_ARM = [n for n in NAMES if getattr(policy_config(n, "tiny"), "differentiated", False)]
+
+
+@pytest.mark.parametrize("name", REGRESSION_ARM)
+def test_the_arm_head_stays_in_the_demonstrations_range(name):
+    """The MLP arm head is held to the normalised range, as the diffusion heads' x_0 is: pushed far out
+    (as it extrapolates off the training states), its targets stop at the edge of the recorded ones."""
+    policy, batch = tiny_policy(name)
+    with torch.no_grad():
+        policy.arm_head.net[-1].bias.fill_(50.0)  # 50 half-ranges above the top of every channel
+    arm = policy.predict_action(batch, torch.Generator().manual_seed(5)).arm_action
+    top = batch["arm_action"].amax(dim=(0, 1))
+    torch.testing.assert_close(arm, top.expand_as(arm))
