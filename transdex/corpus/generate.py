@@ -282,9 +282,9 @@ class ChunkGenerator:
                 shape = (first_shape + redraw * config.shape_modulo) % config.shapes_per_category
                 spec = sample_glass(config.categories[category], shape, self.seed)
                 try:
-                    mesh = self._mesh(spec)[0]
+                    glass_trimesh = self._mesh(spec)[0]
                     grasp = synthesize_grasp(
-                        self.sim, self.spheres, spec, self.seed, g, stats, redraw=redraw, mesh=mesh
+                        self.sim, self.spheres, spec, self.seed, g, stats, redraw=redraw, mesh=glass_trimesh
                     )
                     break
                 except ConfigError:
