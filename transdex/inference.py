@@ -82,8 +82,8 @@ def load_policy(
 def for_inference(
     model: PolicyModel, device: str | torch.device = "cpu", precision: str = "fp32", compile: bool = False
 ) -> PolicyModel:
-    """An eval-mode ``model`` on ``device`` at ``precision``: itself for fp32, a quantised copy for "int8"
-    (``transdex.models.quantize``; CPU only); ``compile``: ``compile_model`` (fp32 only)."""
+    """``model`` (in eval mode, already on ``device``) at ``precision``: itself for fp32, a quantised copy for
+    "int8" (``transdex.models.quantize``; CPU only); ``compile``: ``compile_model`` (fp32 only)."""
     _check_inference(device, precision, compile)
     return _converted(model, precision, compile)
 

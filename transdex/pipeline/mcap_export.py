@@ -55,7 +55,7 @@ class McapExport:
         dataset values (state, actions, joints, glove, mocap)."""
         w, t = self.writer, self.start_ns + int(round(t_s * 1e9))
         cameras = sorted(clouds.camera_poses)
-        poses = np.concatenate([link_poses, [clouds.camera_poses[name] for name in cameras]])
+        poses = np.array([*link_poses, *(clouds.camera_poses[name] for name in cameras)])
         names = [*self.link_names, *(f"camera_{name}" for name in cameras)]
         # One batched conversion: per matrix it cost 0.5 ms, 1.5 s of a 12 s session's conversion.
         quats = quat_from_matrix(poses)
