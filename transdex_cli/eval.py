@@ -114,6 +114,14 @@ def policy(
     time_limit: Annotated[
         float, typer.Option(min=1.0, help="--sim: episode length over the expert's own duration.")
     ] = 1.5,
+    temporal_ensemble: Annotated[
+        float | None,
+        typer.Option(
+            help="--sim: a chunk every frame, overlapping chunks averaged with weights exp(-K i), i = 0 the "
+            "oldest (ACT's temporal ensemble; 0.01 is ACT's K).",
+            metavar="K",
+        ),
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint)."),
@@ -152,8 +160,12 @@ def policy(
 
         transdex eval policy --checkpoint runs/pour/policy.pt --sim pour --server 127.0.0.1:50051
 
+        transdex eval policy --checkpoint runs/shake/policy.pt --sim shake --temporal-ensemble 0.01
+
         transdex eval policy --checkpoint runs/pour/policy.pt --dataset out/samples.zarr --precision int8
     """
+    if temporal_ensemble is not None and action_steps not in (None, 1):
+        raise usage_error("--temporal-ensemble", "asks for a chunk every frame: leave --action-steps out")
     if server is not None and precision.value != "fp32":
         raise usage_error("--precision", "set it on the server (transdex serve --precision)")
     if sim is not None:
@@ -167,6 +179,7 @@ def policy(
             rrd_episodes,
             action_steps,
             time_limit,
+            temporal_ensemble,
             out,
             device,
             json_output,
@@ -216,6 +229,7 @@ def _closed_loop(
     rrd_episodes: int,
     action_steps: int | None,
     time_limit: float,
+    temporal_ensemble: float | None,
     out: Path | None,
     device: str,
     json_output: bool,
@@ -228,7 +242,8 @@ def _closed_loop(
     def remote_policy() -> Any:  # the server must serve this very checkpoint (its sha256 is checked)
         from transdex.client import RemotePolicy
 
-        return RemotePolicy(server, seed, action_steps, token=token, expect_checkpoint=checkpoint)
+        steps = 1 if temporal_ensemble is not None else action_steps  # the ensemble asks every frame
+        return RemotePolicy(server, seed, steps, token=token, expect_checkpoint=checkpoint)
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
         config = ClosedLoopConfig(
@@ -240,6 +255,7 @@ def _closed_loop(
             action_steps=action_steps,
             time_limit=time_limit,
             precision=precision,
+            temporal_ensemble=temporal_ensemble,
         )
         with contextlib.ExitStack() as stack:
             remote = None if server is None else stack.enter_context(remote_policy())

@@ -224,6 +224,20 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
         (tmp_path / "a" / "report.md").read_text().startswith("# Closed-loop evaluation: dp3 on shake (seen)")
     )
 
+    # ACT's temporal ensemble: a chunk every frame, the report beside the plain one and saying so.
+    ensemble = ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--sim", "shake", "--episodes", "1"]
+    ensemble += ["--seed", "7", "--time-limit", "1.0", "--rrd-episodes", "0", "--temporal-ensemble", "0.01"]
+    result = runner.invoke(app, [*ensemble, "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["json_path"] == str(run / "closed_loop" / "shake-seen-ensemble" / "report.json")
+    assert report["extra"]["temporal_ensemble"] == 0.01 and report["extra"]["action_steps"] == 1
+    assert report["episodes"][0]["chunks"] > episode["chunks"]
+    result = runner.invoke(app, [*ensemble, "--action-steps", "4"])
+    assert (
+        result.exit_code == 2 and "--temporal-ensemble" in result.output and "Traceback" not in result.output
+    )
+
     result = runner.invoke(app, ["eval", "policy", "--checkpoint", str(run / "policy.pt"), "--sim", "stir"])
     assert (
         result.exit_code == 2

@@ -69,6 +69,7 @@ from transdex.sim.recorder import seed_streams
 from transdex.sim.rollout import run
 from transdex.sim.scene import RigScene
 from transdex.sim.sensors import RigSensors, SensorConfig
+from transdex.temporal_ensemble import TemporalEnsemble
 from transdex.training.policy_dataset import observation_keys
 
 logger = logging.getLogger(__name__)
@@ -99,6 +100,8 @@ class ClosedLoopConfig:
     action_steps: int | None = None  # actions executed per chunk; None: all pred_T
     time_limit: float = TIME_LIMIT
     precision: str = "fp32"  # "int8": the in-process policy quantised (transdex.models.quantize)
+    # ACT's temporal ensemble (transdex.temporal_ensemble) with this coefficient: a chunk every frame, averaged
+    temporal_ensemble: float | None = None
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -110,6 +113,11 @@ class ClosedLoopConfig:
         if self.precision not in names.PRECISIONS:
             raise ConfigError(
                 "precision", f"{self.precision!r}, expected one of {', '.join(names.PRECISIONS)}"
+            )
+        if self.temporal_ensemble is not None and self.action_steps not in (None, 1):
+            raise ConfigError(
+                "action_steps",
+                f"{self.action_steps} with a temporal ensemble, which needs a chunk every frame",
             )
         if self.time_limit < 1.0:
             raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
@@ -292,9 +300,10 @@ class PolicyController:
         return Command(base_from_ee, action[6:].astype(np.float64))
 
 
-def _suffix(precision: str) -> str:
-    """Report folders of a non-default precision sit beside the fp32 ones, not over them."""
-    return "" if precision == "fp32" else f"-{precision}"
+def _suffix(config: ClosedLoopConfig) -> str:
+    """Report folders of a non-default precision or of an ensemble sit beside the plain ones, not over them."""
+    precision = "" if config.precision == "fp32" else f"-{config.precision}"
+    return precision + ("" if config.temporal_ensemble is None else "-ensemble")
 
 
 def evaluate_closed_loop(
@@ -318,13 +327,17 @@ def evaluate_closed_loop(
     reader = DatasetReader.open(dataset if dataset is not None else trained_on(checkpoint))
     rig, convert = reader.rig(), dataset_conversion(reader)
     robot = RobotModel.from_rig(rig)
+    ensemble = config.temporal_ensemble
     if policy is None:
-        policy = Policy(model, device, seed=config.seed, action_steps=config.action_steps)
+        action_steps = 1 if ensemble is not None else config.action_steps
+        policy = Policy(model, device, seed=config.seed, action_steps=action_steps)
+    if ensemble is not None:
+        policy = TemporalEnsemble(policy, ensemble)
     keys_read = observation_keys(model.config)
     out_dir = (
         Path(out_dir)
         if out_dir is not None
-        else checkpoint.parent / "closed_loop" / f"{config.task}-{config.setting}{_suffix(config.precision)}"
+        else checkpoint.parent / "closed_loop" / f"{config.task}-{config.setting}{_suffix(config)}"
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     sensor_config = STRONG_DEPTH if config.setting == "strong_depth" else SensorConfig()
@@ -372,6 +385,7 @@ def evaluate_closed_loop(
             "time_limit": config.time_limit,
             "device": device,
             "precision": config.precision,
+            "temporal_ensemble": ensemble,
         },
     )
     report_path, json_path = out_dir / "report.md", out_dir / "report.json"

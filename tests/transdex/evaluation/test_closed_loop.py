@@ -22,12 +22,14 @@ from transdex.evaluation.replay import DemonstrationReplay, replay_demonstration
 from transdex.geometry.transforms import pose6_from_matrix
 from transdex.pipeline.config import ConvertConfig
 from transdex.pipeline.convert import convert_sessions
+from transdex.policy_api import SteppedPolicy
 from transdex.robot.assembly import RobotModel
 from transdex.sim.experts.registry import make_expert
 from transdex.sim.privileged import episode_object_poses, episode_object_shapes
 from transdex.sim.recorder import RecordConfig, record_session
 from transdex.sim.scene import RigScene, SceneConfig
 from transdex.sim.sensors import RigSensors, SensorConfig
+from transdex.temporal_ensemble import TemporalEnsemble
 
 
 def test_wilson_interval_matches_the_textbook_values():
@@ -185,9 +187,11 @@ def test_a_policy_that_holds_still_never_grasps(demos, task: str):
     assert (result.success, result.reason) == (False, "never_grasped"), result
 
 
-def test_chunks_join_without_a_pause(small_rig):
+@pytest.mark.parametrize("ensembled", [False, True])
+def test_chunks_join_without_a_pause(small_rig, ensembled: bool):
     """A demonstration moving the hand at constant speed is executed at constant speed at every control
-    tick, across chunk boundaries too (the old executor held still for the last frame of every chunk)."""
+    tick, across chunk boundaries too (the old executor held still for the last frame of every chunk), and
+    as a temporal ensemble of a chunk per frame."""
     rig = read_rig(small_rig)
     convert = ConvertConfig()
     period, speed = 1.0 / convert.fps, np.array([0.02, -0.01, 0.03])  # m/s
@@ -204,9 +208,13 @@ def test_chunks_join_without_a_pause(small_rig):
         actions = np.repeat(start[None], 40, axis=0)
         actions[:, :3] += (frames_t[:, None] + period) * speed  # action k: the target at t_k + 1/fps
         replay = DemonstrationReplay(frames_t, actions.astype(np.float32), period)
+        stepped: SteppedPolicy = replay
+        if ensembled:
+            replay.action_steps = 1
+            stepped = TemporalEnsemble(replay, 0.01)
         sensors = RigSensors(scene, (), SensorConfig(), np.random.default_rng(1), np.random.default_rng(2))
         controller = PolicyController(
-            replay, judge, sensors, RobotModel.from_rig(rig), convert, (keys.STATE,)
+            stepped, judge, sensors, RobotModel.from_rig(rig), convert, (keys.STATE,)
         )
         ticks = np.arange(300) / rig.robot_rate_hz  # 3 s: chunk ends at 0.8, 1.6 and 2.4 s
         positions = np.array([controller.command(t, scene).base_from_ee[:3, 3] for t in ticks])

@@ -1,0 +1,69 @@
+"""A temporal ensemble of overlapping action chunks (ACT, Zhao et al. 2023), around any stepped policy.
+
+The policy is asked for a chunk at every frame; the action executed for a frame is the weighted mean of what
+every chunk still covering it predicted for it, ``w_i = exp(-coefficient * i)`` with ``i = 0`` the oldest
+chunk (ACT's and LeRobot's convention: a positive coefficient trusts the older chunks more, 0 weighs them
+equally, a negative one favours the newest). Consecutive chunks of a regression head that jumps from frame to
+frame are so averaged into one trajectory; the price is a chunk per frame, and stroke-like motions whose phase
+differs between samples are damped. Torch-free: a robot-side loop wraps a ``RemotePolicy`` (observation
+mode) the same way.
+
+Example::
+
+    policy = TemporalEnsemble(Policy(model, action_steps=1), coefficient=0.01)
+    chunk = policy.step(frame)   # every frame; chunk.action[0] is the ensembled action for this frame
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import replace
+
+import numpy as np
+
+from transdex.policy_api import ActionChunk, SteppedPolicy
+
+
+class TemporalEnsemble:
+    """``policy`` (``action_steps`` 1) stepped every frame, its overlapping chunks averaged per frame."""
+
+    action_steps = 1
+
+    def __init__(self, policy: SteppedPolicy, coefficient: float):
+        if policy.action_steps != 1:
+            raise ValueError(
+                f"a temporal ensemble needs a chunk every frame, action_steps {policy.action_steps}"
+            )
+        self.policy, self.coefficient = policy, coefficient
+        self.chunks: deque[ActionChunk] = deque()
+
+    @property
+    def seed(self) -> int:
+        return self.policy.seed
+
+    @seed.setter
+    def seed(self, value: int) -> None:
+        self.policy.seed = value
+
+    def reset(self) -> None:
+        self.policy.reset()
+        self.chunks.clear()
+
+    def step(self, frame: Mapping[str, np.ndarray]) -> ActionChunk:
+        newest = self.policy.step(frame)
+        assert newest is not None  # action_steps 1: a chunk every frame
+        now, horizon = newest.frame_index, len(newest.action)
+        while self.chunks and self.chunks[0].frame_index + horizon <= now:
+            self.chunks.popleft()  # it covers no frame from now on
+        self.chunks.append(newest)
+        action = np.empty_like(newest.action)
+        for j in range(horizon):  # frame now + j: every chunk made at frame f covers f .. f + horizon - 1
+            covering = [c for c in self.chunks if now + j - c.frame_index < horizon]
+            weights = np.exp(-self.coefficient * np.arange(len(covering)))  # oldest first
+            rows = np.stack([c.action[now + j - c.frame_index] for c in covering])
+            action[j] = weights @ rows / weights.sum()
+        arm = newest.arm_action.shape[
+            -1
+        ]  # replace keeps what a chunk carries besides (a served chunk's times)
+        return replace(newest, arm_action=action[:, :arm], hand_action=action[:, arm:], action=action)
