@@ -37,7 +37,7 @@ from formats.errors import ConfigError, FormatError, TransDexError
 from formats.mcap_session import SessionMcapWriter
 from formats.realsense_bag import RealSenseBag
 from formats.rig import Rig, load_default_rig, read_rig
-from formats.session import Session, is_session_dir, read_session, session_checksum
+from formats.session import Session, StreamEntry, is_session_dir, read_session, session_checksum
 from transdex import keys
 from transdex.pipeline.authors_import import episode_arrays
 from transdex.pipeline.config import ConvertConfig
@@ -58,6 +58,7 @@ logger = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]  # (session name, frames done, frames total)
 SESSION, AUTHORS_LAYOUT = "session", "authors-layout"
 SOURCES = ("auto", SESSION, AUTHORS_LAYOUT)  # "auto": session.json -> session, meta.npz -> authors' episode
+MCAP_FRAMES_PENDING = 20  # frames handed to the MCAP thread and not yet written (two cameras' images each)
 
 
 @dataclass(frozen=True)
@@ -215,11 +216,12 @@ def _convert_one(
     rig = read_rig(session.rig_path)
     robot = RobotModel.from_rig(rig)
     with contextlib.ExitStack() as stack:
-        bags = {
-            c.name: stack.enter_context(open_camera_bag(session.streams[f"camera/{c.name}"]))
+        entries = {
+            c.name: session.streams[f"camera/{c.name}"]
             for c in rig.cameras
             if f"camera/{c.name}" in session.streams
         }
+        bags = _open_bags(stack, entries)
         return _convert_open(
             session,
             checksum,
@@ -234,6 +236,18 @@ def _convert_one(
             progress,
             started,
         )
+
+
+def _open_bags(stack: contextlib.ExitStack, entries: dict[str, StreamEntry]) -> dict[str, RealSenseBag]:
+    """Each camera's bag opened on a thread of its own: opening checks every image header, which
+    decompresses the whole bag (lz4 releases the GIL), so two cameras take about the time of one. The bags
+    that opened are closed with ``stack``; a failure is raised for the first failing camera in rig order."""
+    with cf.ThreadPoolExecutor(max(1, len(entries))) as threads:
+        opening = {name: threads.submit(open_camera_bag, entry) for name, entry in entries.items()}
+    for future in opening.values():
+        if future.exception() is None:
+            stack.enter_context(future.result())
+    return {name: future.result() for name, future in opening.items()}
 
 
 def _convert_open(
@@ -271,12 +285,15 @@ def _convert_open(
         "manifest": {"json": json.dumps(session.document, sort_keys=True)},
         "conversion": {"config": json.dumps(config.to_dict(), sort_keys=True), "checksum": checksum},
     }
-    with _maybe_mcap(mcap_path, metadata) as mcap:
+    # The MCAP is written on a thread of its own, in frame order, at most MCAP_FRAMES_PENDING frames behind:
+    # its chunk compression, checksums and file writes release the GIL and overlap the bag reading here.
+    with _maybe_mcap(mcap_path, metadata) as mcap, cf.ThreadPoolExecutor(1) as mcap_thread:
         export = (
             None
             if mcap is None
             else McapExport(mcap, rig, robot.link_names, start_time_ns(session.start_time))
         )
+        writes: deque[cf.Future] = deque()
         blocks = _blocks(len(frames), config.icp_every)
         image_blocks = _image_blocks(bags, aligned, frames, blocks)
         done = 0
@@ -288,17 +305,24 @@ def _convert_open(
                 clouds.append(cloud)
                 if export is not None:
                     frame = int(frames[i])
-                    export.write_frame(
-                        float(aligned.t_s[frame]),
-                        link_poses[i],
-                        images[offset],
-                        cloud,
-                        rows[keys.FORCE_IMAGE][frame],
-                        {k: v[frame] for k, v in rows.items()},
+                    writes.append(
+                        mcap_thread.submit(
+                            export.write_frame,
+                            float(aligned.t_s[frame]),
+                            link_poses[i],
+                            images[offset],
+                            cloud,
+                            rows[keys.FORCE_IMAGE][frame],
+                            {k: v[frame] for k, v in rows.items()},
+                        )
                     )
+                    if len(writes) > MCAP_FRAMES_PENDING:
+                        writes.popleft().result()  # bounds memory; raises a failed write
             done = stop
             if progress is not None:
                 progress(session.root.name, done, len(frames))
+        while writes:
+            writes.popleft().result()
 
     episodes = _episodes(rows, clouds, taxel_positions, frames, segments)
     _commit(

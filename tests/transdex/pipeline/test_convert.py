@@ -138,3 +138,19 @@ def test_gap_splits_the_episode_and_is_reported(tmp_path: Path, hold_session: Pa
     assert any(g["stream"] == "tactile" for g in result.gaps)
     reader = DatasetReader.open(tmp_path / "data.zarr")
     assert json.loads(json.dumps(reader.episodes[1].extra))["segment"] == 1
+
+
+def test_a_damaged_second_camera_is_named(tmp_path: Path, hold_session: Path):
+    """The cameras' bags are opened on threads of their own; a damaged one still fails its session with its
+    own file named, whichever camera it is."""
+    damaged = tmp_path / "damaged"
+    shutil.copytree(hold_session, damaged)
+    bags = sorted((damaged / "cameras").glob("*.bag"))
+    assert len(bags) == 2
+    data = bytearray(bags[1].read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 4096] = bytes(4096)  # inside a compressed chunk: found by the scan
+    bags[1].write_bytes(bytes(data))
+    summary = convert_sessions([damaged], tmp_path / "data.zarr", None, ConvertConfig(), workers=2)
+    (result,) = summary.sessions
+    assert result.status == "failed" and result.error.startswith(f"{bags[1].name}: "), result.error
+    assert not (tmp_path / "data.zarr").exists()
