@@ -136,7 +136,7 @@ def convert_sessions(
     existing = DatasetReader.open(zarr_path).source_sessions() if zarr_path.exists() else {}
     known_checksums = set(existing.values())
     results: list[SessionResult] = []
-    pool = _start_pool(workers) if workers > 1 else None
+    pool = _Workers(workers) if workers > 1 else None
     try:
         for directory in sorted(Path(d) for d in session_dirs):
             session_started = time.perf_counter()
@@ -174,32 +174,46 @@ def convert_sessions(
                 )
     finally:
         if pool is not None:
-            pool.shutdown(cancel_futures=True)
+            pool.shutdown()
     return ConvertSummary(str(zarr_path), results, time.perf_counter() - started)
 
 
-def _start_pool(workers: int) -> cf.ProcessPoolExecutor:
-    """Worker processes, started now so that they get ready while the parent opens the first bags.
+class _Workers:
+    """Worker processes for the blocks' clouds, started when the conversion starts.
 
-    The fork server imports this module once (open3d and scipy among it) and forks each worker from
-    it ready to run, about 3 s after the call; workers of a plain fork server would each import it on
-    their first block, competing with the parent for the cores.
+    They come from a fork server that imports this module once (open3d and scipy among it) and forks each
+    worker from it ready to run, about 3 s after the start; workers of a plain fork server would each import it
+    on their first block, competing with the parent for the cores. Starting them blocks until the fork server
+    has imported, so a thread does it, and until every worker is up ``submit`` computes a block in the parent
+    instead of queueing it behind their start-up (blocks are independent, so the output is the same).
     """
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([__name__])
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context)
-    # One process is started per submission, up to max_workers. Starting them blocks until the fork
-    # server has imported, so a thread does it while this one goes on; the first real block waits.
-    threading.Thread(target=_warm_up, args=(pool, workers), daemon=True).start()
-    return pool
 
+    def __init__(self, count: int):
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload([__name__])
+        self.count = count
+        self.pool = cf.ProcessPoolExecutor(max_workers=count, mp_context=context)
+        self.ready = threading.Event()
+        threading.Thread(target=self._start, daemon=True).start()
 
-def _warm_up(pool: cf.ProcessPoolExecutor, workers: int) -> None:
-    try:
-        for _ in range(workers):
-            pool.submit(int)
-    except RuntimeError:  # the conversion ended (and shut the pool down) before the workers started
-        pass
+    def _start(self) -> None:
+        try:  # one process is started per submission, up to max_workers
+            started = [self.pool.submit(int) for _ in range(self.count)]
+        except RuntimeError:  # the conversion ended (and shut the pool down) before the workers started
+            return
+        cf.wait(started)
+        if not any(f.cancelled() or f.exception() is not None for f in started):
+            self.ready.set()
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> cf.Future:
+        if self.ready.is_set():
+            return self.pool.submit(fn, *args)
+        computed: cf.Future = cf.Future()
+        computed.set_result(fn(*args))
+        return computed
+
+    def shutdown(self) -> None:
+        self.pool.shutdown(cancel_futures=True)
 
 
 def _convert_one(
@@ -209,7 +223,7 @@ def _convert_one(
     mcap_dir: Path | None,
     config: ConvertConfig,
     zarr_format: int,
-    pool: cf.Executor | None,
+    pool: _Workers | None,
     progress: Progress | None,
 ) -> SessionResult:
     started = time.perf_counter()
@@ -260,7 +274,7 @@ def _convert_open(
     mcap_dir: Path | None,
     config: ConvertConfig,
     zarr_format: int,
-    pool: cf.Executor | None,
+    pool: _Workers | None,
     progress: Progress | None,
     started: float,
 ) -> SessionResult:
@@ -480,7 +494,7 @@ def _cloud_blocks(
     taxel_positions: np.ndarray,
     aligned: AlignedSession,
     frames: npt.NDArray[np.int64],
-    pool: cf.Executor | None,
+    pool: _Workers | None,
 ) -> Iterator[tuple[tuple[int, int], list[list[CameraFrame]], list[CloudFrame]]]:
     """Clouds of each block, in order; with a pool, a bounded number of blocks is in flight."""
 
@@ -501,7 +515,7 @@ def _cloud_blocks(
             yield block, images, block_clouds(*job(block, images))
         return
     in_flight: deque[tuple[tuple[int, int], list[list[CameraFrame]], cf.Future]] = deque()
-    limit = 2 * getattr(pool, "_max_workers", 2)
+    limit = 2 * pool.count
     for block, images in zip(blocks, image_blocks):
         in_flight.append((block, images, pool.submit(block_clouds, *job(block, images))))
         if len(in_flight) >= limit:
