@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -20,7 +21,7 @@ from formats.mcap_session import summarize_mcap
 from formats.tactile_log import TactileLogWriter, read_tactile_log
 from transdex import keys
 from transdex.pipeline.config import ConvertConfig
-from transdex.pipeline.convert import convert_sessions
+from transdex.pipeline.convert import _Workers, convert_sessions
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -154,3 +155,14 @@ def test_a_damaged_second_camera_is_named(tmp_path: Path, hold_session: Path):
     (result,) = summary.sessions
     assert result.status == "failed" and result.error.startswith(f"{bags[1].name}: "), result.error
     assert not (tmp_path / "data.zarr").exists()
+
+
+def test_blocks_are_the_parents_until_the_workers_are_up():
+    workers = _Workers(2)
+    try:
+        first = workers.submit(os.getpid).result()  # the fork server takes seconds to import the converter
+        assert workers.ready.wait(300)
+        later = {workers.submit(os.getpid).result() for _ in range(4)}
+    finally:
+        workers.shutdown()
+    assert first == os.getpid() and os.getpid() not in later and len(later) <= 2
