@@ -5,7 +5,9 @@ every chunk still covering it predicted for it, ``w_i = exp(-coefficient * i)`` 
 chunk (ACT's and LeRobot's convention: a positive coefficient trusts the older chunks more, 0 weighs them
 equally, a negative one favours the newest). Consecutive chunks of a regression head that jumps from frame to
 frame are so averaged into one trajectory; the price is a chunk per frame, and stroke-like motions whose phase
-differs between samples are damped. Torch-free: a robot-side loop wraps a ``RemotePolicy`` (observation
+differs between samples are damped. With ``arm_only`` the hand is not averaged: its targets come from one chunk
+at a time, the chunk of every ``pred_T``-th frame, as they would without the ensemble (a diffusion hand head's
+samples may differ in a stroke's phase, which averaging would cancel). Torch-free: a robot-side loop wraps a ``RemotePolicy`` (observation
 mode) the same way.
 
 Example::
@@ -30,13 +32,14 @@ class TemporalEnsemble:
 
     action_steps = 1
 
-    def __init__(self, policy: SteppedPolicy, coefficient: float):
+    def __init__(self, policy: SteppedPolicy, coefficient: float, arm_only: bool = False):
         if policy.action_steps != 1:
             raise ValueError(
                 f"a temporal ensemble needs a chunk every frame, action_steps {policy.action_steps}"
             )
-        self.policy, self.coefficient = policy, coefficient
+        self.policy, self.coefficient, self.arm_only = policy, coefficient, arm_only
         self.chunks: deque[ActionChunk] = deque()
+        self.hand_chunk: ActionChunk | None = None  # arm_only: the chunk the hand targets come from
 
     @property
     def seed(self) -> int:
@@ -49,6 +52,7 @@ class TemporalEnsemble:
     def reset(self) -> None:
         self.policy.reset()
         self.chunks.clear()
+        self.hand_chunk = None
 
     def step(self, frame: Mapping[str, np.ndarray]) -> ActionChunk:
         newest = self.policy.step(frame)
@@ -63,7 +67,14 @@ class TemporalEnsemble:
             weights = np.exp(-self.coefficient * np.arange(len(covering)))  # oldest first
             rows = np.stack([c.action[now + j - c.frame_index] for c in covering])
             action[j] = weights @ rows / weights.sum()
-        arm = newest.arm_action.shape[
-            -1
-        ]  # replace keeps what a chunk carries besides (a served chunk's times)
+        arm = newest.arm_action.shape[-1]
+        if self.arm_only:
+            if now % horizon == 0:
+                self.hand_chunk = newest
+            assert self.hand_chunk is not None  # frame 0 is a multiple of the horizon
+            start = now - self.hand_chunk.frame_index  # rows past the hand chunk's end: the newest chunk's
+            action[:, arm:] = np.concatenate(
+                [self.hand_chunk.hand_action[start:], newest.hand_action[horizon - start :]]
+            )
+        # replace keeps what a chunk carries besides its actions (a served chunk's times)
         return replace(newest, arm_action=action[:, :arm], hand_action=action[:, arm:], action=action)

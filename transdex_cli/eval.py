@@ -122,6 +122,10 @@ def policy(
             metavar="K",
         ),
     ] = None,
+    ensemble_arm_only: Annotated[
+        bool,
+        typer.Option(help="--temporal-ensemble: average the arm only; the hand runs chunk by chunk."),
+    ] = False,
     out: Annotated[
         Path | None,
         typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint)."),
@@ -166,6 +170,8 @@ def policy(
     """
     if temporal_ensemble is not None and action_steps not in (None, 1):
         raise usage_error("--temporal-ensemble", "asks for a chunk every frame: leave --action-steps out")
+    if ensemble_arm_only and temporal_ensemble is None:
+        raise usage_error("--ensemble-arm-only", "only with --temporal-ensemble")
     if server is not None and precision.value != "fp32":
         raise usage_error("--precision", "set it on the server (transdex serve --precision)")
     if sim is not None:
@@ -180,6 +186,7 @@ def policy(
             action_steps,
             time_limit,
             temporal_ensemble,
+            ensemble_arm_only,
             out,
             device,
             json_output,
@@ -230,6 +237,7 @@ def _closed_loop(
     action_steps: int | None,
     time_limit: float,
     temporal_ensemble: float | None,
+    ensemble_arm_only: bool,
     out: Path | None,
     device: str,
     json_output: bool,
@@ -256,6 +264,7 @@ def _closed_loop(
             time_limit=time_limit,
             precision=precision,
             temporal_ensemble=temporal_ensemble,
+            ensemble_arm_only=ensemble_arm_only,
         )
         with contextlib.ExitStack() as stack:
             remote = None if server is None else stack.enter_context(remote_policy())

@@ -233,6 +233,13 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
     assert report["json_path"] == str(run / "closed_loop" / "shake-seen-ensemble" / "report.json")
     assert report["extra"]["temporal_ensemble"] == 0.01 and report["extra"]["action_steps"] == 1
     assert report["episodes"][0]["chunks"] > episode["chunks"]
+    result = runner.invoke(app, [*ensemble, "--ensemble-arm-only", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["json_path"].endswith("shake-seen-ensemble-arm/report.json")
+    assert report["extra"]["ensemble_arm_only"] is True
+    result = runner.invoke(app, [*ensemble[:-2], "--ensemble-arm-only"])
+    assert result.exit_code == 2 and "--ensemble-arm-only" in result.output
     result = runner.invoke(app, [*ensemble, "--action-steps", "4"])
     assert (
         result.exit_code == 2 and "--temporal-ensemble" in result.output and "Traceback" not in result.output

@@ -45,6 +45,19 @@ def test_each_frame_averages_the_chunks_covering_it_oldest_first(coefficient: fl
     assert ensemble.step({}).action.max() == 0  # a new episode forgets the last one's chunks
 
 
+def test_arm_only_runs_the_hand_chunk_by_chunk():
+    ensemble = TemporalEnsemble(FrameNumbers(), 0.0, arm_only=True)
+    for now in range(9):
+        chunk = ensemble.step({})
+        made = np.arange(max(0, now - HORIZON + 1), now + 1)
+        np.testing.assert_allclose(chunk.arm_action[0], made.mean(), rtol=1e-6)  # averaged
+        hand_from = now - now % HORIZON  # the chunk of the last frame that is a multiple of the horizon
+        for j in range(HORIZON):
+            expected = hand_from if now % HORIZON + j < HORIZON else now  # past its end: the newest chunk's
+            np.testing.assert_array_equal(chunk.hand_action[j], expected)
+        np.testing.assert_array_equal(chunk.action[:, 6:], chunk.hand_action)
+
+
 def test_agreeing_chunks_are_executed_unchanged():
     """A demonstration's replay predicts the same action for a frame from every chunk: the ensemble gives it
     back as it is, at every frame."""

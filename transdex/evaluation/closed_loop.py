@@ -102,6 +102,7 @@ class ClosedLoopConfig:
     precision: str = "fp32"  # "int8": the in-process policy quantised (transdex.models.quantize)
     # ACT's temporal ensemble (transdex.temporal_ensemble) with this coefficient: a chunk every frame, averaged
     temporal_ensemble: float | None = None
+    ensemble_arm_only: bool = False  # the ensemble averages the arm; the hand runs chunk by chunk
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -303,7 +304,9 @@ class PolicyController:
 def _suffix(config: ClosedLoopConfig) -> str:
     """Report folders of a non-default precision or of an ensemble sit beside the plain ones, not over them."""
     precision = "" if config.precision == "fp32" else f"-{config.precision}"
-    return precision + ("" if config.temporal_ensemble is None else "-ensemble")
+    if config.temporal_ensemble is None:
+        return precision
+    return precision + ("-ensemble-arm" if config.ensemble_arm_only else "-ensemble")
 
 
 def evaluate_closed_loop(
@@ -332,7 +335,7 @@ def evaluate_closed_loop(
         action_steps = 1 if ensemble is not None else config.action_steps
         policy = Policy(model, device, seed=config.seed, action_steps=action_steps)
     if ensemble is not None:
-        policy = TemporalEnsemble(policy, ensemble)
+        policy = TemporalEnsemble(policy, ensemble, config.ensemble_arm_only)
     keys_read = observation_keys(model.config)
     out_dir = (
         Path(out_dir)
@@ -386,6 +389,7 @@ def evaluate_closed_loop(
             "device": device,
             "precision": config.precision,
             "temporal_ensemble": ensemble,
+            "ensemble_arm_only": config.ensemble_arm_only,
         },
     )
     report_path, json_path = out_dir / "report.md", out_dir / "report.json"
