@@ -53,6 +53,11 @@ _STATS_BLOCK_BYTES = (
     32 * 2**20
 )  # frames read per step of the statistics pass: memory bound, not dataset-sized
 _ENDS_CHUNK = 4096  # episodes per chunk of meta/episode_ends
+# The statistics pass's state after its last whole block, per key: the next append resumes from it instead of
+# reading every frame again (which made appending N sessions one by one cost O(N^2)). Outside data/ and meta/,
+# which DP3's and diffusion_policy's ReplayBuffer read; derived data, rebuilt when missing or not matching.
+STATS_STATE = "stats_state"
+_STATE_FIELDS = ("count", "min", "max", "mean", "m2", "priority", "reservoir")
 
 
 @dataclass(frozen=True)
@@ -112,6 +117,7 @@ class DatasetWriter:
         shape_meta: dict[str, Feature],
         rig_document: dict[str, Any],
         episodes: list[dict[str, Any]],
+        resume: dict[str, tuple[int, RunningStats]] | None = None,
     ):
         # Use the named constructors; this only stores what they prepared.
         self.path = path
@@ -124,6 +130,7 @@ class DatasetWriter:
         self._rig = rig_document
         self._episodes = episodes
         self._frames: dict[str, list[np.ndarray]] = {key: [] for key in shape_meta}
+        self._resume = resume or {}  # per key: (frames, the statistics pass's state after them)
         self._closed = False
 
     @classmethod
@@ -197,7 +204,8 @@ class DatasetWriter:
                 _episode_document(i, info, int(n))
                 for i, (info, n) in enumerate(zip(reader.episodes, np.diff(reader.episode_ends, prepend=0)))
             ]
-            writer = cls(path, swap, staging, dict(reader.shape_meta), reader.rig_document, episodes)
+            resume = _read_stats_state(staging, reader.num_frames)
+            writer = cls(path, swap, staging, dict(reader.shape_meta), reader.rig_document, episodes, resume)
         except BaseException as error:
             swap.__exit__(type(error), error, error.__traceback__)
             raise
@@ -291,13 +299,15 @@ class DatasetWriter:
             "rig": self._rig,
             "shape_meta": {key: _feature_document(f) for key, f in self.shape_meta.items()},
             "episodes": self._episodes,
-            "stats": {
-                key: _array_stats(array, self.shape_meta[key])
-                for key, array in self._arrays.items()
-                if array.shape[0] > 0
-            },
         }
+        passes = {
+            key: _array_stats(array, self.shape_meta[key], self._resume.get(key))
+            for key, array in self._arrays.items()
+            if array.shape[0] > 0
+        }
+        document["stats"] = {key: stats for key, (stats, _) in passes.items()}
         group = zarr.open_group(self._staging, mode="r+")
+        _write_stats_state(group, {key: state for key, (_, state) in passes.items()}, self._ends)
         group.attrs[ATTRIBUTE] = _json_normalised(document, self.path, ATTRIBUTE)
         self._closed = True
         self._swap.__exit__(None, None, None)
@@ -664,16 +674,58 @@ def _episode_document(index: int, info: EpisodeInfo, num_frames: int) -> dict[st
     }
 
 
-def _array_stats(array: zarr.Array, feature: Feature) -> dict[str, list[float]]:
+def _array_stats(
+    array: zarr.Array, feature: Feature, resume: tuple[int, RunningStats] | None
+) -> tuple[dict[str, list[float]], tuple[int, RunningStats]]:
+    """The statistics of ``array`` and the pass's state after its last whole block, for the next append;
+    ``resume``: such a state from the last commit, whose frames an append has not changed."""
     # Blocks are whole chunks and about _STATS_BLOCK_BYTES: memory stays bounded, and the block
-    # boundaries depend only on the array, so the float64 sums are the same bytes on every run.
+    # boundaries depend only on the array, so the float64 sums are the same bytes on every run, resumed or not.
     chunk = array.chunks[0]
     frame_bytes = max(1, int(np.prod(feature.shape)) * array.dtype.itemsize)
     step = max(1, _STATS_BLOCK_BYTES // (frame_bytes * chunk)) * chunk
-    stats = RunningStats(feature.num_channels)
-    for start in range(0, array.shape[0], step):
-        stats.update(np.asarray(array[start : start + step]).reshape(-1, feature.num_channels))
-    return stats_to_dict(stats)
+    length = array.shape[0]
+    if resume is not None and resume[0] % step == 0 and resume[0] <= length:
+        start, stats = resume[0], RunningStats.from_state(resume[1].state())
+    else:
+        start, stats = 0, RunningStats(feature.num_channels)
+    whole = length // step * step
+    saved = (start, RunningStats.from_state(stats.state()))
+    for block in range(start, length, step):
+        stats.update(np.asarray(array[block : block + step]).reshape(-1, feature.num_channels))
+        if block + step == whole:
+            saved = (whole, RunningStats.from_state(stats.state()))
+    return stats_to_dict(stats), saved
+
+
+def _write_stats_state(
+    group: zarr.Group, states: dict[str, tuple[int, RunningStats]], ends: zarr.Array
+) -> None:
+    """``STATS_STATE``: one group per key holding its state's arrays, attributes the frames it covers and the
+    dataset's length (a dataset appended to by another tool no longer matches, and its state is not used)."""
+    root = group.create_group(STATS_STATE, overwrite=True)
+    root.attrs["num_frames"] = int(ends[-1]) if ends.shape[0] else 0
+    for key, (frames, stats) in states.items():
+        entry = root.create_group(key)
+        entry.attrs["frames"] = frames
+        for name, value in stats.state().items():
+            entry.create_array(name, data=np.ascontiguousarray(value), compressors=None)
+
+
+def _read_stats_state(path: Path, num_frames: int) -> dict[str, tuple[int, RunningStats]]:
+    """What ``_write_stats_state`` wrote, if it matches the dataset's ``num_frames``; {} otherwise."""
+    try:
+        root = zarr.open_group(path / STATS_STATE, mode="r")
+        if root.attrs.get("num_frames") != num_frames:
+            return {}
+        states = {}
+        for key, entry in root.groups():
+            state = {name: np.asarray(entry[name][...]) for name in _STATE_FIELDS}
+            states[key] = (int(entry.attrs["frames"]), RunningStats.from_state(state))
+        return states
+    except (KeyError, ValueError, TypeError, OSError, zarr.errors.BaseZarrError) as error:
+        logger.info("%s: statistics state not used (%s); every frame is read", path, error)
+        return {}
 
 
 def _created_by() -> str:

@@ -18,6 +18,8 @@ Memory is O(batch + reservoir_size * channels), independent of the dataset's siz
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import numpy.typing as npt
 
@@ -82,6 +84,50 @@ class RunningStats:
             priority, reservoir = priority[keep], reservoir[keep]
         self._priority, self._reservoir = priority, reservoir
         self.count = total
+
+    def state(self) -> dict[str, npt.NDArray]:
+        """Everything ``update`` carries from batch to batch, as arrays: ``from_state`` resumes from it, and the
+        resumed pass gives the same bytes as one that never stopped."""
+        return {
+            "count": np.array(
+                [self.count], dtype=np.int64
+            ),  # (1,): a 0-d array does not round-trip every store
+            "min": self._min,
+            "max": self._max,
+            "mean": self._mean,
+            "m2": self._m2,
+            "priority": self._priority,
+            "reservoir": self._reservoir,
+        }
+
+    @classmethod
+    def from_state(
+        cls, state: Mapping[str, npt.NDArray], reservoir_size: int = DEFAULT_RESERVOIR_SIZE
+    ) -> RunningStats:
+        """The stats ``state()`` returned; ValueError on arrays of other shapes or dtypes than it writes."""
+        channels = np.shape(state["min"])[0] if np.ndim(state["min"]) == 1 else 0
+        stats = cls(max(channels, 1), reservoir_size)
+        count, reservoir = np.asarray(state["count"]), np.asarray(state["reservoir"])
+        kept = min(int(count[0]), reservoir_size) if count.shape == (1,) and count.dtype == np.int64 else -1
+        expected = {
+            "min": ((channels,), np.float64),
+            "max": ((channels,), np.float64),
+            "mean": ((channels,), np.float64),
+            "m2": ((channels,), np.float64),
+            "priority": ((kept,), np.uint64),
+            "reservoir": ((kept, channels), np.float64),
+        }
+        for name, (shape, dtype) in expected.items():
+            value = np.asarray(state[name])
+            if channels == 0 or kept < 0 or value.shape != shape or value.dtype != dtype:
+                raise ValueError(
+                    f"stats state {name!r}: shape {value.shape} {value.dtype}, expected {shape} {dtype}"
+                )
+        stats.count = int(count[0])
+        stats._min, stats._max = np.array(state["min"]), np.array(state["max"])
+        stats._mean, stats._m2 = np.array(state["mean"]), np.array(state["m2"])
+        stats._priority, stats._reservoir = np.array(state["priority"]), np.array(reservoir)
+        return stats
 
     @property
     def exact_quantiles(self) -> bool:

@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 import zarr
 
+from formats import dataset_zarr
 from formats.dataset_zarr import ATTRIBUTE, EPISODE_ENDS, DatasetReader, DatasetWriter, EpisodeInfo, Feature
 from formats.errors import FormatError
+from formats.stats import RunningStats
 from transdex.keys import ACTION, FORCE_IMAGE, GLOBAL_CLOUD_ZARR, STATE
 
 SHAPE_META = {
@@ -360,3 +362,40 @@ def test_reader_rejects_a_folder_that_is_not_a_dataset(tmp_path):
     )
     with pytest.raises(FormatError, match="missing.zarr: not a folder, expected a zarr dataset folder"):
         DatasetReader.open(tmp_path / "missing.zarr")
+
+
+@pytest.mark.parametrize("zarr_format", [2, 3])
+def test_an_append_reads_only_the_frames_past_the_last_whole_block(tmp_path, monkeypatch, zarr_format):
+    """The statistics pass resumes from the state the last commit left (stats_state/): appending N sessions one
+    by one reads each frame about once, not N times, and the bytes are those of writing them all at once."""
+    monkeypatch.setattr(
+        dataset_zarr, "_STATS_BLOCK_BYTES", 2048
+    )  # the point cloud's blocks: one chunk, 4 frames
+    episodes = [_episode(seed, n) for seed, n in enumerate((13, 9, 11))]
+    path = _write(tmp_path / "demo.zarr", episodes[:1], zarr_format)
+    read: list[int] = []
+    update = RunningStats.update
+    monkeypatch.setattr(
+        RunningStats,
+        "update",
+        lambda self, values: (
+            read.append(len(values) // 16 if values.shape[1] == 6 else 0) or update(self, values)
+        ),
+    )
+    for index, episode in enumerate(episodes[1:], start=1):
+        with DatasetWriter.append_to(path) as writer:
+            writer.add_episode(episode, _info(index))
+    assert sum(read) == (22 - 12) + (
+        33 - 20
+    )  # point-cloud frames read: from the last whole block (12, 20) on
+    direct = _write(tmp_path / "direct" / "demo.zarr", episodes, zarr_format)
+    assert {name: digest for name, (_, digest) in _files(path).items()} == {
+        name: digest for name, (_, digest) in _files(direct).items()
+    }
+    # A state that no longer matches the dataset (here: a wrong length) is not used: every frame is read.
+    state = zarr.open_group(path / dataset_zarr.STATS_STATE, mode="r+")
+    state.attrs["num_frames"] = 1
+    read.clear()
+    with DatasetWriter.append_to(path) as writer:
+        writer.add_episode(_episode(9, 4), _info(3))
+    assert sum(read) == 37

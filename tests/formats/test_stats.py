@@ -61,3 +61,20 @@ def test_rejects_wrong_shape_and_empty_statistics():
         stats.update(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="no samples"):
         _ = stats.mean
+
+
+def test_a_pass_resumed_from_its_state_gives_the_same_bytes():
+    rng = np.random.default_rng(3)
+    batches = [rng.normal(size=(n, 4)) for n in (50, 70, 30)]
+    whole = RunningStats(4, reservoir_size=64)
+    for batch in batches:
+        whole.update(batch)
+    first = RunningStats(4, reservoir_size=64)
+    first.update(batches[0])
+    resumed = RunningStats.from_state(first.state(), reservoir_size=64)
+    for batch in batches[1:]:
+        resumed.update(batch)
+    assert stats_to_dict(resumed) == stats_to_dict(whole)
+    broken = first.state() | {"reservoir": np.zeros((3, 4))}
+    with pytest.raises(ValueError, match="'reservoir': shape"):
+        RunningStats.from_state(broken, reservoir_size=64)
