@@ -19,6 +19,7 @@ import contextlib
 import json
 import logging
 import re
+import shutil
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -56,7 +57,7 @@ _ENDS_CHUNK = 4096  # episodes per chunk of meta/episode_ends
 # The statistics pass's state after its last whole block, per key: the next append resumes from it instead of
 # reading every frame again (which made appending N sessions one by one cost O(N^2)). Outside data/ and meta/,
 # which DP3's and diffusion_policy's ReplayBuffer read; derived data, rebuilt when missing or not matching.
-STATS_STATE = "stats_state"
+STATS_STATE = "stats_state"  # a folder of .npy files, not a zarr group
 _STATE_FIELDS = ("count", "min", "max", "mean", "m2", "priority", "reservoir")
 
 
@@ -306,8 +307,12 @@ class DatasetWriter:
             if array.shape[0] > 0
         }
         document["stats"] = {key: stats for key, (stats, _) in passes.items()}
+        _write_stats_state(
+            self._staging,
+            {key: state for key, (_, state) in passes.items()},
+            int(self._ends[-1]) if self._ends.shape[0] else 0,
+        )
         group = zarr.open_group(self._staging, mode="r+")
-        _write_stats_state(group, {key: state for key, (_, state) in passes.items()}, self._ends)
         group.attrs[ATTRIBUTE] = _json_normalised(document, self.path, ATTRIBUTE)
         self._closed = True
         self._swap.__exit__(None, None, None)
@@ -698,32 +703,36 @@ def _array_stats(
     return stats_to_dict(stats), saved
 
 
-def _write_stats_state(
-    group: zarr.Group, states: dict[str, tuple[int, RunningStats]], ends: zarr.Array
-) -> None:
-    """``STATS_STATE``: one group per key holding its state's arrays, attributes the frames it covers and the
-    dataset's length (a dataset appended to by another tool no longer matches, and its state is not used)."""
-    root = group.create_group(STATS_STATE, overwrite=True)
-    root.attrs["num_frames"] = int(ends[-1]) if ends.shape[0] else 0
-    for key, (frames, stats) in states.items():
-        entry = root.create_group(key)
-        entry.attrs["frames"] = frames
+def _write_stats_state(staging: Path, states: dict[str, tuple[int, RunningStats]], num_frames: int) -> None:
+    """``STATS_STATE``: ``<key>.<field>.npy`` for each field of each key's state and ``index.json`` with the
+    frames each state covers and the dataset's length (a dataset appended to by another tool no longer
+    matches, and its states are not used). Plain .npy files: a zarr array each cost 4 ms to create."""
+    folder = staging / STATS_STATE
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir()
+    for key, (_, stats) in states.items():
         for name, value in stats.state().items():
-            entry.create_array(name, data=np.ascontiguousarray(value), compressors=None)
+            np.save(folder / f"{key}.{name}.npy", value, allow_pickle=False)
+    index = {"num_frames": num_frames, "frames": {key: frames for key, (frames, _) in states.items()}}
+    (folder / "index.json").write_text(json.dumps(index, sort_keys=True) + "\n", encoding="utf-8")
 
 
 def _read_stats_state(path: Path, num_frames: int) -> dict[str, tuple[int, RunningStats]]:
     """What ``_write_stats_state`` wrote, if it matches the dataset's ``num_frames``; {} otherwise."""
+    folder = path / STATS_STATE
     try:
-        root = zarr.open_group(path / STATS_STATE, mode="r")
-        if root.attrs.get("num_frames") != num_frames:
+        index = json.loads((folder / "index.json").read_text(encoding="utf-8"))
+        if index["num_frames"] != num_frames:
             return {}
         states = {}
-        for key, entry in root.groups():
-            state = {name: np.asarray(entry[name][...]) for name in _STATE_FIELDS}
-            states[key] = (int(entry.attrs["frames"]), RunningStats.from_state(state))
+        for key, frames in index["frames"].items():
+            state = {
+                name: np.load(folder / f"{key}.{name}.npy", allow_pickle=False) for name in _STATE_FIELDS
+            }
+            states[key] = (int(frames), RunningStats.from_state(state))
         return states
-    except (KeyError, ValueError, TypeError, OSError, zarr.errors.BaseZarrError) as error:
+    except (KeyError, ValueError, TypeError, OSError) as error:  # JSON and .npy errors are ValueErrors
         logger.info("%s: statistics state not used (%s); every frame is read", path, error)
         return {}
 

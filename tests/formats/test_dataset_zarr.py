@@ -393,8 +393,8 @@ def test_an_append_reads_only_the_frames_past_the_last_whole_block(tmp_path, mon
         name: digest for name, (_, digest) in _files(direct).items()
     }
     # A state that no longer matches the dataset (here: a wrong length) is not used: every frame is read.
-    state = zarr.open_group(path / dataset_zarr.STATS_STATE, mode="r+")
-    state.attrs["num_frames"] = 1
+    index = path / dataset_zarr.STATS_STATE / "index.json"
+    index.write_text(index.read_text().replace('"num_frames": 33', '"num_frames": 1'))
     read.clear()
     with DatasetWriter.append_to(path) as writer:
         writer.add_episode(_episode(9, 4), _info(3))
