@@ -120,6 +120,8 @@ class ClosedLoopConfig:
                 "action_steps",
                 f"{self.action_steps} with a temporal ensemble, which needs a chunk every frame",
             )
+        if self.ensemble_arm_only and self.temporal_ensemble is None:
+            raise ConfigError("ensemble_arm_only", "set without a temporal_ensemble coefficient")
         if self.time_limit < 1.0:
             raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
         if self.episodes < 1 or self.rrd_episodes < 0:

@@ -46,6 +46,10 @@ def test_bad_settings_are_named():
         ClosedLoopConfig(task="stir")
     with pytest.raises(ConfigError, match="setting"):
         ClosedLoopConfig(task="pour", setting="foggy")
+    with pytest.raises(ConfigError, match="action_steps"):
+        ClosedLoopConfig(task="pour", temporal_ensemble=0.01, action_steps=4)
+    with pytest.raises(ConfigError, match="ensemble_arm_only"):
+        ClosedLoopConfig(task="pour", ensemble_arm_only=True)
 
 
 # A seed each task's expert succeeds on with the small-camera rig; benchmarks/replay.py runs 20 per task (a replay
