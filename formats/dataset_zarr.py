@@ -205,7 +205,7 @@ class DatasetWriter:
                 _episode_document(i, info, int(n))
                 for i, (info, n) in enumerate(zip(reader.episodes, np.diff(reader.episode_ends, prepend=0)))
             ]
-            resume = _read_stats_state(staging, reader.num_frames)
+            resume = _read_stats_state(staging, reader.num_frames, reader.shape_meta)
             writer = cls(path, swap, staging, dict(reader.shape_meta), reader.rig_document, episodes, resume)
         except BaseException as error:
             swap.__exit__(type(error), error, error.__traceback__)
@@ -718,15 +718,19 @@ def _write_stats_state(staging: Path, states: dict[str, tuple[int, RunningStats]
     (folder / "index.json").write_text(json.dumps(index, sort_keys=True) + "\n", encoding="utf-8")
 
 
-def _read_stats_state(path: Path, num_frames: int) -> dict[str, tuple[int, RunningStats]]:
-    """What ``_write_stats_state`` wrote, if it matches the dataset's ``num_frames``; {} otherwise."""
+def _read_stats_state(
+    path: Path, num_frames: int, keys: Iterable[str]
+) -> dict[str, tuple[int, RunningStats]]:
+    """What ``_write_stats_state`` wrote for ``keys`` (the dataset's: no other name becomes a path), if it matches
+    the dataset's ``num_frames``; {} otherwise."""
     folder = path / STATS_STATE
     try:
         index = json.loads((folder / "index.json").read_text(encoding="utf-8"))
         if index["num_frames"] != num_frames:
             return {}
         states = {}
-        for key, frames in index["frames"].items():
+        for key in keys:
+            frames = index["frames"][key]
             state = {
                 name: np.load(folder / f"{key}.{name}.npy", allow_pickle=False) for name in _STATE_FIELDS
             }
