@@ -691,7 +691,7 @@ def _array_stats(
     step = max(1, _STATS_BLOCK_BYTES // (frame_bytes * chunk)) * chunk
     length = array.shape[0]
     if resume is not None and resume[0] % step == 0 and resume[0] <= length:
-        start, stats = resume[0], RunningStats.from_state(resume[1].state())
+        start, stats = resume  # read for this pass alone: updated in place
     else:
         start, stats = 0, RunningStats(feature.num_channels)
     whole = length // step * step

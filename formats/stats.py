@@ -88,10 +88,9 @@ class RunningStats:
     def state(self) -> dict[str, npt.NDArray]:
         """Everything ``update`` carries from batch to batch, as arrays: ``from_state`` resumes from it, and the
         resumed pass gives the same bytes as one that never stopped."""
+        # count as (1,): a 0-d array does not round-trip every store
         return {
-            "count": np.array(
-                [self.count], dtype=np.int64
-            ),  # (1,): a 0-d array does not round-trip every store
+            "count": np.array([self.count], dtype=np.int64),
             "min": self._min,
             "max": self._max,
             "mean": self._mean,

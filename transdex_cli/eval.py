@@ -247,11 +247,13 @@ def _closed_loop(
 ) -> None:
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
 
-    def remote_policy() -> Any:  # the server must serve this very checkpoint (its sha256 is checked)
+    def remote_policy(config: ClosedLoopConfig) -> Any:
         from transdex.client import RemotePolicy
 
-        steps = 1 if temporal_ensemble is not None else action_steps  # the ensemble asks every frame
-        return RemotePolicy(server, seed, steps, token=token, expect_checkpoint=checkpoint)
+        # The server must serve this very checkpoint (its sha256 is checked).
+        return RemotePolicy(
+            server, seed, config.policy_action_steps, token=token, expect_checkpoint=checkpoint
+        )
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
         config = ClosedLoopConfig(
@@ -267,7 +269,7 @@ def _closed_loop(
             ensemble_arm_only=ensemble_arm_only,
         )
         with contextlib.ExitStack() as stack:
-            remote = None if server is None else stack.enter_context(remote_policy())
+            remote = None if server is None else stack.enter_context(remote_policy(config))
             report = evaluate_closed_loop(
                 checkpoint,
                 config,

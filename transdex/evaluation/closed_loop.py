@@ -104,6 +104,11 @@ class ClosedLoopConfig:
     temporal_ensemble: float | None = None
     ensemble_arm_only: bool = False  # the ensemble averages the arm; the hand runs chunk by chunk
 
+    @property
+    def policy_action_steps(self) -> int | None:
+        """Frames per chunk the stepped policy is asked for: every frame under a temporal ensemble."""
+        return 1 if self.temporal_ensemble is not None else self.action_steps
+
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ConfigError("task", f"{self.task!r}, expected one of {', '.join(TASKS)}")
@@ -334,8 +339,7 @@ def evaluate_closed_loop(
     robot = RobotModel.from_rig(rig)
     ensemble = config.temporal_ensemble
     if policy is None:
-        action_steps = 1 if ensemble is not None else config.action_steps
-        policy = Policy(model, device, seed=config.seed, action_steps=action_steps)
+        policy = Policy(model, device, seed=config.seed, action_steps=config.policy_action_steps)
     if ensemble is not None:
         policy = TemporalEnsemble(policy, ensemble, config.ensemble_arm_only)
     keys_read = observation_keys(model.config)
