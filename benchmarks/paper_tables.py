@@ -58,6 +58,8 @@ TABLE3 = (("Strong depth corruption", "strong_depth"), ("Unseen objects", "unsee
 TASK_TITLES = {"pour": "Pouring", "shake": "Shaking", "rotate": "Rotating"}
 EVAL_SEED = 1000
 RECOVERY_SEED = 200  # past the demonstrations' seeds (at most 3 x demos tried) and before EVAL_SEED
+# The recoveries' push per task (docs/sim/experts.md): rotate's cup is knocked over by 5 mm in 12 of 14 seeds.
+DART_PUSH_M = {"pour": 0.005, "shake": 0.005, "rotate": 0.002}
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,7 @@ class Budget:
     # Successful demonstrations with DART recoveries per task, on top of ``demos`` (docs/results.md: on shake
     # they lift the privileged rung from 0 to 15% at the cpu budget).
     recoveries: int = 0
-    perturb_m: float = 0.005  # their offset's std (transdex sim record --perturb)
+    perturb_m: float | None = None  # their offset's std (transdex sim record --perturb); None: DART_PUSH_M's
 
 
 BUDGETS = {
@@ -458,7 +460,13 @@ def main() -> None:
                 "recoveries",
                 {
                     t: pool.submit(
-                        record_demos, t, out, rig, budget.recoveries, RECOVERY_SEED, budget.perturb_m
+                        record_demos,
+                        t,
+                        out,
+                        rig,
+                        budget.recoveries,
+                        RECOVERY_SEED,
+                        DART_PUSH_M[t] if budget.perturb_m is None else budget.perturb_m,
                     )
                     for t in tasks
                 },

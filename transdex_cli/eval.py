@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -21,6 +21,9 @@ from transdex_cli.common import (
     stdout,
     usage_error,
 )
+
+if TYPE_CHECKING:
+    from transdex.evaluation.closed_loop import ClosedLoopConfig
 
 app = typer.Typer(
     help="Evaluate reconstruction or a policy, offline or closed-loop in simulation.", no_args_is_help=True
@@ -126,6 +129,13 @@ def policy(
         bool,
         typer.Option(help="--temporal-ensemble: average the arm only; the hand runs chunk by chunk."),
     ] = False,
+    ensemble_hand: Annotated[
+        float | None,
+        typer.Option(
+            help="--temporal-ensemble: the hand's own K (default: the arm's, --temporal-ensemble's).",
+            metavar="K",
+        ),
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option(file_okay=False, help="--sim: report folder (default beside the checkpoint)."),
@@ -166,34 +176,37 @@ def policy(
 
         transdex eval policy --checkpoint runs/shake/policy.pt --sim shake --temporal-ensemble 0.01
 
+        transdex eval policy --checkpoint runs/shake/policy.pt --sim shake --temporal-ensemble -0.5 --ensemble-hand 0.2
+
         transdex eval policy --checkpoint runs/pour/policy.pt --dataset out/samples.zarr --precision int8
     """
     if temporal_ensemble is not None and action_steps not in (None, 1):
         raise usage_error("--temporal-ensemble", "asks for a chunk every frame: leave --action-steps out")
-    if ensemble_arm_only and temporal_ensemble is None:
-        raise usage_error("--ensemble-arm-only", "only with --temporal-ensemble")
+    if temporal_ensemble is None and (ensemble_arm_only or ensemble_hand is not None):
+        name = "--ensemble-arm-only" if ensemble_arm_only else "--ensemble-hand"
+        raise usage_error(name, "only with --temporal-ensemble")
+    if ensemble_arm_only and ensemble_hand is not None:
+        raise usage_error("--ensemble-hand", "the hand is not averaged with --ensemble-arm-only")
     if server is not None and precision.value != "fp32":
         raise usage_error("--precision", "set it on the server (transdex serve --precision)")
     if sim is not None:
-        _closed_loop(
-            checkpoint,
-            dataset,
-            sim.value,
-            episodes,
-            seed,
-            setting.value,
-            rrd_episodes,
-            action_steps,
-            time_limit,
-            temporal_ensemble,
-            ensemble_arm_only,
-            out,
-            device,
-            json_output,
-            server,
-            token,
-            precision.value,
-        )
+        from transdex.evaluation.closed_loop import ClosedLoopConfig
+
+        with reported_errors():
+            config = ClosedLoopConfig(
+                task=sim.value,
+                episodes=episodes,
+                seed=seed,
+                setting=setting.value,
+                rrd_episodes=rrd_episodes,
+                action_steps=action_steps,
+                time_limit=time_limit,
+                precision=precision.value,
+                temporal_ensemble=temporal_ensemble,
+                ensemble_arm_only=ensemble_arm_only,
+                ensemble_hand=ensemble_hand,
+            )
+        _closed_loop(checkpoint, dataset, config, out, device, json_output, server, token)
         return
     if server is not None:
         raise usage_error("--server", "only with --sim")
@@ -229,54 +242,38 @@ def policy(
 def _closed_loop(
     checkpoint: Path,
     dataset: Path | None,
-    task: str,
-    episodes: int,
-    seed: int,
-    setting: str,
-    rrd_episodes: int,
-    action_steps: int | None,
-    time_limit: float,
-    temporal_ensemble: float | None,
-    ensemble_arm_only: bool,
+    config: ClosedLoopConfig,
     out: Path | None,
     device: str,
     json_output: bool,
     server: str | None,
     token: str | None,
-    precision: str,
 ) -> None:
-    from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
-
-    def remote_policy(config: ClosedLoopConfig) -> Any:
-        from transdex.client import RemotePolicy
-
-        # The server must serve this very checkpoint (its sha256 is checked).
-        return RemotePolicy(
-            server, seed, config.policy_action_steps, token=token, expect_checkpoint=checkpoint
-        )
+    from transdex.evaluation.closed_loop import evaluate_closed_loop
 
     with reported_errors(), progress_bars(enabled=not json_output) as bars:
-        config = ClosedLoopConfig(
-            task=task,
-            episodes=episodes,
-            seed=seed,
-            setting=setting,
-            rrd_episodes=rrd_episodes,
-            action_steps=action_steps,
-            time_limit=time_limit,
-            precision=precision,
-            temporal_ensemble=temporal_ensemble,
-            ensemble_arm_only=ensemble_arm_only,
-        )
         with contextlib.ExitStack() as stack:
-            remote = None if server is None else stack.enter_context(remote_policy(config))
+            remote = None
+            if server is not None:
+                from transdex.client import RemotePolicy
+
+                # The server must serve this very checkpoint (its sha256 is checked).
+                remote = stack.enter_context(
+                    RemotePolicy(
+                        server,
+                        config.seed,
+                        config.policy_action_steps,
+                        token=token,
+                        expect_checkpoint=checkpoint,
+                    )
+                )
             report = evaluate_closed_loop(
                 checkpoint,
                 config,
                 dataset,
                 out,
                 device=device,
-                progress=lambda done, total: bars(f"{task} episodes", done, total),
+                progress=lambda done, total: bars(f"{config.task} episodes", done, total),
                 policy=remote,
             )
     if json_output:
@@ -285,6 +282,6 @@ def _closed_loop(
     low, high = report.success_ci95
     modes = ", ".join(f"{k} {v}" for k, v in report.failure_modes.items()) or "none"
     stdout.print(
-        f"{report.policy} on {task} ({setting}): {report.success_rate:.0%} success over {episodes} episodes "
-        f"(95% CI {low:.0%}-{high:.0%}); failures: {modes}; {report.wall_s:.0f} s -> {report.report_path}"
+        f"{report.policy} on {config.task} ({config.setting}): {report.success_rate:.0%} success over "
+        f"{config.episodes} episodes (95% CI {low:.0%}-{high:.0%}); failures: {modes}; {report.wall_s:.0f} s -> {report.report_path}"
     )

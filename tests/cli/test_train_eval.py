@@ -238,8 +238,17 @@ def test_eval_policy_sim_runs_closed_loop_reproducibly(hold_dataset: Path, tmp_p
     report = json.loads(result.stdout)
     assert report["json_path"].endswith("shake-seen-ensemble-arm/report.json")
     assert report["extra"]["ensemble_arm_only"] is True
+    result = runner.invoke(app, [*ensemble, "--ensemble-hand", "0.2", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["json_path"].endswith("shake-seen-ensemble-hand/report.json")
+    assert report["extra"]["ensemble_hand"] == 0.2 and report["extra"]["temporal_ensemble"] == 0.01
     result = runner.invoke(app, [*ensemble[:-2], "--ensemble-arm-only"])
     assert result.exit_code == 2 and "--ensemble-arm-only" in result.output
+    result = runner.invoke(app, [*ensemble[:-2], "--ensemble-hand", "0"])
+    assert result.exit_code == 2 and "--ensemble-hand" in result.output
+    result = runner.invoke(app, [*ensemble, "--ensemble-arm-only", "--ensemble-hand", "0.2"])
+    assert result.exit_code == 2 and "--ensemble-hand" in result.output
     result = runner.invoke(app, [*ensemble, "--action-steps", "4"])
     assert (
         result.exit_code == 2 and "--temporal-ensemble" in result.output and "Traceback" not in result.output

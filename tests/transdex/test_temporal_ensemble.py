@@ -58,6 +58,21 @@ def test_arm_only_runs_the_hand_chunk_by_chunk():
         np.testing.assert_array_equal(chunk.action[:, 6:], chunk.hand_action)
 
 
+def test_the_hand_is_weighted_with_its_own_coefficient():
+    arm_k, hand_k = -0.5, 0.2
+    ensemble = TemporalEnsemble(FrameNumbers(), arm_k, hand_coefficient=hand_k)
+    for now in range(9):
+        chunk = ensemble.step({})
+        for j in range(HORIZON):
+            made = np.arange(max(0, now + j - HORIZON + 1), now + 1)
+            for values, k in ((chunk.arm_action[j], arm_k), (chunk.hand_action[j], hand_k)):
+                weights = np.exp(-k * np.arange(len(made)))
+                np.testing.assert_allclose(values, weights @ made / weights.sum(), rtol=1e-6)
+    assert chunk.arm_action[0, 0] > chunk.hand_action[0, 0]  # the arm nearer the newest chunk, the hand older
+    with pytest.raises(ValueError, match="no hand coefficient"):
+        TemporalEnsemble(FrameNumbers(), 0.0, arm_only=True, hand_coefficient=0.2)
+
+
 def test_agreeing_chunks_are_executed_unchanged():
     """A demonstration's replay predicts the same action for a frame from every chunk: the ensemble gives it
     back as it is, at every frame."""

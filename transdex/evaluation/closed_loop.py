@@ -103,6 +103,7 @@ class ClosedLoopConfig:
     # ACT's temporal ensemble (transdex.temporal_ensemble) with this coefficient: a chunk every frame, averaged
     temporal_ensemble: float | None = None
     ensemble_arm_only: bool = False  # the ensemble averages the arm; the hand runs chunk by chunk
+    ensemble_hand: float | None = None  # the hand's own coefficient (default temporal_ensemble's)
 
     @property
     def policy_action_steps(self) -> int | None:
@@ -125,8 +126,11 @@ class ClosedLoopConfig:
                 "action_steps",
                 f"{self.action_steps} with a temporal ensemble, which needs a chunk every frame",
             )
-        if self.ensemble_arm_only and self.temporal_ensemble is None:
-            raise ConfigError("ensemble_arm_only", "set without a temporal_ensemble coefficient")
+        if self.temporal_ensemble is None and (self.ensemble_arm_only or self.ensemble_hand is not None):
+            name = "ensemble_arm_only" if self.ensemble_arm_only else "ensemble_hand"
+            raise ConfigError(name, "set without a temporal_ensemble coefficient")
+        if self.ensemble_arm_only and self.ensemble_hand is not None:
+            raise ConfigError("ensemble_hand", "set with ensemble_arm_only, whose hand is not averaged")
         if self.time_limit < 1.0:
             raise ConfigError("time_limit", f"{self.time_limit}, expected >= 1 (times the expert's duration)")
         if self.episodes < 1 or self.rrd_episodes < 0:
@@ -313,7 +317,9 @@ def _suffix(config: ClosedLoopConfig) -> str:
     precision = "" if config.precision == "fp32" else f"-{config.precision}"
     if config.temporal_ensemble is None:
         return precision
-    return precision + ("-ensemble-arm" if config.ensemble_arm_only else "-ensemble")
+    if config.ensemble_arm_only:
+        return precision + "-ensemble-arm"
+    return precision + ("-ensemble" if config.ensemble_hand is None else "-ensemble-hand")
 
 
 def evaluate_closed_loop(
@@ -341,7 +347,7 @@ def evaluate_closed_loop(
     if policy is None:
         policy = Policy(model, device, seed=config.seed, action_steps=config.policy_action_steps)
     if ensemble is not None:
-        policy = TemporalEnsemble(policy, ensemble, config.ensemble_arm_only)
+        policy = TemporalEnsemble(policy, ensemble, config.ensemble_arm_only, config.ensemble_hand)
     keys_read = observation_keys(model.config)
     out_dir = (
         Path(out_dir)
@@ -396,6 +402,7 @@ def evaluate_closed_loop(
             "precision": config.precision,
             "temporal_ensemble": ensemble,
             "ensemble_arm_only": config.ensemble_arm_only,
+            "ensemble_hand": config.ensemble_hand,
         },
     )
     report_path, json_path = out_dir / "report.md", out_dir / "report.json"

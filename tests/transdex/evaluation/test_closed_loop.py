@@ -50,6 +50,10 @@ def test_bad_settings_are_named():
         ClosedLoopConfig(task="pour", temporal_ensemble=0.01, action_steps=4)
     with pytest.raises(ConfigError, match="ensemble_arm_only"):
         ClosedLoopConfig(task="pour", ensemble_arm_only=True)
+    with pytest.raises(ConfigError, match="ensemble_hand"):
+        ClosedLoopConfig(task="pour", ensemble_hand=0.0)
+    with pytest.raises(ConfigError, match="ensemble_hand"):
+        ClosedLoopConfig(task="pour", temporal_ensemble=0.01, ensemble_arm_only=True, ensemble_hand=0.2)
 
 
 # A seed each task's expert succeeds on with the small-camera rig; benchmarks/replay.py runs 20 per task (a replay
