@@ -58,7 +58,7 @@ TABLE3 = (("Strong depth corruption", "strong_depth"), ("Unseen objects", "unsee
 TASK_TITLES = {"pour": "Pouring", "shake": "Shaking", "rotate": "Rotating"}
 EVAL_SEED = 1000
 RECOVERY_SEED = 200  # past the demonstrations' seeds (at most 3 x demos tried) and before EVAL_SEED
-# The recoveries' push per task (docs/sim/experts.md): rotate's cup is knocked over by 5 mm in 12 of 14 seeds.
+# The recoveries' push per task (docs/sim/experts.md): 5 mm knocks rotate's cup over in 12 of 14 seeds.
 DART_PUSH_M = {"pour": 0.005, "shake": 0.005, "rotate": 0.002}
 
 
