@@ -39,6 +39,7 @@ def test_seeded_episode_turns_the_cup_past_90_degrees():
     assert outcome.success, outcome
     assert outcome.metrics["rotation_deg"] > 90.0
     assert outcome.metrics["max_tilt_deg"] <= 20.0
+    assert "knocked_s" not in outcome.metrics
 
 
 def test_truncated_episode_fails_with_timeout():
@@ -71,3 +72,5 @@ def test_tipped_cup_is_knocked_over_even_after_enough_rotation(scene):
     assert not outcome.success
     assert outcome.reason == "knocked_over"
     assert outcome.metrics["max_tilt_deg"] == pytest.approx(35.0, abs=0.5)
+    assert outcome.metrics["knocked_s"] == pytest.approx(0.05)
+    assert outcome.metrics["rotation_before_knock_deg"] == pytest.approx(120.0, abs=0.5)

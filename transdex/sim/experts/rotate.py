@@ -190,6 +190,7 @@ class RotateExpert:
         self.rotation_rad = 0.0
         self.max_tilt_deg = 0.0
         self.left_table = False
+        self.knocked: tuple[float, float] | None = None  # (t_s, turn in rad) at the first knocked-over tick
         self.last_t_s = 0.0
         logger.debug(
             "rotate: %s at (%.3f, %.3f), %d strokes, %.1f s",
@@ -308,6 +309,8 @@ class RotateExpert:
             offset > np.asarray(c.table_half_extents_m)
         ):
             self.left_table = True
+        if self.knocked is None and (self.max_tilt_deg > c.max_tilt_deg or self.left_table):
+            self.knocked = (t_s, self.rotation_rad)
 
     def outcome(self, scene: RigScene) -> Outcome:
         c = self.config
@@ -321,7 +324,11 @@ class RotateExpert:
             "cup_radius_m": float(self.cup_radius_m),
             "cup_height_m": float(rim_height(self.spec)),
         }
-        if self.max_tilt_deg > c.max_tilt_deg or self.left_table:
+        if self.knocked is not None:
+            # When it tipped, and how far it had turned by then: a cup knocked over after the task's
+            # turn is a different failure from one knocked over on the first stroke.
+            metrics["knocked_s"] = self.knocked[0]
+            metrics["rotation_before_knock_deg"] = float(np.degrees(abs(self.knocked[1])))
             reason = "knocked_over"
         elif rotation_deg > c.min_rotation_deg:
             reason = "rotated"
