@@ -78,6 +78,7 @@ class RotateConfig:
     cup_friction: float = 0.4
     approach_lift_m: float = 0.07  # the hand starts this far above the grasp height
     approach_s: tuple[float, float] = (0.9, 1.2)
+    start_blend: float = 1.0 / 3.0  # of the approach: where the palm started blends into the plan by then
     contact_s: float = 0.6  # closing at most this long, then the sweep starts regardless
     closing_rate_per_s: float = 2.0  # synergy units per second
     squeeze: float = 0.03  # synergy units past first contact: the grip force
@@ -170,15 +171,20 @@ class RotateExpert:
             t = ends[-1]
         self.duration_s = t + c.end_margin_s
 
-        # The start pose: the grasp pose, lifted, turned to the first stroke's start.
+        # The start pose: the approach's first target (the grasp pose, lifted, backed off, turned to the
+        # first stroke's start).
         self.axis_xy = xy.copy()
         self.yaw_rad = -0.5 * self.strokes[0].sweep_rad
-        start = self._ee_target(self.yaw_rad, c.approach_lift_m)
+        start = self._ee_target(self.yaw_rad, c.approach_lift_m, c.retract_m)
         q = scene.joint_positions()
         q[scene.rig.hand_action_indices] = self.hand_open
         for _ in range(30):  # teleport: iterate IK from the current joints until it converges
             q[:7] = scene.arm_ik(start)
             scene.reset_joints(q)
+        # With the elbow at its limit the teleport stops 5-10 mm short of ``start``. The approach starts
+        # where the palm is and blends into the planned one, so a recording's first action is its state
+        # (a jump there is what a policy copying its state would never make).
+        self.start_offset_m = scene.ee_pose()[:3, 3] - start[:3, 3]
 
         self.closure = 0.0
         self.grip: float | None = None  # synergy value at which the current stroke made contact
@@ -232,7 +238,9 @@ class RotateExpert:
         self.last_t_s = t_s
         if t_s < self.approach_end_s:
             lift = c.approach_lift_m * (1.0 - _smooth(t_s / self.approach_end_s))
-            return Command(self._ee_target(self.yaw_rad, lift, c.retract_m), self.hand_open.copy())
+            pose = self._ee_target(self.yaw_rad, lift, c.retract_m)
+            pose[:3, 3] += self.start_offset_m * (1.0 - _smooth(t_s / (c.start_blend * self.approach_end_s)))
+            return Command(pose, self.hand_open.copy())
         index = next((i for i, s in enumerate(self.strokes) if t_s < s.phase_end_s[-1]), None)
         if index is None:  # after the last stroke: hold open, where the last return left the hand
             return Command(self._ee_target(self.yaw_rad, 0.0, c.retract_m), self.hand_open.copy())
