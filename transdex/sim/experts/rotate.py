@@ -181,7 +181,7 @@ class RotateExpert:
         for _ in range(30):  # teleport: iterate IK from the current joints until it converges
             q[:7] = scene.arm_ik(start)
             scene.reset_joints(q)
-        # With the elbow at its limit the teleport stops 5-10 mm short of ``start``. The approach starts
+        # With the elbow at its limit the teleport stops 4-10 mm short of ``start``. The approach starts
         # where the palm is and blends into the planned one, so a recording's first action is its state
         # (a jump there is what a policy copying its state would never make).
         self.start_offset_m = scene.ee_pose()[:3, 3] - start[:3, 3]
