@@ -5,7 +5,7 @@ import pybullet
 import pytest
 
 from formats.rig import load_default_rig
-from transdex.sim.experts.rotate import RotateExpert, _smooth
+from transdex.sim.experts.rotate import RotateExpert
 from transdex.sim.glass_body import base_from_glass
 from transdex.sim.recorder import evaluate_expert, expert_rng
 from transdex.sim.scene import RigScene
@@ -48,11 +48,11 @@ def test_the_approach_starts_where_the_palm_is_and_joins_the_plan(scene, seed):
     expert.setup(scene, expert_rng(seed))
     first = expert.command(0.0, scene).base_from_ee
     np.testing.assert_allclose(first[:3, 3], scene.ee_pose()[:3, 3], atol=1e-4)
-    c = expert.config
-    joined = c.start_blend * expert.approach_end_s
-    lift = c.approach_lift_m * (1.0 - _smooth(joined / expert.approach_end_s))
-    planned = expert._ee_target(expert.yaw_rad, lift, c.retract_m)
-    np.testing.assert_allclose(expert.command(joined, scene).base_from_ee, planned, atol=1e-9)
+    assert np.linalg.norm(expert.start_offset_m) > 1e-3  # there was something to blend
+    joined = expert.config.start_blend * expert.approach_end_s
+    blended = expert.command(joined, scene).base_from_ee
+    expert.start_offset_m = np.zeros(3)  # the planned approach, as if the teleport had reached it
+    np.testing.assert_allclose(blended, expert.command(joined, scene).base_from_ee, atol=1e-9)
 
 
 def test_truncated_episode_fails_with_timeout():
