@@ -128,6 +128,20 @@ class RigScene:
             pybullet.resetJointState(self.robot, int(index), float(value), physicsClientId=self.client)
         self.command_joints(q[:7], q[self.rig.hand_action_indices])
 
+    def teleport(
+        self, base_from_ee: npt.NDArray[np.float64], q: npt.NDArray[np.float64], iterations: int = 30
+    ) -> npt.NDArray[np.float64]:
+        """Teleport the arm towards the EE pose ``base_from_ee`` (4, 4), iterating IK from the current
+        joints until it settles, the hand at ``q``'s (23,) values; return the EE pose it reached.
+
+        A pose out of the arm's reach (the iiwa's elbow at its limit) settles short of it: experts plan
+        from the pose returned, so that a recording's first action is its state.
+        """
+        for _ in range(iterations):
+            q[:7] = self.arm_ik(base_from_ee)
+            self.reset_joints(q)
+        return self.ee_pose()
+
     def joint_positions(self) -> npt.NDArray[np.float64]:
         """Measured q (23,) rad in rig order."""
         states = pybullet.getJointStates(self.robot, self.joint_indices.tolist(), physicsClientId=self.client)

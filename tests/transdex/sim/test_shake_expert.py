@@ -95,3 +95,20 @@ def test_a_drop_is_timed_after_the_grasp() -> None:
     metrics = outcome.metrics
     assert metrics["grasp_s"] < open_s < metrics["dropped_s"] < open_s + 1.0
     assert metrics["swinging_before_drop_s"] < ShakeConfig().min_shake_s
+
+
+@pytest.mark.parametrize("seed", [2, 4])  # seeds whose planned start is 29-33 mm out of the arm's reach
+def test_the_palm_follows_the_approach_from_its_first_frame(seed: int) -> None:
+    expert = ShakeExpert()
+    errors: list[float] = []
+    with RigScene(load_default_rig(), expert.scene_config) as scene:
+        expert.setup(scene, expert_rng(seed))
+        first = expert.command(0.0, scene).base_from_ee
+        np.testing.assert_allclose(first[:3, 3], scene.ee_pose()[:3, 3], atol=1e-4)
+
+        def track(t_s: float, scene: RigScene, command: Command) -> None:
+            errors.append(float(np.linalg.norm(scene.ee_pose()[:3, 3] - command.base_from_ee[:3, 3])))
+
+        run(scene, expert, 0.6, [track])
+    # Planned from a start out of reach, the palm trailed its commands by 23-28 mm at 0.4 s.
+    assert max(errors) < 2e-3

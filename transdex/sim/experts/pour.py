@@ -303,9 +303,7 @@ class PourExpert:
         """Put the arm at the ready pose (IK from the home pose's branch, which leaves joint 7 room to tilt)."""
         q = home_configuration(scene.rig)
         q[scene.rig.hand_action_indices] = self.config.hand_open
-        for _ in range(30):
-            q[:7] = scene.arm_ik(self.base_from_ready)
-            scene.reset_joints(q)
+        scene.teleport(self.base_from_ready, q)
 
     def _reset_tracking(self, scene: RigScene) -> None:
         self.stop = np.zeros(len(FINGERS))  # synergy parameter per finger, 0 open .. 1 closed

@@ -178,13 +178,10 @@ class RotateExpert:
         start = self._ee_target(self.yaw_rad, c.approach_lift_m, c.retract_m)
         q = scene.joint_positions()
         q[scene.rig.hand_action_indices] = self.hand_open
-        for _ in range(30):  # teleport: iterate IK from the current joints until it settles
-            q[:7] = scene.arm_ik(start)
-            scene.reset_joints(q)
-        # With the elbow at its limit it settles 4-10 mm short of ``start``. The approach starts
+        # With the elbow at its limit the teleport settles 4-10 mm short of ``start``. The approach starts
         # where the palm is and blends into the planned one, so a recording's first action is its state
         # (a jump there is what a policy copying its state would never make).
-        self.start_offset_m = scene.ee_pose()[:3, 3] - start[:3, 3]
+        self.start_offset_m = scene.teleport(start, q)[:3, 3] - start[:3, 3]
 
         self.closure = 0.0
         self.grip: float | None = None  # synergy value at which the current stroke made contact
