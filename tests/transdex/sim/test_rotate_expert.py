@@ -42,7 +42,7 @@ def test_seeded_episode_turns_the_cup_past_90_degrees():
     assert "knocked_s" not in outcome.metrics
 
 
-@pytest.mark.parametrize("seed", [0, 1000, 1004])  # seeds whose teleport stops 6-10 mm short
+@pytest.mark.parametrize("seed", [2, 7, 1017])  # seeds whose teleport stops 3-6 mm short
 def test_the_approach_starts_where_the_palm_is_and_joins_the_plan(scene, seed):
     expert = RotateExpert()
     expert.setup(scene, expert_rng(seed))

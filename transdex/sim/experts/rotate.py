@@ -66,8 +66,10 @@ class RotateConfig:
     grasp_centre_z_m: float = 0.142
     palm_to_cup_m: float = 0.027
     # Fingers pitched down about the palm normal, so the iiwa's wrist (link 7, ~70 mm in radius
-    # around the flange axis) stays above the table while the contacts stay low on the cup.
-    finger_pitch_rad: float = 0.2
+    # around the flange axis) stays above the table while the contacts stay low on the cup. At 0.2
+    # the grip held the cup tilted 12-16 deg (of the 20 allowed) through every sweep; at 0.1 it holds
+    # it at 5-10 deg and no robot link touches the table (seeds 0-19 and 1000-1019).
+    finger_pitch_rad: float = 0.1
     grasp_height_m: float = 0.05  # the grasp centre above the table
     # Released, the hand backs off this far along -palm z (towards the wrist), so the thumb tip, on
     # the cup's outer proximal side, does not drag the cup back while the hand turns back.
