@@ -258,6 +258,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "load_average_1min": os.getloadavg()[0],
         "rows": rows,
         "load": load | {"server_dropped": summary["dropped"], "server_calls": summary["calls"]},
+        "server_exitcode": child.exitcode,  # 0: the server drained and exited cleanly
     }
 
 
@@ -366,6 +367,7 @@ def main() -> None:
         f"{load['requests']} requests, {load['errors']} errors, {load['server_dropped']} dropped, "
         f"p50 {load['p50_ms']:.1f} ms, p99 {load['p99_ms']:.1f} ms"
     )
+    print(f"server exit code: {result['server_exitcode']}")
 
 
 if __name__ == "__main__":

@@ -262,8 +262,9 @@ class PolicyServer:
         self.served, self.config = served, config
         self.log = JsonLog(json_log)
         self.service = _Service(served, config, self.log)
+        self._executor = futures.ThreadPoolExecutor(max_workers=config.workers, thread_name_prefix="serve")
         self._server = grpc.server(
-            futures.ThreadPoolExecutor(max_workers=config.workers, thread_name_prefix="serve"),
+            self._executor,
             interceptors=[_TokenCheck(config.token, self.service)] if config.token else [],
             options=[
                 ("grpc.max_receive_message_length", config.max_message_bytes),
@@ -300,6 +301,9 @@ class PolicyServer:
         """Refuse new calls, let running ones finish (``grace_s``, default the config's), free everything;
         returns ``_Service.summary``."""
         self._server.stop(self.config.grace_s if grace_s is None else grace_s).wait()
+        # A call cancelled at the grace's end keeps running in its worker; wait for it, so that no
+        # policy step is still inside torch when the process exits (that aborted it: "terminate called").
+        self._executor.shutdown(wait=True)
         self._stopped.set()
         summary = self.service.summary()
         self.log.write("stop", **summary)

@@ -382,6 +382,30 @@ def test_stop_lets_a_running_call_finish(served, frames):
         remote.channel.close()
 
 
+def test_stop_past_the_grace_waits_for_the_cancelled_call_to_leave_the_model(served, frames):
+    """A call cancelled at the grace's end still runs in its worker: ``stop`` returns only once no
+    worker is left (a process exiting with one inside torch aborted: "terminate called")."""
+    with serving(served) as server:
+        remote = RemotePolicy(address(server))
+        gate, failures = threading.Event(), []
+
+        def call() -> None:
+            try:
+                remote.step(frames[0], 1.0)
+            except ServerError as error:
+                failures.append(str(error))
+
+        with slow_chunks(served, gate, 1.0):
+            caller = threading.Thread(target=call)
+            caller.start()
+            gate.wait(5)
+            server.stop(grace_s=0.05)
+            assert not [t.name for t in threading.enumerate() if t.name.startswith("serve_")]
+            caller.join()
+        assert failures  # the client saw its call cancelled
+        remote.channel.close()
+
+
 def test_an_int8_server_gives_the_in_process_int8_chunks(checkpoint, served, frames, hold_dataset):
     int8 = ServedPolicy.load(checkpoint, hold_dataset, precision="int8")
     with serving(int8) as server, RemotePolicy(address(server), seed=5) as remote:
