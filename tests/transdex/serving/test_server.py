@@ -385,6 +385,7 @@ def test_stop_lets_a_running_call_finish(served, frames):
 def test_stop_past_the_grace_waits_for_the_cancelled_call_to_leave_the_model(served, frames):
     """A call cancelled at the grace's end still runs in its worker: ``stop`` returns only once no
     worker is left (a process exiting with one inside torch aborted: "terminate called")."""
+    others = set(threading.enumerate())  # the module's server has its own workers
     with serving(served) as server:
         remote = RemotePolicy(address(server))
         gate, failures = threading.Event(), []
@@ -400,7 +401,7 @@ def test_stop_past_the_grace_waits_for_the_cancelled_call_to_leave_the_model(ser
             caller.start()
             gate.wait(5)
             server.stop(grace_s=0.05)
-            assert not [t.name for t in threading.enumerate() if t.name.startswith("serve_")]
+            assert not [t.name for t in set(threading.enumerate()) - others if t.name.startswith("serve_")]
             caller.join()
         assert failures  # the client saw its call cancelled
         remote.channel.close()
