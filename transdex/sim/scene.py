@@ -129,15 +129,16 @@ class RigScene:
         self.command_joints(q[:7], q[self.rig.hand_action_indices])
 
     def teleport(
-        self, base_from_ee: npt.NDArray[np.float64], q: npt.NDArray[np.float64], iterations: int = 30
+        self, base_from_ee: npt.NDArray[np.float64], q: npt.NDArray[np.float64]
     ) -> npt.NDArray[np.float64]:
         """Teleport the arm towards the EE pose ``base_from_ee`` (4, 4), iterating IK from the current
-        joints until it settles, the hand at ``q``'s (23,) values; return the EE pose it reached.
+        joints until it settles (30 rounds; 10 left the shake expert's palm up to 33 mm short), the hand
+        at ``q``'s (23,) values, which it updates; return the EE pose it reached.
 
         A pose out of the arm's reach (the iiwa's elbow at its limit) settles short of it: experts plan
         from the pose returned, so that a recording's first action is its state.
         """
-        for _ in range(iterations):
+        for _ in range(30):
             q[:7] = self.arm_ik(base_from_ee)
             self.reset_joints(q)
         return self.ee_pose()

@@ -180,7 +180,8 @@ class RotateExpert:
         start = self._ee_target(self.yaw_rad, c.approach_lift_m, c.retract_m)
         q = scene.joint_positions()
         q[scene.rig.hand_action_indices] = self.hand_open
-        # With the elbow at its limit the teleport settles 4-10 mm short of ``start``. The approach starts
+        # With the elbow at its limit the teleport can settle short of ``start`` (3-6 mm on 4 of seeds 0-19
+        # and 1000-1019). The approach starts
         # where the palm is and blends into the planned one, so a recording's first action is its state
         # (a jump there is what a policy copying its state would never make).
         self.start_offset_m = scene.teleport(start, q)[:3, 3] - start[:3, 3]

@@ -239,8 +239,8 @@ class ShakeExpert:
         q[scene.rig.hand_action_indices] = self._open_hand
         scene.reset_joints(q)  # IK from the home pose's branch
         reached = scene.teleport(self._approach_pose(0.0), q)
-        # With the elbow at its limit the palm settles up to 33 mm short of the planned start (15 of seeds
-        # 0-19): the approach slides in from where the palm is, so a recording's first action is its state.
+        # With the elbow at its limit the palm settles up to 7 mm from the planned start (seeds 0-19): the
+        # approach slides in from where the palm is, so a recording's first action is its state.
         self._approach_offset = reached[:3, 3] - self._grasp[:3, 3]
         logger.debug(
             "shake: %s at (%.3f, %.3f), %.2f Hz, %.1f s",
