@@ -97,7 +97,7 @@ def test_a_drop_is_timed_after_the_grasp() -> None:
     assert metrics["swinging_before_drop_s"] < ShakeConfig().min_shake_s
 
 
-@pytest.mark.parametrize("seed", [2, 4])  # seeds whose planned start is 29-33 mm out of the arm's reach
+@pytest.mark.parametrize("seed", [2, 4])  # seeds whose old 10-round teleport stopped 29-33 mm short
 def test_the_palm_follows_the_approach_from_its_first_frame(seed: int) -> None:
     expert = ShakeExpert()
     errors: list[float] = []
@@ -110,5 +110,5 @@ def test_the_palm_follows_the_approach_from_its_first_frame(seed: int) -> None:
             errors.append(float(np.linalg.norm(scene.ee_pose()[:3, 3] - command.base_from_ee[:3, 3])))
 
         run(scene, expert, 0.6, [track])
-    # Planned from a start out of reach, the palm trailed its commands by 23-28 mm at 0.4 s.
+    # Planned from the start it had not reached, the palm trailed its commands by 23-28 mm at 0.4 s.
     assert max(errors) < 2e-3

@@ -181,9 +181,9 @@ class RotateExpert:
         q = scene.joint_positions()
         q[scene.rig.hand_action_indices] = self.hand_open
         # With the elbow at its limit the teleport can settle short of ``start`` (3-6 mm on 4 of seeds 0-19
-        # and 1000-1019). The approach starts
-        # where the palm is and blends into the planned one, so a recording's first action is its state
-        # (a jump there is what a policy copying its state would never make).
+        # and 1000-1019). The approach starts where the palm is and blends into the planned one, so a
+        # recording's first action is its state (a jump there is what a policy copying its state would
+        # never make).
         self.start_offset_m = scene.teleport(start, q)[:3, 3] - start[:3, 3]
 
         self.closure = 0.0
