@@ -9,6 +9,7 @@ import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
+from formats.atomic import _remove, leftovers, process_alive
 from formats.errors import FormatError
 
 logger = logging.getLogger(__name__)
@@ -50,41 +51,23 @@ def _stage_copy(source: Path, staging: Path, sealed: Mapping[str, int]) -> int:
     return links
 
 
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _remove_stale_staging(path: Path) -> None:
     """Remove staging folders of ``path`` left by killed writers (``formats.atomic`` names them by pid).
 
     A live writer's folder makes this raise instead: one writer at a time per dataset.
     """
-    for kind in ("tmp", "old"):
-        for sibling in sorted(path.parent.glob(f".{path.name}.{kind}-*")):
-            pid_text = sibling.name.rsplit("-", 1)[1]
-            if not pid_text.isdigit():
-                continue
-            pid = int(pid_text)
-            if pid != os.getpid() and _process_alive(pid):
-                raise FormatError(
-                    path, None, f"{sibling.name} belongs to running process {pid}", "one writer at a time"
-                )
-            if kind == "old" and not path.exists():
-                # Killed between the two renames of the swap: the previous dataset is in this folder.
-                raise FormatError(
-                    path,
-                    None,
-                    f"missing, but {sibling.name} holds it from before an interrupted append",
-                    f"renaming {sibling.name} back to {path.name}",
-                )
-            logger.info("removing %s left by process %d", sibling, pid)
-            if sibling.is_dir():
-                shutil.rmtree(sibling)
-            else:
-                sibling.unlink()
+    for sibling, kind, pid in leftovers(path):
+        if process_alive(pid):
+            raise FormatError(
+                path, None, f"{sibling.name} belongs to running process {pid}", "one writer at a time"
+            )
+        if kind == "old" and not path.exists():
+            # Killed between the two renames of the swap: the previous dataset is in this folder.
+            raise FormatError(
+                path,
+                None,
+                f"missing, but {sibling.name} holds it from before an interrupted append",
+                f"renaming {sibling.name} back to {path.name}",
+            )
+        logger.info("removing %s left by process %d", sibling, pid)
+        _remove(sibling)
