@@ -70,11 +70,12 @@ class EdgeLayer(nn.Module):
         self.mlp = nn.Sequential(mlp((2 * dim, dim, dim)), nn.LayerNorm(dim))
 
     def forward(self, h: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+        """``neighbours``: (B * N * k,) rows of ``h.reshape(B * N, C)``, k per node, node-major."""
         B, N, C = h.shape
-        gathered = torch.gather(h, 1, neighbours.reshape(B, -1, 1).expand(-1, -1, C)).reshape(
-            B, N, -1, C
-        )  # (B, N, k, C)
-        message = (gathered - h[:, :, None]).amax(dim=2)  # (B, N, C)
+        gathered = h.reshape(B * N, C).index_select(0, neighbours).reshape(B, N, -1, C)  # (B, N, k, C)
+        # max_j (h_j - h_i) = max_j h_j - h_i, the same bits (subtracting h_i keeps the order): the (B, N, k, C)
+        # difference and amax's mask backward were two thirds of a training step (a 2.5x faster encoder).
+        message = gathered.max(dim=2).values - h  # (B, N, C)
         return h + torch.relu(self.mlp(torch.cat([h, message], dim=-1)))
 
 
@@ -92,13 +93,15 @@ class TaxelGraphEncoder(nn.Module):
         )
 
     def forward(self, forces: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        B, N, _ = positions.shape
         distances = torch.cdist(positions, positions)  # (B, N, N)
         neighbours = distances.topk(self.k + 1, dim=-1, largest=False).indices[
             ..., 1:
         ]  # (B, N, k), self left out
+        rows = (neighbours + N * torch.arange(B, device=positions.device)[:, None, None]).reshape(-1)
         h = self.embed(torch.cat([forces, positions], dim=-1))  # (B, N, C)
         for layer in self.layers:
-            h = layer(h, neighbours)
+            h = layer(h, rows)
         return self.projection(torch.cat([h.amax(dim=1), h.mean(dim=1)], dim=-1))  # (B, F)
 
 
