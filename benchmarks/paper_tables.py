@@ -78,6 +78,9 @@ class Budget:
     # they lift the privileged rung from 0 to 15% at the cpu budget).
     recoveries: int = 0
     perturb_m: float | None = None  # their offset's std (transdex sim record --perturb); None: DART_PUSH_M's
+    # Evaluate every policy with ACT's whole-action temporal ensemble of this K (transdex eval policy
+    # --temporal-ensemble); None: chunk by chunk. Its reports sit beside the plain ones (eval/<run>-<setting>-ensemble<K>).
+    temporal_ensemble: float | None = None
 
 
 BUDGETS = {
@@ -94,7 +97,8 @@ BUDGETS = {
     ),
     # One policy on one task in under 45 minutes of one core (docs/training.md), 20 episodes per cell as the
     # paper's goal runs; the cpu encoder pre-trained for 600 steps on a 1000-grasp corpus (docs/pretraining.md:
-    # the first 500 steps give most of the CD-L2).
+    # the first 500 steps give most of the CD-L2); 30 plain demonstrations and 120 with DART recoveries, the
+    # 150 on which TransDex met the pour and rotate goals (docs/results.md).
     "cpu": Budget(
         preset="cpu",
         demos=30,
@@ -104,6 +108,7 @@ BUDGETS = {
         camera_scale=4,
         corpus_grasps=1000,
         pretrain_steps=600,
+        recoveries=120,
     ),
     # The paper's scale: 10+ trials per task, the authors' network sizes and schedules; a GPU machine.
     "paper": Budget(
@@ -253,17 +258,31 @@ def train_one(
 
 
 def evaluate_one(
-    checkpoint: Path, task: str, setting: str, episodes: int, out: Path, device: str
+    checkpoint: Path,
+    task: str,
+    setting: str,
+    episodes: int,
+    out: Path,
+    device: str,
+    temporal_ensemble: float | None = None,
 ) -> dict[str, Any]:
     import torch
 
     from transdex.evaluation.closed_loop import ClosedLoopConfig, evaluate_closed_loop
 
     torch.set_num_threads(1)
-    folder = out / "eval" / f"{checkpoint.parent.name}-{setting}"
+    suffix = "" if temporal_ensemble is None else f"-ensemble{temporal_ensemble:g}"
+    folder = out / "eval" / f"{checkpoint.parent.name}-{setting}{suffix}"
     if (folder / "report.json").exists():
         return json.loads((folder / "report.json").read_text())
-    config = ClosedLoopConfig(task=task, episodes=episodes, seed=EVAL_SEED, setting=setting, rrd_episodes=1)
+    config = ClosedLoopConfig(
+        task=task,
+        episodes=episodes,
+        seed=EVAL_SEED,
+        setting=setting,
+        rrd_episodes=1,
+        temporal_ensemble=temporal_ensemble,
+    )
     return evaluate_closed_loop(checkpoint, config, out_dir=folder, device=device).to_dict(timings=False)
 
 
@@ -386,6 +405,7 @@ def main() -> None:
         ("pretrain-steps", int),
         ("recoveries", int),
         ("perturb-m", float),
+        ("temporal-ensemble", float),
         ("preset", str),
     ):
         parser.add_argument(f"--{name}", type=kind, default=None, help="override the budget's value")
@@ -498,7 +518,9 @@ def main() -> None:
         evaluated = timed(
             "evaluation",
             {
-                key: pool.submit(evaluate_one, c, t, s, budget.episodes, out, args.device)
+                key: pool.submit(
+                    evaluate_one, c, t, s, budget.episodes, out, args.device, budget.temporal_ensemble
+                )
                 for key, (c, t, s) in jobs.items()
             }
             | {
