@@ -8,7 +8,9 @@ For each policy a few full training steps (loss, backward, AdamW, EMA update: wh
 runs per step) on one synthetic batch of the contract's shapes (1024-point clouds, batch 32). TransDex reads
 its frozen pre-trained encoder's feature per frame, as the trainer does (``transdex.training.feature_cache``);
 the ``transdex (no feature cache)`` row, the baseline measured in the same run, encodes the hand-object
-cloud inside every step instead. FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
+cloud inside every step instead. The ``tacdex3d_p (message per edge)`` row, the taxel graph's baseline, forms
+each message as the code before did, max_j (h_j - h_i) over a (B, N, k, C) difference, where the model takes
+max_j h_j - h_i (the same bits). FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
 over one step; ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s of large square matmuls, measured in
 the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses too). Weights are random: the cost does not depend on them.
 """
@@ -16,13 +18,17 @@ the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses
 from __future__ import annotations
 
 import argparse
+import contextlib
+from unittest import mock
 
 import numpy as np
 import torch
 from flops import matmul_gflops, report, step_cost
 
+from formats.rig import TAXEL_COUNT
 from transdex import keys
 from transdex.models.registry import build_policy, policy_config
+from transdex.models.tacdex3d import EdgeLayer
 from transdex.sim.privileged import OBJECT_POSE_DIM, OBJECT_SHAPE_DIM
 from transdex.training.ema import EMA
 from transdex.training.loop import OptimConfig, make_optimizer
@@ -35,6 +41,8 @@ OBSERVATION_SHAPES = {
     keys.TACTILE_POINTS: (50, 3),
     keys.TACTILE_POINT_FORCES: (50, 3),
     keys.FORCE_IMAGE: (22, 30, 3),
+    keys.TACTILE_FORCES: (TAXEL_COUNT, 3),
+    keys.TAXEL_POSITIONS: (TAXEL_COUNT, 3),
     keys.STATE: (22,),
     keys.OBJECT_POSE: (OBJECT_POSE_DIM,),
     keys.OBJECT_SHAPE: (OBJECT_SHAPE_DIM,),
@@ -61,7 +69,24 @@ def synthetic_batch(model: torch.nn.Module, batch: int, cached: bool) -> dict[st
     return out
 
 
-def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) -> dict[str, object]:
+def message_per_edge(layer: EdgeLayer, h: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+    """The taxel graph's baseline, ``EdgeLayer.forward`` before #23: the neighbours by ``torch.gather`` and the
+    (B, N, k, C) difference of the definition reduced by ``amax``."""
+    B, N, C = h.shape
+    index = neighbours.reshape(1, -1, 1).expand(-1, -1, C)
+    gathered = torch.gather(h.reshape(1, B * N, C), 1, index).reshape(B, N, -1, C)
+    message = (gathered - h[:, :, None]).amax(dim=2)
+    return h + torch.relu(layer.mlp(torch.cat([h, message], dim=-1)))
+
+
+def measure(
+    name: str, label: str, batch: int, steps: int, cached: bool = True, per_edge: bool = False
+) -> dict[str, object]:
+    with mock.patch.object(EdgeLayer, "forward", message_per_edge) if per_edge else contextlib.nullcontext():
+        return _measure(name, label, batch, steps, cached)
+
+
+def _measure(name: str, label: str, batch: int, steps: int, cached: bool) -> dict[str, object]:
     model = build_policy(name, policy_config(name, "cpu"), torch.Generator().manual_seed(0))
     data = synthetic_batch(model, batch, cached)
     model.set_normalizer(
@@ -94,7 +119,9 @@ def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policies", nargs="+", default=["transdex", "dp3", "privileged"])
+    parser.add_argument(
+        "--policies", nargs="+", default=["transdex", "dp3", "vitac3d", "tacdex3d_p", "privileged"]
+    )
     parser.add_argument("--batch", type=int, default=32, help="windows per step (the cpu presets' batch)")
     parser.add_argument("--steps", type=int, default=3, help="timed steps per row (median)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
@@ -106,6 +133,10 @@ def main() -> None:
     rows = [measure(name, name, args.batch, args.steps) for name in args.policies]
     if "transdex" in args.policies:
         rows.append(measure("transdex", "transdex (no feature cache)", args.batch, args.steps, cached=False))
+    if "tacdex3d_p" in args.policies:
+        rows.append(
+            measure("tacdex3d_p", "tacdex3d_p (message per edge)", args.batch, args.steps, per_edge=True)
+        )
     columns = [("policy", "<27"), ("batch", ">5"), ("params_m", ".2f"), ("samples_per_s", ".2f")]
     report(rows, peak, [*columns, ("gflop_per_sample", ".3f")], args.json)
 
