@@ -302,9 +302,14 @@ class PolicyServer:
         returns ``_Service.summary``."""
         self._server.stop(self.config.grace_s if grace_s is None else grace_s).wait()
         # A call cancelled at the grace's end keeps running in its worker; wait for it, so that no
-        # policy step is still inside torch when the process exits (that aborted it: "terminate called").
+        # policy step is still inside torch when the process exits.
         self._executor.shutdown(wait=True)
         self._stopped.set()
+        # The reaper's target (a bound method) holds this server and its model: a reaper left to finish
+        # during the interpreter's exit dropped them there, and a thread freeing a tensor then is killed
+        # inside torch's code, which aborts the process ("terminate called").
+        if self._reaper.is_alive():
+            self._reaper.join()
         summary = self.service.summary()
         self.log.write("stop", **summary)
         self.log.close()
