@@ -70,7 +70,7 @@ def synthetic_batch(model: torch.nn.Module, batch: int, cached: bool) -> dict[st
 
 
 def message_per_edge(layer: EdgeLayer, h: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-    """The taxel graph's baseline, ``EdgeLayer.forward`` before #23: the neighbours by ``torch.gather`` and the
+    """The taxel graph's baseline, ``EdgeLayer.forward`` as it was: the neighbours by ``torch.gather`` and the
     (B, N, k, C) difference of the definition reduced by ``amax``."""
     B, N, C = h.shape
     index = neighbours.reshape(1, -1, 1).expand(-1, -1, C)

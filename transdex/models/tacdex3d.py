@@ -74,7 +74,7 @@ class EdgeLayer(nn.Module):
         B, N, C = h.shape
         gathered = h.reshape(B * N, C).index_select(0, neighbours).reshape(B, N, -1, C)  # (B, N, k, C)
         # max_j (h_j - h_i) = max_j h_j - h_i, the same bits (subtracting h_i keeps the order): the (B, N, k, C)
-        # difference and amax's mask backward were two thirds of a training step (a 2.5x faster encoder).
+        # difference and amax's mask backward were two thirds of a training step (now 1.47x the samples/s).
         message = gathered.max(dim=2).values - h  # (B, N, C)
         return h + torch.relu(self.mlp(torch.cat([h, message], dim=-1)))
 

@@ -410,7 +410,7 @@ def test_stop_past_the_grace_waits_for_the_cancelled_call_to_leave_the_model(ser
 def test_stop_returns_with_no_thread_of_the_server_left(served):
     """The session reaper's thread held the server (its target is a bound method) and so its model: left to
     finish after ``stop``, it could drop them during the interpreter's exit, when a thread freeing a tensor is
-    killed in torch's code and the process aborts ("terminate called", 1 exit in 4 of benchmarks/serve.py)."""
+    killed in torch's code and the process aborts ("terminate called", 3 of 10 runs of benchmarks/serve.py)."""
     others = set(threading.enumerate())
     for _ in range(5):
         with serving(served) as server:
