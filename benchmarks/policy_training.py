@@ -18,7 +18,6 @@ the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses
 from __future__ import annotations
 
 import argparse
-import contextlib
 from unittest import mock
 
 import numpy as np
@@ -79,14 +78,7 @@ def message_per_edge(layer: EdgeLayer, h: torch.Tensor, neighbours: torch.Tensor
     return h + torch.relu(layer.mlp(torch.cat([h, message], dim=-1)))
 
 
-def measure(
-    name: str, label: str, batch: int, steps: int, cached: bool = True, per_edge: bool = False
-) -> dict[str, object]:
-    with mock.patch.object(EdgeLayer, "forward", message_per_edge) if per_edge else contextlib.nullcontext():
-        return _measure(name, label, batch, steps, cached)
-
-
-def _measure(name: str, label: str, batch: int, steps: int, cached: bool) -> dict[str, object]:
+def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) -> dict[str, object]:
     model = build_policy(name, policy_config(name, "cpu"), torch.Generator().manual_seed(0))
     data = synthetic_batch(model, batch, cached)
     model.set_normalizer(
@@ -134,9 +126,8 @@ def main() -> None:
     if "transdex" in args.policies:
         rows.append(measure("transdex", "transdex (no feature cache)", args.batch, args.steps, cached=False))
     if "tacdex3d_p" in args.policies:
-        rows.append(
-            measure("tacdex3d_p", "tacdex3d_p (message per edge)", args.batch, args.steps, per_edge=True)
-        )
+        with mock.patch.object(EdgeLayer, "forward", message_per_edge):
+            rows.append(measure("tacdex3d_p", "tacdex3d_p (message per edge)", args.batch, args.steps))
     columns = [("policy", "<27"), ("batch", ">5"), ("params_m", ".2f"), ("samples_per_s", ".2f")]
     report(rows, peak, [*columns, ("gflop_per_sample", ".3f")], args.json)
 
