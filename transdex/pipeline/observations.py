@@ -3,11 +3,14 @@ tactile points P_ho^t, force image I_f, state s and the two actions.
 
 Everything is in the arm base frame. The wrist camera's cloud is registered onto the table camera's
 with ICP to absorb hand-eye calibration error; the correction is re-estimated every
-``config.icp_every`` frames and held in between (the error is a fixed offset, not a motion).
+``config.icp_every`` frames and held in between (the error is a fixed offset, not a motion). A builder's
+first registration corrects its own frame; each later one runs in a thread beside the rest of the stream's
+work and corrects the frames after its own, so a live frame never waits for ICP (``ObservationBuilder``).
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,7 +87,10 @@ class CloudFrame:
 class ObservationBuilder:
     """Builds the clouds frame by frame for one rig; holds the per-camera ray grids and the ICP state.
 
-    Frames of a block must be given in time order; a new builder starts from the calibration.
+    Frames of a block must be given in time order; a new builder starts from the calibration. Its first
+    registration is waited for and corrects that frame (a conversion block's only one); a later one runs in
+    a thread while the caller goes on (the live policy's network) and is collected, whatever its timing, at the
+    next frame, which it corrects first: the output does not depend on how fast the thread was.
     """
 
     def __init__(self, rig: Rig, robot: RobotModel, config: ConvertConfig):
@@ -97,6 +103,10 @@ class ObservationBuilder:
         }
         self._reference = next((c.name for c in rig.cameras if c.parent == BASE), None)
         self._corrections = {c.name: np.eye(4) for c in rig.cameras}
+        self._registered = False
+        self._registration: threading.Thread | None = None
+        self._estimates: dict[str, npt.NDArray[np.float64]] = {}
+        self._failure: BaseException | None = None
         self._link_index = {name: i for i, name in enumerate(robot.link_names)}
         self._ee_index = self._link_index[rig.ee_link]
         self._frames_seen = 0
@@ -188,29 +198,59 @@ class ObservationBuilder:
     def _register(
         self, points: dict[str, tuple[np.ndarray, np.ndarray]], poses: dict[str, np.ndarray]
     ) -> None:
-        """Re-estimate each non-reference camera's correction every ``icp_every`` frames."""
+        """Collect the last registration; every ``icp_every`` frames start the next (see the class)."""
+        self._collect()
         config = self.config
         if not config.icp or self._reference is None or self._frames_seen % config.icp_every:
             return
         target = points.get(self._reference, (np.zeros((0, 3)),))[0]
-        for name, (source, _) in points.items():
-            if (
-                name == self._reference
-                or len(source) < config.icp_min_points
-                or len(target) < config.icp_min_points
-            ):
-                continue
-            result = register_icp(
-                source,
-                target,
-                init=self._corrections[name],
-                voxel_m=config.icp_voxel_m,
-                max_correspondence_m=config.icp_max_correspondence_m,
-            )
-            if result.converged:
-                # open3d's ICP sums in parallel, so its last bits vary run to run; rounding to 1e-9
-                # (a nanometre, a nanoradian) makes the output bytes reproducible.
-                self._corrections[name] = np.round(result.target_from_source, ICP_DECIMALS)
+        pairs = [
+            (name, source, target, self._corrections[name])
+            for name, (source, _) in points.items()
+            if name != self._reference
+            and len(source) >= config.icp_min_points
+            and len(target) >= config.icp_min_points
+        ]
+        if not pairs:
+            return
+        if not self._registered:
+            self._registered = True
+            self._estimate(pairs)
+            self._collect()
+            return
+        # Not a daemon: open3d's C++ must not be running when the interpreter finalises.
+        self._registration = threading.Thread(target=self._estimate, args=(pairs,), name="icp")
+        self._registration.start()
+
+    def _estimate(self, pairs: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]) -> None:
+        """ICP of each (camera, source, target, init) into ``_estimates``; an error is kept for ``_collect``
+        to raise in the caller's thread."""
+        try:
+            for name, source, target, init in pairs:
+                result = register_icp(
+                    source,
+                    target,
+                    init=init,
+                    voxel_m=self.config.icp_voxel_m,
+                    max_correspondence_m=self.config.icp_max_correspondence_m,
+                )
+                if result.converged:
+                    # open3d's ICP sums in parallel, so its last bits vary run to run; rounding to 1e-9
+                    # (a nanometre, a nanoradian) makes the output bytes reproducible.
+                    self._estimates[name] = np.round(result.target_from_source, ICP_DECIMALS)
+        except BaseException as error:
+            self._failure = error
+
+    def _collect(self) -> None:
+        """Wait for the registration in flight, if any, and take up its corrections."""
+        if self._registration is not None:
+            self._registration.join()
+            self._registration = None
+        if self._failure is not None:
+            failure, self._failure = self._failure, None
+            raise failure
+        self._corrections.update(self._estimates)
+        self._estimates = {}
 
 
 def strongest_points(
