@@ -1,6 +1,6 @@
 """transdex/sim/experts/shake.py: the pinch fits the neck, a scripted episode shakes its flask, the
 same episode with the shaking fingers pressed still is judged not shaken, and one whose pinch opens
-after the lift is dropped, timed."""
+after the lift is dropped, timed; a pinch low on the neck survives a grasp a little too high."""
 
 from __future__ import annotations
 
@@ -112,3 +112,35 @@ def test_the_palm_follows_the_approach_from_its_first_frame(seed: int) -> None:
         run(scene, expert, 0.6, [track])
     # Planned from the start it had not reached, the palm trailed its commands by 23-28 mm at 0.4 s.
     assert max(errors) < 2e-3
+
+
+class PinchesHigher(ShakeExpert):
+    """The expert with every arm command moved up by ``offset_m``: a policy whose grasp lands a little high."""
+
+    def __init__(self, offset_m: float, config: ShakeConfig):
+        super().__init__(config)
+        self.offset_m = offset_m
+
+    def command(self, t_s: float, scene: RigScene) -> Command:
+        command = super().command(t_s, scene)
+        pose = command.base_from_ee.copy()
+        pose[2, 3] += self.offset_m
+        return Command(pose, command.hand_q)
+
+
+@pytest.mark.parametrize(
+    "pinch_above_shoulder_m, shaken",
+    [(ShakeConfig().pinch_above_shoulder_m, True), (1.0, False)],  # 1.0: capped at 6 mm under the rim
+)
+def test_a_pinch_low_on_the_neck_survives_a_grasp_8_mm_high(
+    pinch_above_shoulder_m: float, shaken: bool
+) -> None:
+    config = ShakeConfig(pinch_above_shoulder_m=pinch_above_shoulder_m)
+    expert = PinchesHigher(0.008, config)
+    with RigScene(load_default_rig(), expert.scene_config) as scene:
+        expert.setup(scene, expert_rng(1000))
+        run(scene, expert, expert.duration_s)
+        outcome = expert.outcome(scene)
+    assert outcome.success == shaken, outcome
+    if not shaken:
+        assert outcome.reason == "dropped"
