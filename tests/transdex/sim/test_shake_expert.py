@@ -130,7 +130,7 @@ class PinchesHigher(ShakeExpert):
 
 @pytest.mark.parametrize(
     "pinch_above_shoulder_m, shaken",
-    [(ShakeConfig().pinch_above_shoulder_m, True), (1.0, False)],  # 1.0: capped at 6 mm under the rim
+    [(0.004, True), (1.0, False)],  # 1.0: capped at 6 mm under the rim
 )
 def test_a_pinch_low_on_the_neck_survives_a_grasp_8_mm_high(
     pinch_above_shoulder_m: float, shaken: bool

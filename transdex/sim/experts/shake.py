@@ -60,11 +60,10 @@ class ShakeConfig:
     position_jitter_m: float = 0.02  # uniform in each of x and y
     approach_m: float = 0.07  # the neck starts this far out of the jaw and slides in along it
     approach_s: tuple[float, float] = (1.0, 1.4)
-    # The pinch's height above the neck's shoulder: low, since a pinch too high slips off over the rim while
-    # one too low rides on the shoulder. Pinched halfway up the neck (before), the grasp pose moved 8 mm up
-    # dropped 8 of 20 flasks and 16 mm down none of 10; pinched here, 8 mm up drops none of 20
-    # (docs/sim/experts.md).
-    pinch_above_shoulder_m: float = 0.004
+    # The pinch's height above the neck's shoulder; None: halfway up the neck, at least 12 mm above the
+    # shoulder. 0.004 tolerates a grasp pose 8 mm too high (20 of 20 against 12 of 20) but gave TransDex no
+    # gain (stop 37, docs/sim/experts.md), so the default stays.
+    pinch_above_shoulder_m: float | None = None
     close_s: tuple[float, float] = (0.6, 0.8)  # thumb and index from open to the pinch
     squeeze: float = 0.1  # fraction of the open-to-pinch path driven past the touching pinch
     lift_m: float = 0.04  # high enough that a dropped flask is unambiguous
@@ -211,10 +210,16 @@ class ShakeExpert:
         self.duration_s = float(self._ends[-1])
 
         # Grasp pose: reference orientation (fingers forward, thumb up), the neck between the tip pads,
-        # pinched low on the neck (``pinch_above_shoulder_m``), never higher than 6 mm under the rim.
+        # pinched halfway up the neck but at least 12 mm above the shoulder, which the index would hit
+        # (or ``pinch_above_shoulder_m`` above it), never higher than 6 mm under the rim.
         neck_height = dict(spec.parameters)["neck_height_m"]
         rim_z = scene.rig.table_top_z_m + rim_height(spec)
-        pinch_z = min(rim_z - neck_height + c.pinch_above_shoulder_m, rim_z - 0.006)
+        shoulder_z = rim_z - neck_height
+        if c.pinch_above_shoulder_m is not None:
+            pinch_z = shoulder_z + c.pinch_above_shoulder_m
+        else:
+            pinch_z = rim_z - 0.5 * neck_height if neck_height > 0.024 else shoulder_z + 0.012
+        pinch_z = min(pinch_z, rim_z - 0.006)
         self.pinch = pinch_configuration(scene.model, mouth_radius(spec))
         # Rolled about the fingers' axis so that the neck's axis is square to the pinch axis (the
         # thumb leans towards the flask, by about 23 degrees); that also keeps the palm's lower edge
