@@ -210,8 +210,8 @@ class ShakeExpert:
         self.duration_s = float(self._ends[-1])
 
         # Grasp pose: reference orientation (fingers forward, thumb up), the neck between the tip pads,
-        # pinched halfway up the neck but at least 12 mm above the shoulder, which the index would hit
-        # (or ``pinch_above_shoulder_m`` above it), never higher than 6 mm under the rim.
+        # pinched halfway up the neck but at least 12 mm above the shoulder (or ``pinch_above_shoulder_m``
+        # above it), never higher than 6 mm under the rim.
         neck_height = dict(spec.parameters)["neck_height_m"]
         rim_z = scene.rig.table_top_z_m + rim_height(spec)
         shoulder_z = rim_z - neck_height
