@@ -300,7 +300,14 @@ class PolicyServer:
     def stop(self, grace_s: float | None = None) -> dict[str, Any]:
         """Refuse new calls, let running ones finish (``grace_s``, default the config's), free everything;
         returns ``_Service.summary``."""
+        before = set(threading.enumerate())
         self._server.stop(self.config.grace_s if grace_s is None else grace_s).wait()
+        # grpc's stop starts a thread that cancels the calls left at the grace's end; once the stop is done
+        # it only has to wake and return, but on a loaded machine it may not have yet: join it, so that stop
+        # returns with none of the server's threads left.
+        for thread in set(threading.enumerate()) - before:
+            if thread.name.endswith("(cancel_all_calls_after_grace)"):
+                thread.join()
         # A call cancelled at the grace's end keeps running in its worker; wait for it, so that no
         # policy step is still inside torch when the process exits.
         self._executor.shutdown(wait=True)
