@@ -24,8 +24,11 @@ Stages, each through the library calls the CLI commands make, and each reused wh
    also on unseen objects and under strong depth corruption (Table 3). The scripted expert on those seeds is the
    baseline every success rate is compared with (its ``x expert`` ratio).
 
-Prints the three tables in the paper's layout with the wall time of each stage, then one JSON object with
-``--json``.
+The ``--workers`` processes share the work as it becomes ready: the seeds of a task are recorded side by side,
+the converter spreads each dataset over all of them, the policies that need no pre-trained encoder train while
+it pre-trains, and each policy is evaluated as soon as it is trained. Prints the three tables in the paper's
+layout with the minute at which each stage was done (stages overlap), then one JSON object with ``--json``
+(``wall_s``: the same, in seconds from the start).
 """
 
 from __future__ import annotations
@@ -143,44 +146,66 @@ def write_rig(out: Path, scale: int) -> Path:
     return path
 
 
-def record_demos(
-    task: str, out: Path, rig: Path, demos: int, first_seed: int = 0, perturb_m: float = 0.0
-) -> list[Path]:
-    """The first ``demos`` successful sessions of ``task``'s expert from ``first_seed`` up (at most 3x as many
-    tried); with ``perturb_m`` > 0, demonstrations with DART recoveries (``<task>-dart-seed<N>``)."""
+def record_seed(task: str, out: Path, rig: Path, seed: int, perturb_m: float = 0.0) -> Path | None:
+    """``task``'s expert on ``seed`` as ``demos/<task>[-dart]-seed<N>``, or None when it failed (kept as
+    ``<session>.failed`` so a resumed run does not record it again)."""
     from transdex.sim.perturbation import PerturbationConfig
     from transdex.sim.recorder import RecordConfig, record_session
 
+    prefix = f"{task}-dart" if perturb_m > 0 else task
+    session = out / "demos" / f"{prefix}-seed{seed}"
+    failed = out / "demos" / f"{prefix}-seed{seed}.failed"
+    if failed.exists():
+        return None
+    if (session / "session.json").exists():
+        return session
     # Cameras at the dataset's 10 Hz: conversion would drop the other frames anyway.
     config = RecordConfig(
         camera_rate_hz=10.0,
         perturbation=PerturbationConfig(position_std_m=perturb_m) if perturb_m > 0 else None,
     )
-    prefix = f"{task}-dart" if perturb_m > 0 else task
+    summary = record_session(task, session, seed, config, rig)
+    if not summary.outcome.success:
+        shutil.rmtree(session)
+        failed.write_text(summary.outcome.reason + "\n")
+        return None
+    return session
+
+
+def record_demos(
+    task: str,
+    out: Path,
+    rig: Path,
+    demos: int,
+    first_seed: int = 0,
+    perturb_m: float = 0.0,
+    pool: cf.Executor | None = None,
+) -> list[Path]:
+    """The first ``demos`` successful sessions of ``task``'s expert from ``first_seed`` up (at most 3x as many
+    tried); with ``perturb_m`` > 0, demonstrations with DART recoveries (``<task>-dart-seed<N>``).
+
+    With a ``pool``, the seeds still needed are recorded side by side, a round at a time: each round tries
+    exactly as many seeds as successes are missing, so the seeds recorded and kept are those of one by one.
+    """
     kept: list[Path] = []
-    for seed in range(first_seed, first_seed + 3 * demos):
-        if len(kept) == demos:
-            break
-        session = out / "demos" / f"{prefix}-seed{seed}"
-        failed = out / "demos" / f"{prefix}-seed{seed}.failed"
-        if failed.exists():
-            continue
-        if not (session / "session.json").exists():
-            summary = record_session(task, session, seed, config, rig)
-            if not summary.outcome.success:
-                shutil.rmtree(session)
-                failed.write_text(summary.outcome.reason + "\n")
-                continue
-        kept.append(session)
+    seed, last = first_seed, first_seed + 3 * demos
+    while len(kept) < demos and seed < last:
+        seeds = range(seed, min(seed + demos - len(kept), last))
+        args = ([task] * len(seeds), [out] * len(seeds), [rig] * len(seeds), seeds, [perturb_m] * len(seeds))
+        sessions = (pool.map if pool is not None else map)(record_seed, *args)
+        kept += [session for session in sessions if session is not None]
+        seed = seeds.stop
     return kept
 
 
-def convert_task(name: str, sessions: list[Path], out: Path) -> Path:
+def convert_task(name: str, sessions: list[Path], out: Path, workers: int = 1) -> Path:
     from transdex.pipeline.config import ConvertConfig
     from transdex.pipeline.convert import convert_sessions
 
     dataset = out / f"{name}.zarr"
-    summary = convert_sessions(sessions, dataset, None, ConvertConfig(), append=dataset.exists())
+    summary = convert_sessions(
+        sessions, dataset, None, ConvertConfig(), append=dataset.exists(), workers=workers
+    )
     if summary.failed:
         raise RuntimeError(f"{name}: {summary.failed[0].session}: {summary.failed[0].error}")
     return dataset
@@ -188,6 +213,8 @@ def convert_task(name: str, sessions: list[Path], out: Path) -> Path:
 
 def pretrain_encoder(out: Path, budget: Budget, device: str, workers: int) -> Path:
     """encoder.pt for the budget's preset: corpus, then pre-training with the preset's encoder."""
+    import torch
+
     from transdex.corpus.generate import CorpusConfig, generate_corpus
     from transdex.corpus.queries import QueryConfig
     from transdex.models.registry import policy_config
@@ -196,6 +223,7 @@ def pretrain_encoder(out: Path, budget: Budget, device: str, workers: int) -> Pa
     encoder = out / "pretrain" / "encoder.pt"
     if encoder.exists():
         return encoder
+    torch.set_num_threads(1)  # it shares the cores with the trainings that need no encoder
     corpus = out / "corpus.zarr"
     generate_corpus(
         corpus, CorpusConfig(), budget.corpus_grasps, seed=0, workers=workers, resume=corpus.exists()
@@ -222,27 +250,31 @@ def pretrain_encoder(out: Path, budget: Budget, device: str, workers: int) -> Pa
     return encoder
 
 
+def uses_encoder(policy: str, preset: str) -> bool:
+    from transdex.models.registry import policy_config
+
+    return getattr(policy_config(policy, preset), "pretrained_encoder", False)
+
+
 def train_one(
     name: str,
     task: str,
     dataset: Path,
     out: Path,
     budget: Budget,
-    encoder: Path,
+    encoder: Path | None,
     device: str,
     max_steps: int | None = None,
 ) -> Path:
     import torch
 
-    from transdex.models.registry import policy_config
     from transdex.training.policy import policy_train_config, train_policy
 
     torch.set_num_threads(1)  # workers share the cores
     run = out / "runs" / f"{dataset.stem}-{name}"  # the dataset's name: <task> or <task>-dart<N>
     if (run / "policy.pt").exists():
         return run / "policy.pt"
-    uses_encoder = getattr(policy_config(name, budget.preset), "pretrained_encoder", False)
-    config = policy_train_config(name, budget.preset, encoder if uses_encoder else None)
+    config = policy_train_config(name, budget.preset, encoder if uses_encoder(name, budget.preset) else None)
     loop = config.loop
     loop = dataclasses.replace(
         loop,
@@ -459,76 +491,72 @@ def main() -> None:
     out: Path = args.out
     (out / "demos").mkdir(parents=True, exist_ok=True)
     (out / "budget.json").write_text(json.dumps(dataclasses.asdict(budget), indent=2) + "\n")
-    walls: dict[str, float] = {}
+    walls: dict[str, float] = {}  # stage -> seconds from the start to when it was done (stages overlap)
     started = time.perf_counter()
+
+    def done(stage: str) -> None:
+        walls[stage] = time.perf_counter() - started
+        print(f"{stage}: done at {walls[stage] / 60:.1f} min", file=sys.stderr, flush=True)
+
     context = multiprocessing.get_context("forkserver")
     with cf.ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-
-        def timed(stage: str, futures: dict[Any, cf.Future]) -> dict[Any, Any]:
-            began = time.perf_counter()
-            done = {key: future.result() for key, future in futures.items()}
-            walls[stage] = time.perf_counter() - began
-            print(f"{stage}: {walls[stage]:.0f} s", file=sys.stderr, flush=True)
-            return done
-
         rig = write_rig(out, budget.camera_scale)
-        demos = timed(
-            "demonstrations", {t: pool.submit(record_demos, t, out, rig, budget.demos) for t in tasks}
-        )
+        demos = {t: record_demos(t, out, rig, budget.demos, pool=pool) for t in tasks}
+        done("demonstrations")
         if budget.recoveries:
-            recoveries = timed(
-                "recoveries",
-                {
-                    t: pool.submit(
-                        record_demos,
-                        t,
-                        out,
-                        rig,
-                        budget.recoveries,
-                        RECOVERY_SEED,
-                        DART_PUSH_M[t] if budget.perturb_m is None else budget.perturb_m,
-                    )
-                    for t in tasks
-                },
-            )
             for t in tasks:  # an expert that cannot recover from the push on 3x as many seeds comes up short
-                print(f"{t}: {len(recoveries[t])} of {budget.recoveries} recoveries", file=sys.stderr)
-            demos = {t: demos[t] + recoveries[t] for t in tasks}
+                push = DART_PUSH_M[t] if budget.perturb_m is None else budget.perturb_m
+                recoveries = record_demos(t, out, rig, budget.recoveries, RECOVERY_SEED, push, pool=pool)
+                print(f"{t}: {len(recoveries)} of {budget.recoveries} recoveries", file=sys.stderr)
+                demos[t] += recoveries
+            done("recoveries")
         suffix = f"-dart{budget.recoveries}" if budget.recoveries else ""
-        datasets = timed(
-            "conversion", {t: pool.submit(convert_task, t + suffix, demos[t], out) for t in tasks}
-        )
-        began = time.perf_counter()
-        encoder = args.encoder or pretrain_encoder(out, budget, args.device, args.workers)
-        walls["pre-training"] = time.perf_counter() - began
-        print(f"pre-training: {walls['pre-training']:.0f} s", file=sys.stderr, flush=True)
-        trained = timed(
-            "training",
-            {
-                (t, p): pool.submit(
-                    train_one, p, t, datasets[t], out, budget, encoder, args.device, args.max_steps
-                )
-                for t in tasks
-                for p in policies
-            },
-        )
-        jobs = {("seen", t, p): (trained[(t, p)], t, "seen") for t in tasks for p in policies}
-        if "transdex" in policies:
-            jobs |= {(s, t, "transdex"): (trained[(t, "transdex")], t, s) for s in table3 for t in tasks}
-        evaluated = timed(
-            "evaluation",
-            {
-                key: pool.submit(
-                    evaluate_one, c, t, s, budget.episodes, out, args.device, budget.temporal_ensemble
-                )
-                for key, (c, t, s) in jobs.items()
+        # One task at a time with the converter's own workers: a single task still uses every core.
+        datasets = {t: convert_task(t + suffix, demos[t], out, args.workers) for t in tasks}
+        done("conversion")
+
+        # The policies without the pre-trained encoder train while it pre-trains; the others start when it is
+        # there, and every policy is evaluated as soon as it is trained.
+        def train(task: str, policy: str, encoder: Path | None) -> cf.Future:
+            return pool.submit(
+                train_one, policy, task, datasets[task], out, budget, encoder, args.device, args.max_steps
+            )
+
+        needs_encoder = {p for p in policies if uses_encoder(p, budget.preset)}
+        if needs_encoder and not args.encoder:
+            pretraining = pool.submit(pretrain_encoder, out, budget, args.device, 1)
+        training = {
+            train(t, p, args.encoder): (t, p) for t in tasks for p in policies if p not in needs_encoder
+        }
+        if needs_encoder:
+            encoder = args.encoder or pretraining.result()
+            done("pre-training")
+            training |= {train(t, p, encoder): (t, p) for t in tasks for p in policies if p in needs_encoder}
+        settings = {p: ["seen"] + (table3 if p == "transdex" else []) for p in policies}
+        evaluation = {
+            pool.submit(expert_one, t, budget.episodes, s): ("expert", t, s)
+            for t in tasks
+            for s in expert_settings
+        }
+        for future in cf.as_completed(training):
+            task, policy = training[future]
+            checkpoint = future.result()
+            evaluation |= {
+                pool.submit(
+                    evaluate_one,
+                    checkpoint,
+                    task,
+                    s,
+                    budget.episodes,
+                    out,
+                    args.device,
+                    budget.temporal_ensemble,
+                ): (s, task, policy)
+                for s in settings[policy]
             }
-            | {
-                ("expert", t, s): pool.submit(expert_one, t, budget.episodes, s)
-                for t in tasks
-                for s in expert_settings
-            },
-        )
+        done("training")
+        evaluated = {evaluation[future]: future.result() for future in cf.as_completed(evaluation)}
+        done("evaluation")
     walls["total"] = time.perf_counter() - started
 
     expert = {s: {t: evaluated[("expert", t, s)] for t in tasks} for s in expert_settings}
@@ -537,7 +565,7 @@ def main() -> None:
         if setting != "expert":
             results[setting][f"{task}-{policy}"] = report
     tables = render_tables(results, expert, tasks)
-    timing = " | ".join(f"{stage} {seconds / 60:.1f} min" for stage, seconds in walls.items())
+    timing = " | ".join(f"{stage} done at {seconds / 60:.1f} min" for stage, seconds in walls.items())
     budget_line = ", ".join(f"{k} {v}" for k, v in dataclasses.asdict(budget).items())
     print(
         f"Budget ({args.budget}): {budget_line}; {args.workers} workers on {args.device}\n\n{tables}\n\nWall time: {timing}"
