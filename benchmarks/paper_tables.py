@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
+import functools
 import json
 import multiprocessing
 import shutil
@@ -191,8 +192,8 @@ def record_demos(
     seed, last = first_seed, first_seed + 3 * demos
     while len(kept) < demos and seed < last:
         seeds = range(seed, min(seed + demos - len(kept), last))
-        args = ([task] * len(seeds), [out] * len(seeds), [rig] * len(seeds), seeds, [perturb_m] * len(seeds))
-        sessions = (pool.map if pool is not None else map)(record_seed, *args)
+        one = functools.partial(record_seed, task, out, rig, perturb_m=perturb_m)
+        sessions = (pool.map if pool is not None else map)(one, seeds)
         kept += [session for session in sessions if session is not None]
         seed = seeds.stop
     return kept
@@ -525,9 +526,7 @@ def main() -> None:
         needs_encoder = {p for p in policies if uses_encoder(p, budget.preset)}
         if needs_encoder and not args.encoder:
             pretraining = pool.submit(pretrain_encoder, out, budget, args.device, 1)
-        training = {
-            train(t, p, args.encoder): (t, p) for t in tasks for p in policies if p not in needs_encoder
-        }
+        training = {train(t, p, None): (t, p) for t in tasks for p in policies if p not in needs_encoder}
         if needs_encoder:
             encoder = args.encoder or pretraining.result()
             done("pre-training")

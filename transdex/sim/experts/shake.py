@@ -218,7 +218,7 @@ class ShakeExpert:
         if c.pinch_above_shoulder_m is not None:
             pinch_z = shoulder_z + c.pinch_above_shoulder_m
         else:
-            pinch_z = rim_z - 0.5 * neck_height if neck_height > 0.024 else shoulder_z + 0.012
+            pinch_z = max(rim_z - 0.5 * neck_height, shoulder_z + 0.012)
         pinch_z = min(pinch_z, rim_z - 0.006)
         self.pinch = pinch_configuration(scene.model, mouth_radius(spec))
         # Rolled about the fingers' axis so that the neck's axis is square to the pinch axis (the
