@@ -13,6 +13,8 @@ serialised), so the ROS 2 wrapper's rosbag2 folders (formats/realsense_rosbag2.p
 from __future__ import annotations
 
 import contextlib
+import heapq
+import itertools
 import logging
 import struct
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -301,28 +303,20 @@ class RealSenseBag:
             depth.topic: (depth, self.intrinsics, self.depth_stamps_s, depth_indices),
             color.topic: (color, self.color_intrinsics, self.color_stamps_s, color_indices),
         }
-        wanted, last, counts = {}, {}, {topic: 0 for topic in streams}
+        wanted = {}
         for topic, (_, _, stamps_s, indices) in streams.items():
-            wanted[topic] = None if indices is None else _checked_indices(indices, len(stamps_s))
-            last[topic] = len(stamps_s) - 1 if wanted[topic] is None else max(wanted[topic], default=-1)
-        topics = [self._connections[t] for t in streams if last[t] >= 0]
-        if not topics:
+            count = len(stamps_s)
+            wanted[topic] = range(count) if indices is None else sorted(_checked_indices(indices, count))
+        topics = [self._connections[t] for t in streams if wanted[t]]
+        if not topics:  # rosbags reads every connection when given none
             return
-        for connection, _, raw in self._messages(topics):
-            topic = connection.topic
-            i = counts[topic]
-            counts[topic] += 1
-            if i > last[topic]:
-                continue
-            if wanted[topic] is None or i in wanted[topic]:
-                stream, intrinsics, stamps_s, _ = streams[topic]
-                offset = self._codec.image_header(raw).data_offset
-                image = np.frombuffer(
-                    raw, dtype=stream.dtype, count=int(np.prod(stream.shape(intrinsics))), offset=offset
-                )
-                yield stream.name, i, float(stamps_s[i]), image.reshape(stream.shape(intrinsics))
-            if all(counts[t] > last[t] for t in streams):
-                return
+        for connection, i, raw in self._messages(topics, wanted):
+            stream, intrinsics, stamps_s, _ = streams[connection.topic]
+            offset = self._codec.image_header(raw).data_offset
+            image = np.frombuffer(
+                raw, dtype=stream.dtype, count=int(np.prod(stream.shape(intrinsics))), offset=offset
+            )
+            yield stream.name, i, float(stamps_s[i]), image.reshape(stream.shape(intrinsics))
 
     def close(self) -> None:
         self._reader.close()
@@ -338,11 +332,54 @@ class RealSenseBag:
     def _decoding(self, field: str | None = None) -> contextlib.AbstractContextManager[None]:
         return decoding(self.path, self._codec.expected, field, self._codec.library_errors)
 
-    def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
-        """The bag's messages in file order; damage inside a compressed chunk is a FormatError."""
+    def _messages(
+        self, connections: list[Connection], wanted: dict[str, Sequence[int]] | None = None
+    ) -> Iterator[tuple[Connection, int, bytes]]:
+        """``(connection, index in its topic, raw)`` for the bag's messages in file order, or only the
+        ``wanted`` ones (topic -> increasing indices); damage inside a compressed chunk is a FormatError."""
         with self._decoding():
-            for connection, timestamp, raw in self._reader.messages(connections):
-                yield connection, timestamp, raw
+            if wanted is not None and isinstance(self._reader, Reader):
+                yield from self._indexed_messages(connections, wanted)
+                return
+            counts = {c.topic: 0 for c in connections}
+            chosen = None if wanted is None else {c.topic: frozenset(wanted[c.topic]) for c in connections}
+            ends = {} if wanted is None else {c.topic: max(wanted[c.topic]) + 1 for c in connections}
+            for connection, _, raw in self._reader.messages(connections):
+                topic = connection.topic
+                i = counts[topic]
+                counts[topic] += 1
+                if chosen is None or i in chosen[topic]:
+                    yield connection, i, raw
+                if chosen is not None and all(counts[t] >= ends[t] for t in counts):
+                    return
+
+    def _indexed_messages(
+        self, connections: list[Connection], wanted: dict[str, Sequence[int]]
+    ) -> Iterator[tuple[Connection, int, bytes]]:
+        """The wanted messages of a ROS1 bag, reading only the chunks that hold one.
+
+        rosbags reads and decompresses a chunk when its iteration reaches one of the chunk's index
+        entries, and takes those entries from ``Reader.indexes`` as the iteration starts; given the
+        wanted entries alone, it skips every other chunk (two thirds of a 30 Hz camera's images for
+        the 10 Hz dataset clock). Their merged order is rosbags' own: entries sort by (time, chunk, offset).
+        """
+        reader = self._reader
+        full = reader.indexes
+        entries = {c.id: [full[c.id][i] for i in wanted[c.topic]] for c in connections}
+        order = heapq.merge(
+            *[[(entry, i) for entry, i in zip(entries[c.id], wanted[c.topic])] for c in connections]
+        )
+        reader.indexes = {**full, **entries}
+        try:
+            messages = reader.messages(connections)
+            first = next(messages, None)  # the generator has read reader.indexes
+        finally:
+            reader.indexes = full
+        if first is None:
+            return
+        for (connection, timestamp, raw), (entry, i) in zip(itertools.chain([first], messages), order):
+            assert timestamp == entry.time
+            yield connection, i, raw
 
     def _require_topic(self, topic: str, msgtype: str) -> Connection:
         return require_topic(self.path, self._connections, topic, msgtype, "a RealSense bag")

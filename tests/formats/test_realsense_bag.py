@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Reader, Writer
+from rosbags.rosbag1 import reader as rosbag1_reader
 from rosbags.typesys import Stores, get_typestore
 
 from formats.errors import FormatError
@@ -141,6 +142,30 @@ def test_iterates_only_the_chosen_indices(tmp_path: Path) -> None:
         assert list(bag.iter_color(indices=[])) == []
         with pytest.raises(IndexError):
             list(bag.iter_color(indices=[8]))
+
+
+def test_reads_only_the_chunks_that_hold_a_chosen_image(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # 640x480 frames: one frame (depth and color) per chunk, as the recorder's bags have them.
+    rng = np.random.default_rng(0)
+    k = CameraIntrinsics(width=640, height=480, fx=600.0, fy=600.0, cx=319.5, cy=239.5)
+    with RealSenseBagWriter.create(tmp_path / "cam.bag", k) as writer:
+        for i in range(9):
+            depth = rng.integers(0, 4000, (480, 640), dtype=np.uint16)
+            writer.add_frame(5.0 + i / 30, depth, rng.integers(0, 256, (480, 640, 3), dtype=np.uint8))
+    decompressed = []
+    lz4 = rosbag1_reader.decompressors["lz4"]
+    monkeypatch.setitem(rosbag1_reader.decompressors, "lz4", lambda data: decompressed.append(1) or lz4(data))
+    with open_realsense_bag(tmp_path / "cam.bag") as bag:
+        everything = {(kind, i): image.copy() for kind, i, _, image in bag.iter_images()}
+        opened_and_full = len(decompressed)
+        chosen = [(kind, i) for kind, i, _, _ in bag.iter_images([0, 3, 6], [3, 7])]
+        images = {(kind, i): image.copy() for kind, i, _, image in bag.iter_images([0, 3, 6], [3, 7])}
+    assert chosen == [("depth", 0), ("depth", 3), ("color", 3), ("depth", 6), ("color", 7)]
+    assert all(np.array_equal(image, everything[key]) for key, image in images.items())
+    # Per pass of the chosen images, the four chunks of frames 0, 3, 6 and 7 only, of 9.
+    assert len(decompressed) - opened_and_full == 2 * 4
 
 
 def test_reads_back_in_rosbags_with_realsense_topics(tmp_path: Path) -> None:

@@ -24,7 +24,8 @@ class DepthBackprojector:
     """Back-projects depth images of one camera's intrinsics, holding that camera's ray grid.
 
     The ray grid ``((u - cx) / fx, (v - cy) / fy)`` of the strided pixels is computed once here, so
-    a stream of frames pays only the multiply by depth.
+    a stream of frames pays only the multiply by depth. It takes the full image, or only the pixels it
+    reads (``image[::stride, ::stride]``, ``strided_shape``), which is what convert sends its workers.
     """
 
     def __init__(self, fx: float, fy: float, cx: float, cy: float, width: int, height: int, stride: int = 1):
@@ -43,6 +44,8 @@ class DepthBackprojector:
         self._ray_x = np.tile(((u - cx) / fx).astype(np.float32), v.size)
         self._ray_y = np.repeat(((v - cy) / fy).astype(np.float32), u.size)
         self._pixel_index = (v[:, None] * width + u[None, :]).reshape(-1).astype(np.int64)
+        self.strided_shape = (v.size, u.size)
+        self._strided_index = np.arange(v.size * u.size, dtype=np.int64)
 
     @classmethod
     def from_intrinsics(cls, k: CameraIntrinsics, stride: int = 1) -> DepthBackprojector:
@@ -60,19 +63,24 @@ class DepthBackprojector:
         """Points of the pixels with depth in [min_depth_m, max_depth_m]; 0 (no reading) is dropped.
 
         Args:
-            depth_mm: (H, W) uint16 depth image in device units (mm on a D435).
+            depth_mm: (H, W) uint16 depth image in device units (mm on a D435), or its strided pixels
+                (``strided_shape``).
             depth_scale_m: metres per depth unit (0.001 for a D435).
 
         Returns:
             points (M, 3) float32 in metres, camera optical frame, in row-major pixel order;
-            pixel_indices (M,) int64 into the flattened full image, so that
-            ``rgb.reshape(-1, 3)[pixel_indices]`` gives each point's colour.
+            pixel_indices (M,) int64 into the flattened image as given, so that
+            ``rgb.reshape(-1, 3)[pixel_indices]`` gives each point's colour (``rgb`` as strided as the depth).
         """
-        if depth_mm.shape != (self.height, self.width):
+        if depth_mm.shape == (self.height, self.width):
+            raw, index = depth_mm[:: self.stride, :: self.stride].reshape(-1), self._pixel_index
+        elif depth_mm.shape == self.strided_shape:
+            raw, index = depth_mm.reshape(-1), self._strided_index
+        else:
             raise ValueError(
                 f"DepthBackprojector: depth shape {depth_mm.shape}, expected {(self.height, self.width)}"
+                f" or its stride-{self.stride} pixels {self.strided_shape}"
             )
-        raw = depth_mm[:: self.stride, :: self.stride].reshape(-1)
         z = raw.astype(np.float32) * np.float32(depth_scale_m)
         keep = (raw > 0) & (z >= min_depth_m) & (z <= max_depth_m)
         z = z[keep]
@@ -80,7 +88,7 @@ class DepthBackprojector:
         points[:, 0] = self._ray_x[keep] * z
         points[:, 1] = self._ray_y[keep] * z
         points[:, 2] = z
-        return points, self._pixel_index[keep]
+        return points, index[keep]
 
 
 def backproject_depth(

@@ -45,7 +45,7 @@ from transdex.pipeline.mcap_export import McapExport, start_time_ns
 from transdex.pipeline.observations import (
     CameraFrame,
     CloudFrame,
-    ObservationBuilder,
+    block_clouds,
     force_images,
     shape_meta,
     state_and_actions,
@@ -181,16 +181,16 @@ def convert_sessions(
 class _Workers:
     """Worker processes for the blocks' clouds, started when the conversion starts.
 
-    They come from a fork server that imports this module once (open3d and scipy among it) and forks each
-    worker from it ready to run, about 3 s after the start; workers of a plain fork server would each import it
-    on their first block, competing with the parent for the cores. Starting them blocks until the fork server
+    They come from a fork server that imports the observation code once (open3d and scipy among it) and
+    forks each worker from it ready to run, about 1 s after the start; workers of a plain fork server would
+    each import it on their first block, competing with the parent for the cores. Starting them blocks until the fork server
     has imported, so a thread does it, and until every worker is up ``submit`` computes a block in the parent
     instead of queueing it behind their start-up (blocks are independent, so the output is the same).
     """
 
     def __init__(self, count: int):
         context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload([__name__])
+        context.set_forkserver_preload([block_clouds.__module__])  # what a worker runs, not all of convert
         self.count = count
         self.pool = cf.ProcessPoolExecutor(max_workers=count, mp_context=context)
         self.ready = threading.Event()
@@ -517,30 +517,15 @@ def _cloud_blocks(
     in_flight: deque[tuple[tuple[int, int], list[list[CameraFrame]], cf.Future]] = deque()
     limit = 2 * pool.count
     for block, images in zip(blocks, image_blocks):
-        in_flight.append((block, images, pool.submit(block_clouds, *job(block, images))))
+        # Workers get only the pixels the back-projection reads: a ninth of the bytes to pickle and pipe.
+        strided = [[image.strided(config.depth_stride) for image in frame] for frame in images]
+        in_flight.append((block, images, pool.submit(block_clouds, *job(block, strided))))
         if len(in_flight) >= limit:
             done_block, done_images, future = in_flight.popleft()
             yield done_block, done_images, future.result()
     while in_flight:
         done_block, done_images, future = in_flight.popleft()
         yield done_block, done_images, future.result()
-
-
-def block_clouds(
-    rig: Rig,
-    robot: RobotModel,
-    config: ConvertConfig,
-    images: list[list[CameraFrame]],
-    link_poses: np.ndarray,
-    taxel_positions: np.ndarray,
-    tactile_forces: np.ndarray,
-) -> list[CloudFrame]:
-    """Clouds of one block of frames, starting from the calibration (runs in a worker process)."""
-    builder = ObservationBuilder(rig, robot, config)
-    return [
-        builder.clouds(images[i], link_poses[i], taxel_positions[i], tactile_forces[i])
-        for i in range(len(images))
-    ]
 
 
 def _episodes(

@@ -67,6 +67,15 @@ class CameraFrame:
     depth_mm: npt.NDArray[np.uint16]  # (H, W)
     color: npt.NDArray[np.uint8]  # (H, W, 3)
 
+    def strided(self, stride: int) -> CameraFrame:
+        """Only the pixels a stride-``stride`` back-projection reads, as contiguous copies: the same clouds
+        from a ninth of the bytes at stride 3 (what convert sends its workers)."""
+        return CameraFrame(
+            self.name,
+            np.ascontiguousarray(self.depth_mm[::stride, ::stride]),
+            np.ascontiguousarray(self.color[::stride, ::stride]),
+        )
+
 
 @dataclass(frozen=True)
 class CloudFrame:
@@ -251,6 +260,24 @@ class ObservationBuilder:
             raise failure
         self._corrections.update(self._estimates)
         self._estimates = {}
+
+
+def block_clouds(
+    rig: Rig,
+    robot: RobotModel,
+    config: ConvertConfig,
+    images: list[list[CameraFrame]],
+    link_poses: np.ndarray,
+    taxel_positions: np.ndarray,
+    tactile_forces: np.ndarray,
+) -> list[CloudFrame]:
+    """Clouds of one block of frames, starting from the calibration: convert's unit of work, run in its
+    workers (images may be given as ``CameraFrame.strided(config.depth_stride)``)."""
+    builder = ObservationBuilder(rig, robot, config)
+    return [
+        builder.clouds(images[i], link_poses[i], taxel_positions[i], tactile_forces[i])
+        for i in range(len(images))
+    ]
 
 
 def strongest_points(

@@ -59,6 +59,19 @@ def test_stride_and_pixel_indices_gather_colours():
     np.testing.assert_array_equal(rgb.reshape(-1, 3)[strided_pixels], rgb[rows, cols])
 
 
+def test_the_strided_pixels_alone_give_the_same_points_and_colours():
+    # What convert's workers get: image[::3, ::3] of depth and colour (CameraFrame.strided).
+    rng = np.random.default_rng(1)
+    depth = rng.integers(0, 2500, size=(H, W)).astype(np.uint16)  # some 0 and beyond-range readings
+    rgb = rng.integers(0, 255, size=(H, W, 3)).astype(np.uint8)
+    project = DepthBackprojector(FX, FY, CX, CY, W, H, stride=3)
+    points, pixels = project(depth)
+    few_points, few_pixels = project(np.ascontiguousarray(depth[::3, ::3]))
+    assert project.strided_shape == (160, 214)
+    np.testing.assert_array_equal(few_points, points)
+    np.testing.assert_array_equal(rgb[::3, ::3].reshape(-1, 3)[few_pixels], rgb.reshape(-1, 3)[pixels])
+
+
 def test_depth_limits_and_missing_depth_are_dropped():
     depth = np.array([[0, 50, 500], [1999, 2001, 3000]], dtype=np.uint16)
     points, pixels = backproject_depth(depth, 1.0, 1.0, 0.0, 0.0, 0.001, min_depth_m=0.1, max_depth_m=2.0)
@@ -67,7 +80,7 @@ def test_depth_limits_and_missing_depth_are_dropped():
 
 
 def test_backprojector_rejects_wrong_image_size():
-    with pytest.raises(ValueError, match="expected \\(480, 640\\)"):
+    with pytest.raises(ValueError, match="expected \\(480, 640\\) or its stride-1 pixels \\(480, 640\\)"):
         DepthBackprojector(FX, FY, CX, CY, W, H)(np.zeros((10, 10), dtype=np.uint16))
 
 
