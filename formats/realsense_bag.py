@@ -310,7 +310,7 @@ class RealSenseBag:
         topics = [self._connections[t] for t in streams if wanted[t]]
         if not topics:  # rosbags reads every connection when given none
             return
-        for connection, i, raw in self._messages(topics, wanted):
+        for connection, i, raw in self._wanted_messages(topics, wanted):
             stream, intrinsics, stamps_s, _ = streams[connection.topic]
             offset = self._codec.image_header(raw).data_offset
             image = np.frombuffer(
@@ -332,26 +332,33 @@ class RealSenseBag:
     def _decoding(self, field: str | None = None) -> contextlib.AbstractContextManager[None]:
         return decoding(self.path, self._codec.expected, field, self._codec.library_errors)
 
-    def _messages(
-        self, connections: list[Connection], wanted: dict[str, Sequence[int]] | None = None
-    ) -> Iterator[tuple[Connection, int, bytes]]:
-        """``(connection, index in its topic, raw)`` for the bag's messages in file order, or only the
-        ``wanted`` ones (topic -> increasing indices); damage inside a compressed chunk is a FormatError."""
+    def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
+        """The bag's messages in file order; damage inside a compressed chunk is a FormatError."""
         with self._decoding():
-            if wanted is not None and isinstance(self._reader, Reader):
+            for connection, timestamp, raw in self._reader.messages(connections):
+                yield connection, timestamp, raw
+
+    def _wanted_messages(
+        self, connections: list[Connection], wanted: dict[str, Sequence[int]]
+    ) -> Iterator[tuple[Connection, int, bytes]]:
+        """``(connection, index in its topic, raw)`` of the ``wanted`` messages (topic -> increasing indices),
+        in file order; damage inside a compressed chunk is a FormatError."""
+        if isinstance(self._reader, Reader):
+            with self._decoding():
                 yield from self._indexed_messages(connections, wanted)
+            return
+        # rosbag2 storages read message by message: filter the pass, and end it after the last wanted one.
+        chosen = {c.topic: frozenset(wanted[c.topic]) for c in connections}
+        ends = {c.topic: max(wanted[c.topic]) + 1 for c in connections}
+        counts = dict.fromkeys(chosen, 0)
+        for connection, _, raw in self._messages(connections):
+            topic = connection.topic
+            i = counts[topic]
+            counts[topic] += 1
+            if i in chosen[topic]:
+                yield connection, i, raw
+            if all(counts[t] >= ends[t] for t in counts):
                 return
-            counts = {c.topic: 0 for c in connections}
-            chosen = None if wanted is None else {c.topic: frozenset(wanted[c.topic]) for c in connections}
-            ends = {} if wanted is None else {c.topic: max(wanted[c.topic]) + 1 for c in connections}
-            for connection, _, raw in self._reader.messages(connections):
-                topic = connection.topic
-                i = counts[topic]
-                counts[topic] += 1
-                if chosen is None or i in chosen[topic]:
-                    yield connection, i, raw
-                if chosen is not None and all(counts[t] >= ends[t] for t in counts):
-                    return
 
     def _indexed_messages(
         self, connections: list[Connection], wanted: dict[str, Sequence[int]]

@@ -183,9 +183,10 @@ class _Workers:
 
     They come from a fork server that imports the observation code once (open3d and scipy among it) and
     forks each worker from it ready to run, 1-2 s after the start; workers of a plain fork server would
-    each import it on their first block, competing with the parent for the cores. Starting them blocks until the fork server
-    has imported, so a thread does it, and until every worker is up ``submit`` computes a block in the parent
-    instead of queueing it behind their start-up (blocks are independent, so the output is the same).
+    each import it on their first block, competing with the parent for the cores. Starting them blocks
+    until the fork server has imported, so a thread does it, and until every worker is up ``submit``
+    computes a block in the parent instead of queueing it behind their start-up (blocks are independent,
+    so the output is the same).
     """
 
     def __init__(self, count: int):
