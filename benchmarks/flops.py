@@ -26,14 +26,15 @@ def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
 
 
 def step_cost(step: Callable[[int], None], steps: int) -> tuple[float, float]:
-    """(FLOPs of ``step(0)``, counted by FlopCounterMode; median seconds of ``step(1..steps)``)."""
+    """(FLOPs of ``step(0)``, counted by FlopCounterMode; median seconds of ``step(2..steps + 1)``)."""
     counter = FlopCounterMode(display=False)
     with counter:
         step(0)
+    step(1)  # untimed: the first plain step grows the heap and fills the kernels' caches
     times = []
     for i in range(steps):
         start = time.perf_counter()
-        step(i + 1)
+        step(i + 2)
         times.append(time.perf_counter() - start)
     return counter.get_total_flops(), statistics.median(times)
 

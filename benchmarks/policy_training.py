@@ -8,9 +8,13 @@ For each policy a few full training steps (loss, backward, AdamW, EMA update: wh
 runs per step) on one synthetic batch of the contract's shapes (1024-point clouds, batch 32). TransDex reads
 its frozen pre-trained encoder's feature per frame, as the trainer does (``transdex.training.feature_cache``);
 the ``transdex (no feature cache)`` row, the baseline measured in the same run, encodes the hand-object
-cloud inside every step instead. The ``tacdex3d_p (message per edge)`` row, the taxel graph's baseline, forms
+cloud inside every step instead. The ``transdex (amax pooling)`` row, the point encoders' baseline, max-pools
+the per-point features by ``amax`` as the code before did, where the model takes ``max(...).values`` (same outputs;
+amax's backward re-forms a (B, N, C) equality mask). The ``tacdex3d_p (message per edge)`` row, the taxel graph's baseline, forms
 each message as the code before did, max_j (h_j - h_i) over a (B, N, k, C) difference, where the model takes
-max_j h_j - h_i (the same bits). FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
+max_j h_j - h_i (the same bits). Every row runs with glibc's malloc keeping freed memory, as ``train_loop`` sets it
+(``transdex.training.allocator``); the ``transdex (glibc's default malloc)`` row, its baseline, runs in a child
+process that leaves malloc as it is (large tensors freshly mapped and faulted in at every step). FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
 over one step; ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s of large square matmuls, measured in
 the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses too). Weights are random: the cost does not depend on them.
 """
@@ -18,6 +22,9 @@ the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 from unittest import mock
 
 import numpy as np
@@ -26,9 +33,11 @@ from flops import matmul_gflops, report, step_cost
 
 from formats.rig import TAXEL_COUNT
 from transdex import keys
+from transdex.models.blocks import PointCloudEncoder
 from transdex.models.registry import build_policy, policy_config
 from transdex.models.tacdex3d import EdgeLayer
 from transdex.sim.privileged import OBJECT_POSE_DIM, OBJECT_SHAPE_DIM
+from transdex.training.allocator import keep_freed_memory
 from transdex.training.ema import EMA
 from transdex.training.loop import OptimConfig, make_optimizer
 
@@ -78,6 +87,19 @@ def message_per_edge(layer: EdgeLayer, h: torch.Tensor, neighbours: torch.Tensor
     return h + torch.relu(layer.mlp(torch.cat([h, message], dim=-1)))
 
 
+def pooled_by_amax(
+    encoder: PointCloudEncoder, points: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The point encoders' baseline, ``PointCloudEncoder.forward`` as it was: the max-pool by ``amax``."""
+    h = encoder.point_mlp(points)
+    if mask is None:
+        return encoder.projection(h.amax(dim=1))
+    h = h.masked_fill(~mask[..., None], float("-inf"))
+    return encoder.projection(
+        torch.where(mask.any(dim=1, keepdim=True), h.amax(dim=1), torch.zeros_like(h[:, 0]))
+    )
+
+
 def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) -> dict[str, object]:
     model = build_policy(name, policy_config(name, "cpu"), torch.Generator().manual_seed(0))
     data = synthetic_batch(model, batch, cached)
@@ -109,26 +131,48 @@ def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) 
     }
 
 
+def system_malloc_row(name: str, args: argparse.Namespace) -> dict[str, object]:
+    """``name``'s row measured in a child process with glibc's malloc as it is (the setting cannot be undone)."""
+    command = [sys.executable, __file__, "--system-malloc", "--policies", name]
+    command += ["--batch", str(args.batch), "--steps", str(args.steps)]
+    if args.threads:
+        command += ["--threads", str(args.threads)]
+    (row,) = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
+    return {**row, "policy": f"{name} (glibc's default malloc)"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--policies", nargs="+", default=["transdex", "dp3", "vitac3d", "tacdex3d_p", "privileged"]
     )
     parser.add_argument("--batch", type=int, default=32, help="windows per step (the cpu presets' batch)")
-    parser.add_argument("--steps", type=int, default=3, help="timed steps per row (median)")
+    parser.add_argument("--steps", type=int, default=8, help="timed steps per row (median)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument(
+        "--system-malloc",
+        action="store_true",
+        help="leave malloc as it is, no baseline rows (the child's run)",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.system_malloc:
+        print(json.dumps([measure(name, name, args.batch, args.steps) for name in args.policies]))
+        return
+    keep_freed_memory()
     peak = matmul_gflops()
     rows = [measure(name, name, args.batch, args.steps) for name in args.policies]
     if "transdex" in args.policies:
+        rows.append(system_malloc_row("transdex", args))
         rows.append(measure("transdex", "transdex (no feature cache)", args.batch, args.steps, cached=False))
+        with mock.patch.object(PointCloudEncoder, "forward", pooled_by_amax):
+            rows.append(measure("transdex", "transdex (amax pooling)", args.batch, args.steps))
     if "tacdex3d_p" in args.policies:
         with mock.patch.object(EdgeLayer, "forward", message_per_edge):
             rows.append(measure("tacdex3d_p", "tacdex3d_p (message per edge)", args.batch, args.steps))
-    columns = [("policy", "<27"), ("batch", ">5"), ("params_m", ".2f"), ("samples_per_s", ".2f")]
+    columns = [("policy", "<33"), ("batch", ">5"), ("params_m", ".2f"), ("samples_per_s", ".2f")]
     report(rows, peak, [*columns, ("gflop_per_sample", ".3f")], args.json)
 
 

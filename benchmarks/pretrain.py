@@ -8,8 +8,9 @@ For each preset (``cpu``, ``paper``) a few full training steps (forward, backwar
 synthetic unit-sphere batches with the preset's query counts; the mask ratio is fixed at the middle
 of the training range so every step costs the same. FLOPs per sample are counted by
 ``torch.utils.flop_counter.FlopCounterMode`` over one step (matmuls and attention, forward and
-backward). ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s measured in the same run (the
-baseline: the best this machine does on large square matmuls). The note in the task: a naive
+backward), with glibc's malloc keeping freed memory as ``train_loop`` sets it (``transdex.training.allocator``).
+``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s measured in the same run (the baseline: the best this
+machine does on large square matmuls). The note in the task: a naive
 PyTorch version of the paper preset trains about 1.2 samples/s on 2 cores.
 """
 
@@ -22,6 +23,7 @@ import torch
 from flops import matmul_gflops, report, step_cost
 
 from transdex.models.reconstruction import ReconstructionNetwork
+from transdex.training.allocator import keep_freed_memory
 from transdex.training.loop import make_optimizer
 from transdex.training.pretrain import PretrainConfig, cpu, paper
 
@@ -66,6 +68,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--steps", type=int, default=3, help="timed steps per preset (median)")
     args = parser.parse_args()
+    keep_freed_memory()
     peak = matmul_gflops()
     rows = [
         measure("cpu", cpu(), batch=16, steps=args.steps),

@@ -92,11 +92,16 @@ class PointCloudEncoder(nn.Module):
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         h = self.point_mlp(points)  # (B, N, C_last)
+        # max with indices, not amax: its backward scatters into the winners where amax's re-forms a (B, N, C)
+        # equality mask, scales and sums it (a third of a cpu training step). A tie (duplicated points) gives
+        # max's gradient to one point and splits amax's: the weights' gradient is the same sum.
         if mask is None:
-            pooled = h.amax(dim=1)
+            pooled = h.max(dim=1).values
         else:
             h = h.masked_fill(~mask[..., None], float("-inf"))
-            pooled = torch.where(mask.any(dim=1, keepdim=True), h.amax(dim=1), torch.zeros_like(h[:, 0]))
+            pooled = torch.where(
+                mask.any(dim=1, keepdim=True), h.max(dim=1).values, torch.zeros_like(h[:, 0])
+            )
         return self.projection(pooled)  # (B, out_dim)
 
 

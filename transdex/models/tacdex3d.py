@@ -102,7 +102,7 @@ class TaxelGraphEncoder(nn.Module):
         h = self.embed(torch.cat([forces, positions], dim=-1))  # (B, N, C)
         for layer in self.layers:
             h = layer(h, rows)
-        return self.projection(torch.cat([h.amax(dim=1), h.mean(dim=1)], dim=-1))  # (B, F)
+        return self.projection(torch.cat([h.max(dim=1).values, h.mean(dim=1)], dim=-1))  # (B, F)
 
 
 class TacDexPointEncoder(nn.Module):

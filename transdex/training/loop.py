@@ -35,6 +35,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from formats.errors import ConfigError
 from transdex.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from transdex.training.allocator import keep_freed_memory
 from transdex.training.ema import EMA
 from transdex.training.metrics import METRICS_NAME, PLOT_NAME, append_metrics, plot_metrics, truncate_metrics
 
@@ -208,6 +209,7 @@ def train_loop(
     ``ema`` is updated after every optimiser step and kept in the checkpoint. ``evaluate`` scores the weights of
     each logged step after its update (the EMA's when there is one, as exported) and on every rank.
     """
+    keep_freed_memory()  # each step re-allocates the last one's activations: reuse them (training/allocator.py)
     run_dir = Path(run_dir)
     checkpoint_path, metrics_path, plot_path = (
         run_dir / CHECKPOINT_NAME,
