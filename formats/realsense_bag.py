@@ -333,10 +333,9 @@ class RealSenseBag:
         return decoding(self.path, self._codec.expected, field, self._codec.library_errors)
 
     def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
-        """The bag's messages in file order; damage inside a compressed chunk is a FormatError."""
+        """``(connection, timestamp, raw)`` in file order; damage inside a compressed chunk is a FormatError."""
         with self._decoding():
-            for connection, timestamp, raw in self._reader.messages(connections):
-                yield connection, timestamp, raw
+            yield from self._reader.messages(connections)
 
     def _wanted_messages(
         self, connections: list[Connection], wanted: dict[str, Sequence[int]]

@@ -94,7 +94,7 @@ class PointCloudEncoder(nn.Module):
         h = self.point_mlp(points)  # (B, N, C_last)
         # max with indices, not amax: its backward scatters into the winners where amax's re-forms a (B, N, C)
         # equality mask, scales and sums it (a third of a cpu training step). A tie (duplicated points) gives
-        # max's gradient to one point and splits amax's: the weights' gradient is the same sum.
+        # max's gradient to one point and splits amax's: the weights' gradient is the same sum, up to rounding.
         if mask is None:
             pooled = h.max(dim=1).values
         else:
