@@ -25,18 +25,31 @@ def matmul_gflops(size: int = 1024, repeats: int = 10) -> float:
     return 2 * size**3 / statistics.median(times) / 1e9
 
 
-def step_cost(step: Callable[[int], None], steps: int) -> tuple[float, float]:
-    """(FLOPs of ``step(0)``, counted by FlopCounterMode; median seconds of ``step(2..steps + 1)``)."""
-    counter = FlopCounterMode(display=False)
-    with counter:
-        step(0)
-    step(1)  # untimed: the first plain step grows the heap and fills the kernels' caches
-    times = []
-    for i in range(steps):
-        start = time.perf_counter()
-        step(i + 2)
-        times.append(time.perf_counter() - start)
-    return counter.get_total_flops(), statistics.median(times)
+def interleaved_costs(
+    steps: list[Callable[[int], None]], rounds: int
+) -> tuple[list[float], list[float], float]:
+    """(FLOPs of each ``step(0)``, counted by FlopCounterMode; the median seconds of its timed steps; the bound).
+
+    The rows are timed in turn, round after round, and the matmul bound once per round (its median is returned,
+    in GFLOP/s): a load that comes and goes during the run moves every row and the bound alike, where rows timed
+    one after the other would each see a different machine.
+    """
+    flops = []
+    for step in steps:
+        counter = FlopCounterMode(display=False)
+        with counter:
+            step(0)
+        step(1)  # untimed: the first plain step grows the heap and fills the kernels' caches
+        flops.append(counter.get_total_flops())
+    times: list[list[float]] = [[] for _ in steps]
+    bounds = []
+    for r in range(rounds):
+        bounds.append(matmul_gflops(repeats=3))
+        for step, row in zip(steps, times):
+            start = time.perf_counter()
+            step(r + 2)
+            row.append(time.perf_counter() - start)
+    return flops, [statistics.median(row) for row in times], statistics.median(bounds)
 
 
 def report(

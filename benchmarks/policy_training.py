@@ -12,30 +12,37 @@ cloud inside every step instead. The ``transdex (amax pooling)`` row, the point 
 the per-point features by ``amax`` as the code before did, where the model takes ``max(...).values`` (same outputs;
 amax's backward re-forms a (B, N, C) equality mask). The ``tacdex3d_p (message per edge)`` row, the taxel graph's baseline, forms
 each message as the code before did, max_j (h_j - h_i) over a (B, N, k, C) difference, where the model takes
-max_j h_j - h_i (the same bits). Every row runs with glibc's malloc keeping freed memory, as ``train_loop`` sets it
+max_j h_j - h_i (the same bits). The ``transdex (ReLU on every point)`` row applies the point encoders' last ReLU
+before the max-pool, where the model applies it after (the same bits). The ``transdex (Mish over two layouts)`` row
+leaves out ``ContiguousGradient``, so the UNet's Mish backward meets a gradient in another layout than its input.
+Every row runs with glibc's malloc keeping freed memory, as ``train_loop`` sets it
 (``transdex.training.allocator``); the ``transdex (glibc's default malloc)`` row, its baseline, runs in a child
 process that leaves malloc as it is (large tensors freshly mapped and faulted in at every step). FLOPs per sample are counted by ``torch.utils.flop_counter.FlopCounterMode``
 over one step; ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s of large square matmuls, measured in
-the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses too). Weights are random: the cost does not depend on them.
+the same run (``benchmarks/flops.py``, the bound ``benchmarks/pretrain.py`` uses too). The rows' steps and the
+bound are timed in turn, round after round (``--steps`` rounds), so a load that comes and goes moves them alike. Weights are random: the cost does not depend on them.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from unittest import mock
 
 import numpy as np
 import torch
-from flops import matmul_gflops, report, step_cost
+from flops import interleaved_costs, report
 
 from formats.rig import TAXEL_COUNT
 from transdex import keys
 from transdex.models.blocks import PointCloudEncoder
 from transdex.models.registry import build_policy, policy_config
 from transdex.models.tacdex3d import EdgeLayer
+from transdex.models.unet1d import ContiguousGradient
 from transdex.sim.privileged import OBJECT_POSE_DIM, OBJECT_SHAPE_DIM
 from transdex.training.allocator import keep_freed_memory
 from transdex.training.ema import EMA
@@ -90,8 +97,9 @@ def message_per_edge(layer: EdgeLayer, h: torch.Tensor, neighbours: torch.Tensor
 def pooled_by_amax(
     encoder: PointCloudEncoder, points: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """The point encoders' baseline, ``PointCloudEncoder.forward`` as it was: the max-pool by ``amax``."""
-    h = encoder.point_mlp(points)
+    """The point encoders' first baseline, ``PointCloudEncoder.forward`` as it was: the ReLU on every point,
+    the max-pool by ``amax``."""
+    h = torch.relu(encoder.point_mlp(points))
     if mask is None:
         return encoder.projection(h.amax(dim=1))
     h = h.masked_fill(~mask[..., None], float("-inf"))
@@ -100,7 +108,25 @@ def pooled_by_amax(
     )
 
 
-def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) -> dict[str, object]:
+def relu_per_point(
+    encoder: PointCloudEncoder, points: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The point encoders' second baseline, ``PointCloudEncoder.forward`` as it was: the ReLU on every point
+    before the max-pool, where the model applies it to the pooled feature."""
+    h = torch.relu(encoder.point_mlp(points))
+    if mask is None:
+        return encoder.projection(h.max(dim=1).values)
+    h = h.masked_fill(~mask[..., None], float("-inf"))
+    return encoder.projection(
+        torch.where(mask.any(dim=1, keepdim=True), h.max(dim=1).values, torch.zeros_like(h[:, 0]))
+    )
+
+
+def setup(
+    name: str, label: str, batch: int, cached: bool = True, patches: tuple = ()
+) -> tuple[Callable[[int], None], dict[str, object]]:
+    """One training step of the policy on a synthetic batch, with ``patches`` (mock patches of the code as it
+    was) active while it runs, and its row's fixed columns."""
     model = build_policy(name, policy_config(name, "cpu"), torch.Generator().manual_seed(0))
     data = synthetic_batch(model, batch, cached)
     model.set_normalizer(
@@ -115,20 +141,28 @@ def measure(name: str, label: str, batch: int, steps: int, cached: bool = True) 
     ema = EMA(model)
 
     def step(i: int) -> None:
-        loss = model.compute_loss(data, torch.Generator().manual_seed(i)).loss
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        ema.update(model, i)
+        with contextlib.ExitStack() as stack:
+            for patch in patches:
+                stack.enter_context(patch)
+            loss = model.compute_loss(data, torch.Generator().manual_seed(i)).loss
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            ema.update(model, i)
 
-    flops, seconds = step_cost(step, steps)
-    return {
-        "policy": label,
-        "batch": batch,
-        "params_m": sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6,
-        "samples_per_s": batch / seconds,
-        "gflop_per_sample": flops / batch / 1e9,
-    }
+    params = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    return step, {"policy": label, "batch": batch, "params_m": params / 1e6}
+
+
+def measure(
+    rows: list[tuple[Callable[[int], None], dict[str, object]]], rounds: int
+) -> tuple[list[dict], float]:
+    """The rows' samples/s and GFLOP/sample, timed in turn (``flops.interleaved_costs``), and the bound."""
+    flops, seconds, peak = interleaved_costs([step for step, _ in rows], rounds)
+    return [
+        {**row, "samples_per_s": row["batch"] / s, "gflop_per_sample": f / row["batch"] / 1e9}
+        for (_, row), f, s in zip(rows, flops, seconds)
+    ], peak
 
 
 def system_malloc_row(name: str, args: argparse.Namespace) -> dict[str, object]:
@@ -147,7 +181,9 @@ def main() -> None:
         "--policies", nargs="+", default=["transdex", "dp3", "vitac3d", "tacdex3d_p", "privileged"]
     )
     parser.add_argument("--batch", type=int, default=32, help="windows per step (the cpu presets' batch)")
-    parser.add_argument("--steps", type=int, default=8, help="timed steps per row (median)")
+    parser.add_argument(
+        "--steps", type=int, default=8, help="timed rounds, a step of each row per round (median)"
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument(
@@ -159,21 +195,26 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.system_malloc:
-        print(json.dumps([measure(name, name, args.batch, args.steps) for name in args.policies]))
+        print(json.dumps(measure([setup(name, name, args.batch) for name in args.policies], args.steps)[0]))
         return
     keep_freed_memory()
-    peak = matmul_gflops()
-    rows = [measure(name, name, args.batch, args.steps) for name in args.policies]
+    rows = [setup(name, name, args.batch) for name in args.policies]
     if "transdex" in args.policies:
-        rows.append(system_malloc_row("transdex", args))
-        rows.append(measure("transdex", "transdex (no feature cache)", args.batch, args.steps, cached=False))
-        with mock.patch.object(PointCloudEncoder, "forward", pooled_by_amax):
-            rows.append(measure("transdex", "transdex (amax pooling)", args.batch, args.steps))
+        rows.append(setup("transdex", "transdex (no feature cache)", args.batch, cached=False))
+        for label, patch in (
+            ("amax pooling", mock.patch.object(PointCloudEncoder, "forward", pooled_by_amax)),
+            ("ReLU on every point", mock.patch.object(PointCloudEncoder, "forward", relu_per_point)),
+            ("Mish over two layouts", mock.patch.object(ContiguousGradient, "apply", lambda x: x)),
+        ):
+            rows.append(setup("transdex", f"transdex ({label})", args.batch, patches=(patch,)))
     if "tacdex3d_p" in args.policies:
-        with mock.patch.object(EdgeLayer, "forward", message_per_edge):
-            rows.append(measure("tacdex3d_p", "tacdex3d_p (message per edge)", args.batch, args.steps))
+        patch = mock.patch.object(EdgeLayer, "forward", message_per_edge)
+        rows.append(setup("tacdex3d_p", "tacdex3d_p (message per edge)", args.batch, patches=(patch,)))
+    results, peak = measure(rows, args.steps)
+    if "transdex" in args.policies:
+        results.insert(len(args.policies), system_malloc_row("transdex", args))
     columns = [("policy", "<33"), ("batch", ">5"), ("params_m", ".2f"), ("samples_per_s", ".2f")]
-    report(rows, peak, [*columns, ("gflop_per_sample", ".3f")], args.json)
+    report(results, peak, [*columns, ("gflop_per_sample", ".3f")], args.json)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ of the training range so every step costs the same. FLOPs per sample are counted
 ``torch.utils.flop_counter.FlopCounterMode`` over one step (matmuls and attention, forward and
 backward), with glibc's malloc keeping freed memory as ``train_loop`` sets it (``transdex.training.allocator``).
 ``flop_ratio`` = achieved FLOP/s / fp32 matmul FLOP/s measured in the same run (the baseline: the best this
-machine does on large square matmuls). The note in the task: a naive
+machine does on large square matmuls); the presets' steps and the bound are timed in turn, round after round. The note in the task: a naive
 PyTorch version of the paper preset trains about 1.2 samples/s on 2 cores.
 """
 
@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from collections.abc import Callable
 
 import torch
-from flops import matmul_gflops, report, step_cost
+from flops import interleaved_costs, report
 
 from transdex.models.reconstruction import ReconstructionNetwork
 from transdex.training.allocator import keep_freed_memory
@@ -38,7 +39,8 @@ def _batch(config: PretrainConfig, batch: int, generator: torch.Generator):
     return points, queries, labels
 
 
-def measure(name: str, config: PretrainConfig, batch: int, steps: int) -> dict[str, float]:
+def setup(name: str, config: PretrainConfig, batch: int) -> tuple[Callable[[int], None], dict[str, float]]:
+    """One training step of the preset on a synthetic batch, and its row's fixed columns."""
     low, high = config.model.mask_ratio_range
     model_config = dataclasses.replace(config.model, mask_ratio=(low + high) / 2)
     network = ReconstructionNetwork(model_config, generator=torch.Generator().manual_seed(0)).train()
@@ -51,29 +53,28 @@ def measure(name: str, config: PretrainConfig, batch: int, steps: int) -> dict[s
         out.loss.backward()
         optimizer.step()
 
-    flops, seconds = step_cost(step, steps)
     params = sum(p.numel() for p in network.parameters() if p.requires_grad)
-    return {
+    row = {
         "preset": name,
         "batch": batch,
         "queries": config.data.queries.num_queries,
         "params_m": params / 1e6,
-        "samples_per_s": batch / seconds,
-        "gflop_per_sample": flops / batch / 1e9,
     }
+    return step, row
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    parser.add_argument("--steps", type=int, default=3, help="timed steps per preset (median)")
+    parser.add_argument(
+        "--steps", type=int, default=3, help="timed rounds, a step of each preset per round (median)"
+    )
     args = parser.parse_args()
     keep_freed_memory()
-    peak = matmul_gflops()
-    rows = [
-        measure("cpu", cpu(), batch=16, steps=args.steps),
-        measure("paper", paper(), batch=2, steps=args.steps),
-    ]
+    steps, rows = zip(setup("cpu", cpu(), batch=16), setup("paper", paper(), batch=2))
+    flops, seconds, peak = interleaved_costs(list(steps), args.steps)
+    for row, f, s in zip(rows, flops, seconds):
+        row.update(samples_per_s=row["batch"] / s, gflop_per_sample=f / row["batch"] / 1e9)
     columns = [
         ("preset", "<7"),
         ("batch", ">5"),
@@ -81,7 +82,7 @@ def main() -> None:
         ("params_m", ".2f"),
         ("samples_per_s", ".2f"),
     ]
-    report(rows, peak, [*columns, ("gflop_per_sample", ".2f")], args.json, rows_key="presets")
+    report(list(rows), peak, [*columns, ("gflop_per_sample", ".2f")], args.json, rows_key="presets")
 
 
 if __name__ == "__main__":

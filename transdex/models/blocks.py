@@ -87,11 +87,13 @@ class PointCloudEncoder(nn.Module):
         layers: list[nn.Module] = []
         for a, b in zip((in_channels, *dims[:-1]), dims):
             layers.extend([nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()])
-        self.point_mlp = nn.Sequential(*layers)
+        # The last ReLU runs after the pool: max_n relu(h_n) = relu(max_n h_n) (ReLU is monotone), the same
+        # bits forward and backward on (B, C) instead of (B, N, C) (7 % of a cpu training step).
+        self.point_mlp = nn.Sequential(*layers[:-1])
         self.projection = nn.Sequential(nn.Linear(dims[-1], out_dim), nn.LayerNorm(out_dim))
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        h = self.point_mlp(points)  # (B, N, C_last)
+        h = self.point_mlp(points)  # (B, N, C_last), before the last ReLU
         # max with indices, not amax: its backward scatters into the winners where amax's re-forms a (B, N, C)
         # equality mask, scales and sums it (a third of a cpu training step). A tie (duplicated points) gives
         # max's gradient to one point and splits amax's: the weights' gradient is the same sum, up to rounding.
@@ -102,7 +104,7 @@ class PointCloudEncoder(nn.Module):
             pooled = torch.where(
                 mask.any(dim=1, keepdim=True), h.max(dim=1).values, torch.zeros_like(h[:, 0])
             )
-        return self.projection(pooled)  # (B, out_dim)
+        return self.projection(torch.relu(pooled))  # (B, out_dim)
 
 
 class DiffusionHead(nn.Module):

@@ -78,10 +78,29 @@ class TemporalConv(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         B, _, T = x.shape
+        if x.requires_grad:
+            x = ContiguousGradient.apply(x)
         cols, reach = temporal_columns(x, self.kernel_size)
         pad = self.kernel_size // 2
         weight = self.weight[:, pad - reach : pad + reach + 1].flatten(1)  # (C_out, taps * C_in), a view
         return F.linear(cols, weight, self.bias).reshape(B, T, -1).transpose(1, 2)  # (B, C_out, T)
+
+
+class ContiguousGradient(torch.autograd.Function):
+    """The identity, whose backward hands the gradient on contiguous.
+
+    The columns' backward leaves the input's gradient in their (B, T, C) layout; the Mish before (ConvBlock)
+    saved its input in (B, C, T), and torch's Mish backward over two layouts takes a scalar loop, 11x slower
+    at (32, 256, 4) than over one (measured: a fifth of the UNet's training step).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        return grad.contiguous()
 
 
 def temporal_columns(x: torch.Tensor, kernel_size: int) -> tuple[torch.Tensor, int]:

@@ -63,6 +63,30 @@ def test_temporal_conv_is_a_same_length_conv1d(T: int):
     torch.testing.assert_close(conv(x), expected, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("T", [2, 8])
+def test_temporal_conv_gradients_are_conv1d_s_and_the_input_s_is_contiguous(T: int):
+    """The Mish backward before a TemporalConv is fast only on a gradient in its own (B, C, T) layout."""
+    conv = TemporalConv(6, 5, kernel_size=5)
+    x = torch.randn(3, 6, T, generator=torch.Generator().manual_seed(4))
+    weight = conv.weight.detach().permute(0, 2, 1).clone().requires_grad_(True)
+    upstream = torch.randn(3, 5, T, generator=torch.Generator().manual_seed(5))
+    grads = []
+    for forward, param in (
+        (conv, conv.weight),
+        (lambda v: F.conv1d(v, weight, conv.bias, padding=2), weight),
+    ):
+        inputs = x.clone().requires_grad_(True)
+        hidden = inputs * 1.0  # a leaf's .grad is copied into its layout; the hook sees the gradient as given
+        given = []
+        hidden.register_hook(given.append)
+        (forward(hidden) * upstream).sum().backward()
+        grads.append((given[0], param.grad))
+    (grad_in, grad_w), (expected_in, expected_w) = grads
+    assert grad_in.is_contiguous()
+    torch.testing.assert_close(grad_in, expected_in, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(grad_w, expected_w.permute(0, 2, 1), atol=1e-5, rtol=1e-5)
+
+
 def test_policy_init_gives_temporal_convs_their_fan_in_uniform():
     """reset_parameters re-draws every TemporalConv from U(+-1/sqrt(K C_in)), not the N(0, 0.02) of free parameters."""
     policy = build_policy("dp3", policy_config("dp3", "tiny"), torch.Generator().manual_seed(0))
