@@ -88,7 +88,7 @@ class PointCloudEncoder(nn.Module):
         for a, b in zip((in_channels, *dims[:-1]), dims):
             layers.extend([nn.Linear(a, b), nn.LayerNorm(b), nn.ReLU()])
         # The last ReLU runs after the pool: max_n relu(h_n) = relu(max_n h_n) (ReLU is monotone), the same
-        # bits forward and backward on (B, C) instead of (B, N, C) (7 % of a cpu training step).
+        # bits forward and backward, over (B, C) instead of (B, N, C).
         self.point_mlp = nn.Sequential(*layers[:-1])
         self.projection = nn.Sequential(nn.Linear(dims[-1], out_dim), nn.LayerNorm(out_dim))
 
