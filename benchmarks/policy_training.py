@@ -94,32 +94,34 @@ def message_per_edge(layer: EdgeLayer, h: torch.Tensor, neighbours: torch.Tensor
     return h + torch.relu(layer.mlp(torch.cat([h, message], dim=-1)))
 
 
-def pooled_by_amax(
-    encoder: PointCloudEncoder, points: torch.Tensor, mask: torch.Tensor | None = None
-) -> torch.Tensor:
-    """The point encoders' first baseline, ``PointCloudEncoder.forward`` as it was: the ReLU on every point,
-    the max-pool by ``amax``."""
-    h = torch.relu(encoder.point_mlp(points))
-    if mask is None:
-        return encoder.projection(h.amax(dim=1))
-    h = h.masked_fill(~mask[..., None], float("-inf"))
-    return encoder.projection(
-        torch.where(mask.any(dim=1, keepdim=True), h.amax(dim=1), torch.zeros_like(h[:, 0]))
-    )
-
-
 def relu_per_point(
-    encoder: PointCloudEncoder, points: torch.Tensor, mask: torch.Tensor | None = None
-) -> torch.Tensor:
-    """The point encoders' second baseline, ``PointCloudEncoder.forward`` as it was: the ReLU on every point
-    before the max-pool, where the model applies it to the pooled feature."""
-    h = torch.relu(encoder.point_mlp(points))
-    if mask is None:
-        return encoder.projection(h.max(dim=1).values)
-    h = h.masked_fill(~mask[..., None], float("-inf"))
-    return encoder.projection(
-        torch.where(mask.any(dim=1, keepdim=True), h.max(dim=1).values, torch.zeros_like(h[:, 0]))
-    )
+    reduce: Callable[[torch.Tensor], torch.Tensor],
+) -> Callable[[PointCloudEncoder, torch.Tensor, torch.Tensor | None], torch.Tensor]:
+    """The point encoders' baselines, ``PointCloudEncoder.forward`` as it was: the ReLU on every point before the
+    max-pool (the model applies it to the pooled feature), the pool over points by ``reduce``."""
+
+    def forward(
+        encoder: PointCloudEncoder, points: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        h = torch.relu(encoder.point_mlp(points))
+        if mask is None:
+            return encoder.projection(reduce(h))
+        h = h.masked_fill(~mask[..., None], float("-inf"))
+        return encoder.projection(
+            torch.where(mask.any(dim=1, keepdim=True), reduce(h), torch.zeros_like(h[:, 0]))
+        )
+
+    return forward
+
+
+def amax_pool(h: torch.Tensor) -> torch.Tensor:
+    """The max over points by ``amax`` (the first baseline; its backward re-forms a (B, N, C) equality mask)."""
+    return h.amax(dim=1)
+
+
+def max_pool(h: torch.Tensor) -> torch.Tensor:
+    """The max over points by ``max(...).values``, as the model takes it."""
+    return h.max(dim=1).values
 
 
 def setup(
@@ -202,8 +204,11 @@ def main() -> None:
     if "transdex" in args.policies:
         rows.append(setup("transdex", "transdex (no feature cache)", args.batch, cached=False))
         for label, patch in (
-            ("amax pooling", mock.patch.object(PointCloudEncoder, "forward", pooled_by_amax)),
-            ("ReLU on every point", mock.patch.object(PointCloudEncoder, "forward", relu_per_point)),
+            ("amax pooling", mock.patch.object(PointCloudEncoder, "forward", relu_per_point(amax_pool))),
+            (
+                "ReLU on every point",
+                mock.patch.object(PointCloudEncoder, "forward", relu_per_point(max_pool)),
+            ),
             ("Mish over two layouts", mock.patch.object(ContiguousGradient, "apply", lambda x: x)),
         ):
             rows.append(setup("transdex", f"transdex ({label})", args.batch, patches=(patch,)))
